@@ -1,0 +1,114 @@
+"""Argument checks shared by the public constructors (not used in hot loops)."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from .errors import InvalidTypeError, NonFiniteError, ShapeError
+
+FloatArray = NDArray[np.float64]
+
+
+def as_float_array(value: ArrayLike, name: str) -> FloatArray:
+    """Convert ``value`` to a float64 array or raise an error naming ``name``."""
+    try:
+        arr = np.array(value, dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        raise InvalidTypeError(
+            f"{name} must be array-like of real numbers, got {type(value).__name__}"
+        ) from exc
+    return arr
+
+
+def as_vector(
+    value: ArrayLike,
+    name: str,
+    *,
+    size: int | None = None,
+    allow_inf: bool = False,
+    allow_nan: bool = False,
+) -> FloatArray:
+    """Return ``value`` as a 1-D float array, checking its size and finiteness."""
+    arr = as_float_array(value, name)
+    if arr.ndim == 0:
+        arr = arr.reshape(1)
+    if arr.ndim != 1:
+        raise ShapeError(f"{name} must be a 1-D array, got an array of shape {arr.shape}")
+    if size is not None and arr.shape[0] != size:
+        raise ShapeError(f"{name} must have shape ({size},), got shape {arr.shape}")
+    check_finite(arr, name, allow_inf=allow_inf, allow_nan=allow_nan)
+    return arr
+
+
+def as_matrix(
+    value: ArrayLike,
+    name: str,
+    *,
+    shape: tuple[int | None, int | None] = (None, None),
+) -> FloatArray:
+    """Return ``value`` as a finite 2-D float array of the given shape (None: any)."""
+    arr = as_float_array(value, name)
+    if arr.ndim != 2:
+        raise ShapeError(f"{name} must be a 2-D array, got an array of shape {arr.shape}")
+    rows, cols = shape
+    if (rows is not None and arr.shape[0] != rows) or (cols is not None and arr.shape[1] != cols):
+        want = f"({'any' if rows is None else rows}, {'any' if cols is None else cols})"
+        raise ShapeError(f"{name} must have shape {want}, got shape {arr.shape}")
+    check_finite(arr, name)
+    return arr
+
+
+def check_finite(
+    arr: FloatArray, name: str, *, allow_inf: bool = False, allow_nan: bool = False
+) -> None:
+    """Raise :class:`NonFiniteError` if ``arr`` holds NaN (or inf, unless allowed)."""
+    if not allow_nan and np.isnan(arr).any():
+        idx = np.argwhere(np.isnan(arr))[0]
+        raise NonFiniteError(f"{name} must not contain NaN; found NaN at index {tuple(idx)}")
+    if not allow_inf and np.isinf(arr).any():
+        idx = np.argwhere(np.isinf(arr))[0]
+        raise NonFiniteError(f"{name} must be finite; found inf at index {tuple(idx)}")
+
+
+def check_callable(value: Any, name: str) -> Callable[..., Any]:
+    """Raise :class:`InvalidTypeError` unless ``value`` is callable."""
+    if not callable(value):
+        raise InvalidTypeError(f"{name} must be callable, got {type(value).__name__}")
+    return value
+
+
+def check_positive(value: Any, name: str, *, allow_zero: bool = False) -> float:
+    """Return ``value`` as a float, requiring it to be finite and positive."""
+    try:
+        x = float(value)
+    except (TypeError, ValueError) as exc:
+        raise InvalidTypeError(f"{name} must be a real number, got {type(value).__name__}") from exc
+    from .errors import InvalidArgumentError
+
+    if not np.isfinite(x) or x < 0 or (x == 0 and not allow_zero):
+        want = "a finite number >= 0" if allow_zero else "a finite number > 0"
+        raise InvalidArgumentError(f"{name} must be {want}, got {value!r}")
+    return x
+
+
+def check_spd(matrix: FloatArray, name: str) -> FloatArray:
+    """Check that ``matrix`` is symmetric positive definite; return it symmetrized."""
+    from .errors import InvalidArgumentError
+
+    if matrix.shape[0] != matrix.shape[1]:
+        raise ShapeError(f"{name} must be square, got shape {matrix.shape}")
+    if not np.allclose(matrix, matrix.T, rtol=1e-10, atol=1e-12):
+        raise InvalidArgumentError(f"{name} must be symmetric")
+    sym = 0.5 * (matrix + matrix.T)
+    try:
+        np.linalg.cholesky(sym)
+    except np.linalg.LinAlgError as exc:
+        lam = float(np.linalg.eigvalsh(sym).min())
+        raise InvalidArgumentError(
+            f"{name} must be positive definite; its smallest eigenvalue is {lam:.3g}"
+        ) from exc
+    return sym

@@ -1,0 +1,239 @@
+"""The one place that talks to QP solvers.
+
+All QPs of the library have the form
+
+.. math::
+
+    \\min_x \\tfrac12 x^T H x + f^T x \\quad \\text{s.t.}\\quad
+    x_{lo} \\le x \\le x_{hi},\\qquad r_{lo} \\le R x \\le r_{hi}
+
+with infinite bounds allowed. :class:`StepQP` keeps one persistent solver
+workspace (DAQP's ``daqp.Model``, updated in place each step, with box rows as
+simple bounds); any other solver name goes through ``qpsolvers``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+import numpy as np
+from numpy.typing import NDArray
+
+from ..errors import InvalidArgumentError, MissingDependencyError, SolverError
+
+if TYPE_CHECKING:
+    from ..sets import ConstraintSet
+
+FloatArray = NDArray[np.float64]
+
+__all__ = ["QPSolution", "StepQP", "project_onto", "solve_qp_once"]
+
+_DAQP_SETTINGS = {"primal_tol": 1e-10, "dual_tol": 1e-12, "iter_limit": 2000}
+
+
+@dataclass(frozen=True, slots=True)
+class QPSolution:
+    """Solution of one QP.
+
+    Attributes
+    ----------
+    x : ndarray or None
+        Primal solution (None when infeasible or failed).
+    var_multipliers, row_multipliers : ndarray
+        Signed multipliers of the simple bounds and of the rows: > 0 where the
+        upper bound is active, < 0 where the lower bound is active (DAQP's convention).
+    status : str
+        "optimal", "infeasible" or "failed".
+    """
+
+    x: FloatArray | None
+    var_multipliers: FloatArray
+    row_multipliers: FloatArray
+    status: str
+
+
+def _import_daqp():  # noqa: ANN202
+    try:
+        import daqp
+    except ImportError as exc:  # pragma: no cover
+        raise MissingDependencyError("solver 'daqp' needs the package daqp: pip install daqp") from exc
+    return daqp
+
+
+class StepQP:
+    """A persistent QP with fixed sparsity: update the data, solve, repeat.
+
+    Parameters
+    ----------
+    n_vars, n_rows : int
+        Number of variables and of general rows.
+    has_var_bounds : bool
+        Whether the variables carry simple bounds.
+    solver : str
+        "daqp" (persistent ``daqp.Model``) or any name ``qpsolvers`` knows.
+    """
+
+    def __init__(self, n_vars: int, n_rows: int, *, has_var_bounds: bool, solver: str = "daqp"):
+        self.n_vars = n_vars
+        self.n_rows = n_rows
+        self.has_var_bounds = has_var_bounds
+        self.solver = solver
+        self._model = None
+        self._ready = False
+        if solver == "daqp":
+            self._daqp = _import_daqp()
+            self._model = self._daqp.Model()
+        else:
+            try:
+                import qpsolvers
+            except ImportError as exc:  # pragma: no cover
+                raise MissingDependencyError(
+                    f"solver {solver!r} needs qpsolvers: pip install qpsolvers"
+                ) from exc
+            if solver not in qpsolvers.available_solvers:
+                raise InvalidArgumentError(
+                    f"solver must be 'daqp' or one of the installed qpsolvers backends "
+                    f"{sorted(qpsolvers.available_solvers)}, got {solver!r}"
+                )
+
+    def solve(
+        self,
+        H: FloatArray,  # noqa: N803
+        f: FloatArray,
+        R: FloatArray | None,  # noqa: N803
+        var_lower: FloatArray | None,
+        var_upper: FloatArray | None,
+        row_lower: FloatArray | None,
+        row_upper: FloatArray | None,
+        *,
+        update_H: bool = True,  # noqa: N803
+        update_R: bool = True,  # noqa: N803
+    ) -> QPSolution:
+        """Solve the QP with the given data (arrays of the sizes fixed at construction).
+
+        ``update_H`` / ``update_R`` False tells the persistent solver that H / R did
+        not change since the last call, which skips their refactorization.
+        """
+        if self.solver == "daqp":
+            return self._solve_daqp(H, f, R, var_lower, var_upper, row_lower, row_upper,
+                                    update_H, update_R)
+        return _solve_qpsolvers(self.solver, H, f, R, var_lower, var_upper, row_lower, row_upper)
+
+    def _solve_daqp(self, H, f, R, vlo, vhi, rlo, rhi, update_H, update_R):  # noqa: ANN001, ANN202, N803
+        if self.has_var_bounds:
+            if self.n_rows:
+                bu = np.concatenate((vhi, rhi))
+                bl = np.concatenate((vlo, rlo))
+            else:
+                bu, bl = vhi, vlo
+        else:
+            bu, bl = rhi, rlo
+        if self.n_rows == 0:
+            rows = np.zeros((0, self.n_vars))
+        else:
+            rows = R
+        model = self._model
+        if not self._ready:
+            flag, _ = model.setup(H, f, rows, bu, bl)
+            model.settings = _DAQP_SETTINGS
+            self._ready = True
+            if flag < 0:
+                # setup itself can detect infeasibility; report through solve below
+                pass
+        else:
+            model.update(
+                H=H if update_H else None,
+                f=f,
+                A=rows if (update_R and self.n_rows) else None,
+                bupper=bu,
+                blower=bl,
+            )
+        x, _, flag, info = model.solve()
+        lam = info["lam"]
+        nb = self.n_vars if self.has_var_bounds else 0
+        if flag >= 1:
+            return QPSolution(np.array(x), lam[:nb], lam[nb:], "optimal")
+        if flag == -1:
+            self._ready = False  # rebuild from scratch next time: the workspace is spent
+            self._model = self._daqp.Model()
+            return QPSolution(None, np.zeros(nb), np.zeros(self.n_rows), "infeasible")
+        self._ready = False
+        self._model = self._daqp.Model()
+        return QPSolution(None, np.zeros(nb), np.zeros(self.n_rows), "failed")
+
+
+def _solve_qpsolvers(solver, H, f, R, vlo, vhi, rlo, rhi) -> QPSolution:  # noqa: ANN001, N803
+    import qpsolvers
+
+    n = f.size
+    g_blocks, h_blocks, sign_blocks, idx_blocks = [], [], [], []
+    if R is not None and R.shape[0]:
+        up = np.isfinite(rhi)
+        lo = np.isfinite(rlo)
+        g_blocks += [R[up], -R[lo]]
+        h_blocks += [rhi[up], -rlo[lo]]
+        idx_blocks += [np.flatnonzero(up), np.flatnonzero(lo)]
+        sign_blocks += [np.ones(up.sum()), -np.ones(lo.sum())]
+    G = np.vstack(g_blocks) if g_blocks else None  # noqa: N806
+    h = np.concatenate(h_blocks) if h_blocks else None
+    problem = qpsolvers.Problem(
+        H, f, G, h, None, None,
+        None if vlo is None else np.where(np.isfinite(vlo), vlo, -1e20),
+        None if vhi is None else np.where(np.isfinite(vhi), vhi, 1e20),
+    )
+    try:
+        sol = qpsolvers.solve_problem(problem, solver=solver)
+    except Exception as exc:  # noqa: BLE001 - re-raised as the library's own
+        raise SolverError(f"QP solver {solver!r} failed: {exc}") from exc
+    n_rows = 0 if R is None else R.shape[0]
+    if not sol.found or sol.x is None:
+        return QPSolution(None, np.zeros(0 if vlo is None else n), np.zeros(n_rows), "infeasible")
+    row_mult = np.zeros(n_rows)
+    if G is not None and sol.z is not None:
+        z = np.asarray(sol.z)
+        row_mult += np.bincount(np.concatenate(idx_blocks),
+                                weights=z * np.concatenate(sign_blocks), minlength=n_rows)
+    var_mult = np.zeros(n) if vlo is not None else np.zeros(0)
+    if vlo is not None and sol.z_box is not None:
+        var_mult = np.asarray(sol.z_box, dtype=np.float64)
+    return QPSolution(np.asarray(sol.x, dtype=np.float64), var_mult, row_mult, "optimal")
+
+
+def solve_qp_once(
+    H: FloatArray,  # noqa: N803
+    f: FloatArray,
+    R: FloatArray | None = None,  # noqa: N803
+    var_lower: FloatArray | None = None,
+    var_upper: FloatArray | None = None,
+    row_lower: FloatArray | None = None,
+    row_upper: FloatArray | None = None,
+    solver: str = "daqp",
+) -> QPSolution:
+    """Solve a single QP (no workspace kept). Same conventions as :class:`StepQP`."""
+    n_rows = 0 if R is None else R.shape[0]
+    has_bounds = var_lower is not None or var_upper is not None
+    n = f.size
+    if has_bounds:
+        var_lower = np.full(n, -np.inf) if var_lower is None else var_lower
+        var_upper = np.full(n, np.inf) if var_upper is None else var_upper
+    if n_rows:
+        row_lower = np.full(n_rows, -np.inf) if row_lower is None else row_lower
+        row_upper = np.full(n_rows, np.inf) if row_upper is None else row_upper
+    qp = StepQP(n, n_rows, has_var_bounds=has_bounds, solver=solver)
+    if not has_bounds and n_rows == 0:
+        x = np.linalg.solve(H, -f)
+        return QPSolution(x, np.zeros(0), np.zeros(0), "optimal")
+    return qp.solve(H, f, R, var_lower, var_upper, row_lower, row_upper)
+
+
+def project_onto(constraint_set: ConstraintSet, x: FloatArray, solver: str = "daqp") -> FloatArray:
+    """Euclidean projection of ``x`` onto a polyhedral set (a QP; a clip for boxes)."""
+    if constraint_set.is_box:
+        return np.clip(x, constraint_set.lower_rows, constraint_set.upper_rows)
+    n = x.size
+    sol = solve_qp_once(np.eye(n), -x, constraint_set.matrix, None, None,
+                        constraint_set.lower_rows, constraint_set.upper_rows, solver=solver)
+    if sol.x is None:
+        raise SolverError(f"projection onto the set failed ({sol.status})")
+    return sol.x

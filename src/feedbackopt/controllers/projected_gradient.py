@@ -1,0 +1,286 @@
+"""The paper's controller: eqs. (feedbackupdate)-(sigma_hat)."""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Callable
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from .._validation import as_matrix, check_positive, check_spd
+from ..errors import InfeasibleStepError, InvalidArgumentError, InvalidTypeError, SolverError
+from ..problem import Problem
+from ._qp import StepQP, solve_qp_once
+from .base import Controller, OnInfeasible, SensitivityLike, StepInfo
+
+FloatArray = NDArray[np.float64]
+MetricLike = Callable[[FloatArray], ArrayLike] | ArrayLike | None
+
+logger = logging.getLogger(__name__)
+
+__all__ = ["ProjectedGradient"]
+
+
+class ProjectedGradient(Controller):
+    """Projected gradient feedback controller of Häberle et al., eqs. (feedbackupdate)-(sigma_hat).
+
+    Each step solves the convex QP
+
+    .. math::
+
+        \\hat\\sigma_\\alpha(u, y) = \\arg\\min_w \\tfrac12 w^T G(u) w + w^T H(u)^T\\nabla\\Phi(u, y)^T
+        \\quad\\text{s.t.}\\quad A(u + \\alpha w) \\le b,\\quad C(y + \\alpha \\nabla h(u) w) \\le d
+
+    (equivalent to the G-norm projection of eq. sigma_hat) and applies
+    ``u+ = u + alpha * w`` (eq. feedbackupdate), with ``y`` the *measured* output.
+
+    Parameters
+    ----------
+    problem : Problem
+        The problem (constrained_opt).
+    step_size : float
+        alpha > 0, the only tuning parameter.
+    sensitivity : callable, array_like or None
+        The controller's model of dh/du: a callable ``u -> (n, p)``, a constant
+        ``(n, p)`` array, or None to use the plant's own jacobian.
+    metric : callable, array_like or None
+        G(u): None for the identity, a constant SPD ``(p, p)`` matrix, or a callable
+        ``u -> (p, p)`` SPD matrix (e.g. a Hessian of Phi~, which gives a Newton-like flow).
+    solver : str
+        "daqp" (default; one persistent ``daqp.Model`` updated in place) or any
+        solver name known to ``qpsolvers``.
+    on_infeasible : {"raise", "relax"}
+        What to do when the step QP is infeasible (Assumption 2 fails): raise
+        :class:`~feedbackopt.errors.InfeasibleStepError` naming the conflicting output
+        rows, or solve it with penalized slacks on the output rows and go on
+        (recorded in :attr:`StepInfo.relaxed` and the result).
+    relaxation_weight : float
+        Weight of the exact (L1) slack penalty in the relaxed QP.
+
+    Examples
+    --------
+    >>> import feedbackopt as fo
+    >>> from feedbackopt.examples import haberle2021
+    >>> ex = haberle2021.make()
+    >>> ctrl = fo.ProjectedGradient(ex.problem, step_size=0.1)
+    >>> res = fo.simulate(ex.plant, ctrl, u0=[0.5, -0.5], n_steps=2000)
+    >>> res.status
+    'converged'
+    """
+
+    name = "projected-gradient"
+
+    def __init__(
+        self,
+        problem: Problem,
+        step_size: float,
+        sensitivity: SensitivityLike = None,
+        metric: MetricLike = None,
+        solver: str = "daqp",
+        *,
+        on_infeasible: OnInfeasible = "raise",
+        relaxation_weight: float = 1e6,
+    ) -> None:
+        super().__init__(problem, step_size, sensitivity)
+        p = problem.n_inputs
+        if on_infeasible not in ("raise", "relax"):
+            raise InvalidArgumentError(
+                f"on_infeasible must be 'raise' or 'relax', got {on_infeasible!r}"
+            )
+        if not isinstance(solver, str):
+            raise InvalidTypeError(f"solver must be a string, got {type(solver).__name__}")
+        self.on_infeasible = on_infeasible
+        self.relaxation_weight = check_positive(relaxation_weight, "relaxation_weight")
+        self._metric_fun: Callable[[FloatArray], ArrayLike] | None = None
+        if metric is None:
+            self._metric = np.eye(p)
+        elif callable(metric):
+            self._metric_fun = metric
+            self._metric = np.eye(p)
+        else:
+            self._metric = check_spd(as_matrix(metric, "metric", shape=(p, p)), "metric")
+        self.solver = solver
+        inp = problem.input_set
+        self._input_is_box = inp.is_box
+        n_in_rows = 0 if self._input_is_box else inp.matrix.shape[0]
+        n_out_rows = self._out_matrix.shape[0]
+        self._n_in_rows = n_in_rows
+        self._qp = StepQP(p, n_in_rows + n_out_rows, has_var_bounds=self._input_is_box,
+                          solver=solver)
+        self._first_solve = True
+        self._out_is_identity = (
+            problem.output_set is not None and problem.output_set.is_box
+        )
+        if not self._input_is_box:
+            self._in_matrix = inp.matrix
+            self._in_lower = inp.lower_rows
+            self._in_upper = inp.upper_rows
+        self._rows = np.zeros((n_in_rows + n_out_rows, p))
+        if n_in_rows:
+            self._rows[:n_in_rows] = inp.matrix
+
+    def metric(self, u: FloatArray) -> FloatArray:
+        """The metric G(u) of eq. (sigma_hat)."""
+        if self._metric_fun is None:
+            return self._metric
+        g = np.asarray(self._metric_fun(u), dtype=np.float64)
+        if not self._checked:
+            check_spd(as_matrix(g, "metric(u)", shape=(self.problem.n_inputs,) * 2), "metric(u)")
+        return g
+
+    def reset(self) -> None:
+        """Forget the warm start."""
+        super().reset()
+        self._qp = StepQP(self.problem.n_inputs, self._rows.shape[0],
+                          has_var_bounds=self._input_is_box, solver=self.solver)
+        self._first_solve = True
+
+    def _qp_data(self, u: FloatArray, y: FloatArray):  # noqa: ANN202
+        """Bounds and matrices of the QP at (u, y) (sigma_hat rewritten as eq. rewritten_linearized_QP)."""
+        inv_alpha = 1.0 / self.step_size
+        jac = self.sensitivity(u)
+        cost = self.problem.cost
+        f = np.asarray(cost.grad_u(u, y), dtype=np.float64) + jac.T @ np.asarray(
+            cost.grad_y(u, y), dtype=np.float64
+        )
+        nin = self._n_in_rows
+        inp = self.problem.input_set
+        if self._input_is_box:
+            vlo = (inp.lower_rows - u) * inv_alpha
+            vhi = (inp.upper_rows - u) * inv_alpha
+        else:
+            vlo = vhi = None
+        if self._out_is_identity:
+            out_rows = jac
+            my = y
+        else:
+            out_rows = self._out_matrix @ jac
+            my = self._out_matrix @ y
+        self._rows[nin:] = out_rows
+        rlo_out = (self._out_lower - my) * inv_alpha
+        rhi_out = (self._out_upper - my) * inv_alpha
+        if nin:
+            au = self._in_matrix @ u
+            rlo = np.concatenate(((self._in_lower - au) * inv_alpha, rlo_out))
+            rhi = np.concatenate(((self._in_upper - au) * inv_alpha, rhi_out))
+        else:
+            rlo, rhi = rlo_out, rhi_out
+        return f, jac, vlo, vhi, rlo, rhi
+
+    def step(self, u: ArrayLike, y: ArrayLike) -> StepInfo:
+        """One step of eq. (feedbackupdate): ``u+ = u + alpha * sigma_hat_alpha(u, y)``.
+
+        Raises
+        ------
+        InfeasibleStepError
+            If the step QP is infeasible and ``on_infeasible="raise"``.
+        """
+        u = np.asarray(u, dtype=np.float64)
+        y = np.asarray(y, dtype=np.float64)
+        if not self._checked:
+            self._check_first(u, y)
+        f, _, vlo, vhi, rlo, rhi = self._qp_data(u, y)
+        metric = self.metric(u)
+        first = self._first_solve
+        sol = self._qp.solve(
+            metric, f, self._rows, vlo, vhi, rlo, rhi,
+            update_H=first or self._metric_fun is not None,
+            update_R=first or not self.has_constant_sensitivity,
+        )
+        self._first_solve = False
+        relaxed = False
+        inp = self.problem.input_set
+        out = self.problem.output_set
+        n_out_ineq = 0 if out is None else out.n_inequalities
+        if sol.status == "optimal":
+            w = sol.x
+            assert w is not None
+            in_signed = sol.var_multipliers if self._input_is_box else sol.row_multipliers[
+                : self._n_in_rows]
+            nu = inp.row_multipliers(in_signed)
+            mu = (out.row_multipliers(sol.row_multipliers[self._n_in_rows:])
+                  if out is not None else np.zeros(0))
+            slack = np.zeros(n_out_ineq)
+        else:
+            self._first_solve = True  # the workspace was rebuilt
+            if sol.status == "failed":
+                raise SolverError(f"the step QP solver {self.solver!r} failed at u={u.tolist()}")
+            w, nu, mu, slack = self._relaxed_step(u, y, metric, f)
+            conflicting = np.flatnonzero(slack > 1e-9)
+            if self.on_infeasible == "raise":
+                raise InfeasibleStepError(self._infeasible_message(u, conflicting, slack),
+                                          conflicting, slack[conflicting])
+            relaxed = True
+            logger.warning("step QP infeasible at u=%s: relaxed output rows %s by %s",
+                           u.tolist(), conflicting.tolist(), slack[conflicting].tolist())
+        u_next = u + self.step_size * w
+        if self._input_is_box:
+            np.clip(u_next, inp.lower_rows, inp.upper_rows, out=u_next)
+        residual = float(np.linalg.norm(u_next - u)) / self.step_size
+        return StepInfo(u_next, w, residual, nu, mu, nu > 0.0, mu > 0.0, relaxed, slack)
+
+    def _infeasible_message(self, u: FloatArray, rows: NDArray[np.intp], slack: FloatArray) -> str:
+        out = self.problem.output_set
+        assert out is not None
+        c, d = out.as_inequalities()
+        parts = []
+        for i in rows:
+            coeffs = " + ".join(f"{c[i, j]:g}*y[{j}]" for j in np.flatnonzero(c[i]))
+            parts.append(f"row {int(i)} ({coeffs} <= {d[i]:g}; needs relaxing by {slack[i]:.3g})")
+        return (
+            "step QP is infeasible (Assumption 2 fails) at u = "
+            f"{np.array2string(u, precision=6)}: the linearized output constraints "
+            + ", ".join(parts)
+            + " cannot be met together with the input constraints. "
+            "Pass on_infeasible='relax' to continue with relaxed output rows."
+        )
+
+    def _relaxed_step(self, u: FloatArray, y: FloatArray, metric: FloatArray, f: FloatArray):  # noqa: ANN202
+        """Solve the step QP with slacks s >= 0 on the output rows (rows C_i, paper form).
+
+        min 1/2 w'Gw + f'w + weight * sum(s) + 1/2 s's  s.t. input rows,
+        C J w - s <= (d - C y) / alpha.
+        """
+        p = self.problem.n_inputs
+        alpha = self.step_size
+        inp = self.problem.input_set
+        out = self.problem.output_set
+        assert out is not None
+        c, d = out.as_inequalities()
+        l_rows = c.shape[0]
+        jac = self.sensitivity(u)
+        hess = np.zeros((p + l_rows, p + l_rows))
+        hess[:p, :p] = metric
+        hess[p:, p:] = np.eye(l_rows)
+        lin = np.concatenate((f, np.full(l_rows, self.relaxation_weight)))
+        out_rows = np.hstack((c @ jac, -np.eye(l_rows)))
+        out_hi = (d - c @ y) / alpha
+        var_lo = np.concatenate((np.full(p, -np.inf), np.zeros(l_rows)))
+        var_hi = np.full(p + l_rows, np.inf)
+        if self._input_is_box:
+            var_lo[:p] = (inp.lower_rows - u) / alpha
+            var_hi[:p] = (inp.upper_rows - u) / alpha
+            rows, rlo, rhi = out_rows, np.full(l_rows, -np.inf), out_hi
+        else:
+            a_in = np.hstack((inp.matrix, np.zeros((inp.matrix.shape[0], l_rows))))
+            au = inp.matrix @ u
+            rows = np.vstack((a_in, out_rows))
+            rlo = np.concatenate(((inp.lower_rows - au) / alpha, np.full(l_rows, -np.inf)))
+            rhi = np.concatenate(((inp.upper_rows - au) / alpha, out_hi))
+        sol = solve_qp_once(hess, lin, rows, var_lo, var_hi, rlo, rhi)
+        if sol.x is None:
+            raise SolverError(
+                "the relaxed step QP failed too: the input constraints alone are infeasible "
+                f"at u={u.tolist()}"
+            )
+        w = sol.x[:p]
+        s = np.maximum(sol.x[p:], 0.0)
+        if self._input_is_box:
+            nu = inp.row_multipliers(sol.var_multipliers[:p])
+            mu = np.maximum(sol.row_multipliers, 0.0)
+        else:
+            nq = inp.matrix.shape[0]
+            nu = inp.row_multipliers(sol.row_multipliers[:nq])
+            mu = np.maximum(sol.row_multipliers[nq:], 0.0)
+        return w, nu, mu, alpha * s

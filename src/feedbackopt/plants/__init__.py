@@ -1,0 +1,6 @@
+"""Plants: the physical system that maps an input u to a measured output y."""
+
+from .base import Plant
+from .static import StaticPlant
+
+__all__ = ["Plant", "StaticPlant"]
