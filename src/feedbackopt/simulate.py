@@ -230,8 +230,16 @@ def simulate(
     if output_lipschitz is None:
         ell = None
     else:
-        ell = as_vector(np.broadcast_to(output_lipschitz, (l_rows,)), "output_lipschitz",
-                        size=l_rows)
+        ell = as_vector(output_lipschitz, "output_lipschitz")
+        if ell.size == 1:
+            ell = np.full(l_rows, ell[0])
+        elif ell.size != l_rows:
+            from .errors import ShapeError
+
+            raise ShapeError(
+                f"output_lipschitz must be a scalar or have shape ({l_rows},), one per "
+                f"output row, got shape {ell.shape}"
+            )
     controller.bind(plant)
     controller.reset()
 

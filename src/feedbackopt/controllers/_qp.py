@@ -14,6 +14,7 @@ simple bounds); any other solver name goes through ``qpsolvers``.
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
@@ -183,7 +184,9 @@ def _solve_qpsolvers(solver, H, f, R, vlo, vhi, rlo, rhi) -> QPSolution:  # noqa
         None if vhi is None else np.where(np.isfinite(vhi), vhi, 1e20),
     )
     try:
-        sol = qpsolvers.solve_problem(problem, solver=solver)
+        with warnings.catch_warnings():
+            warnings.filterwarnings("ignore", message="Converted matrix")
+            sol = qpsolvers.solve_problem(problem, solver=solver)
     except Exception as exc:  # noqa: BLE001 - re-raised as the library's own
         raise SolverError(f"QP solver {solver!r} failed: {exc}") from exc
     n_rows = 0 if R is None else R.shape[0]

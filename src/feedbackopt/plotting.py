@@ -1,0 +1,80 @@
+"""Plots of closed-loop results. matplotlib is imported lazily; every function returns a Figure.
+
+Figures are built with :class:`matplotlib.figure.Figure` directly (no pyplot state),
+so they work headless and never open a window.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+if TYPE_CHECKING:
+    from matplotlib.figure import Figure
+
+    from .simulate import Result
+
+__all__ = ["plot_result", "plot_results"]
+
+
+def plot_result(result: Result, *, title: str | None = None, **figure_kwargs: Any) -> Figure:
+    """Plot inputs, outputs, cost and output violation of one run against the step.
+
+    Parameters
+    ----------
+    result : Result
+        A result of :func:`feedbackopt.simulate`.
+    title : str, optional
+        Figure title (default: the controller, its step size and the status).
+    **figure_kwargs
+        Passed to :class:`matplotlib.figure.Figure` (e.g. ``figsize``).
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+    """
+    return plot_results([result], title=title, **figure_kwargs)
+
+
+def plot_results(
+    results: Sequence[Result], *, labels: Sequence[str] | None = None,
+    title: str | None = None, **figure_kwargs: Any
+) -> Figure:
+    """Plot several runs on shared axes (inputs, outputs, cost, violation)."""
+    from matplotlib.figure import Figure
+
+    figure_kwargs.setdefault("figsize", (10, 6.5))
+    fig = Figure(layout="constrained", **figure_kwargs)
+    axes = fig.subplots(2, 2, sharex=True)
+    if labels is None:
+        labels = [f"{r.controller} alpha={r.step_size:g}" for r in results]
+    for res, lab in zip(results, labels, strict=True):
+        k = np.arange(res.u.shape[0])
+        lines = axes[0, 0].plot(k, res.u, drawstyle="steps-post")
+        for i, ln in enumerate(lines):
+            ln.set_label(f"{lab}: u[{i}]" if res.u.shape[1] <= 4 else None)
+        lines = axes[0, 1].plot(k, res.y)
+        for i, ln in enumerate(lines):
+            ln.set_label(f"{lab}: y[{i}]" if res.y.shape[1] <= 4 else None)
+        axes[1, 0].plot(k, res.cost, label=lab)
+        viol = np.where(res.violation > 0, res.violation, np.nan)
+        axes[1, 1].semilogy(k, viol, marker=".", label=lab)
+    axes[0, 0].set_ylabel("input u")
+    axes[0, 1].set_ylabel("measured output y")
+    axes[1, 0].set_ylabel("cost Phi(u, y)")
+    axes[1, 1].set_ylabel("output violation")
+    for ax in axes[1]:
+        ax.set_xlabel("step k")
+    for ax in axes.flat:
+        ax.grid(True, alpha=0.3)
+        handles, _ = ax.get_legend_handles_labels()
+        if handles and len(handles) <= 8:
+            ax.legend(fontsize="small")
+    if title is None and len(results) == 1:
+        r = results[0]
+        title = f"{r.controller}, alpha = {r.step_size:g}: {r.status} after {r.n_steps} steps"
+    if title:
+        fig.suptitle(title)
+    return fig

@@ -1,0 +1,235 @@
+"""The paper's controller on the paper's example and on problems with known solutions."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import feedbackopt as fo
+from feedbackopt import analysis, errors
+from feedbackopt.controllers._qp import solve_qp_once
+from feedbackopt.examples import haberle2021
+
+STARTS = [(0.5, -0.5), (0.0, 0.0), (0.9, -0.9), (-0.9, 0.5), (1.0, -1.0), (-1.0, -1.0),
+          (1.0, 1.0), (-0.3, 0.8)]
+STEP_SIZES = [0.01, 0.05, 0.2, 1.0, 5.0]
+
+
+def test_reference_has_one_local_minimizer(reference_minimizers: np.ndarray) -> None:
+    # the independent multi-start finds a single local minimizer: the corner of u2 = 1 and h = 0
+    assert reference_minimizers.shape == (1, 2)
+    np.testing.assert_allclose(reference_minimizers[0], [-0.5, 1.0], atol=1e-7)
+
+
+@pytest.mark.parametrize("alpha", STEP_SIZES)
+@pytest.mark.parametrize("u0", STARTS)
+def test_reaches_local_minimizer(example: haberle2021.Example, reference_minimizers: np.ndarray,
+                                 u0: tuple[float, float], alpha: float) -> None:
+    res = fo.simulate(example.plant, fo.ProjectedGradient(example.problem, alpha), u0, 5000)
+    assert res.status == "converged", res.message
+    np.testing.assert_allclose(res.u_final, reference_minimizers[0], atol=1e-8)
+    kkt = analysis.kkt_residual(example.problem, res.u_final, res.y_final, haberle2021.jacobian,
+                                res.input_multipliers[-1], res.output_multipliers[-1])
+    assert kkt.max < 1e-8
+    # Lemma 2: inputs stay in U at every step
+    assert np.all(res.u >= -1.0) and np.all(res.u <= 1.0)
+    # Lemma 3 at every step, with l_i = 6 the exact Lipschitz constant of C_i dh/du on U
+    res3 = fo.simulate(example.plant, fo.ProjectedGradient(example.problem, alpha), u0, 5000,
+                       output_lipschitz=haberle2021.OUTPUT_LIPSCHITZ)
+    assert res3.lemma3_holds is True
+
+
+def test_fixed_point_multipliers_are_kkt_multipliers(example: haberle2021.Example) -> None:
+    res = fo.simulate(example.plant, fo.ProjectedGradient(example.problem, 0.1), (0, 0), 1000)
+    # grad Phi~(-0.5, 1) = (0.5, -2.5); rows of U: u1<=1, u2<=1, -u1<=1, -u2<=1; rows of Y: y<=1, -y<=0
+    np.testing.assert_allclose(res.input_multipliers[-1], [0.0, 3.5, 0.0, 0.0], atol=1e-10)
+    np.testing.assert_allclose(res.output_multipliers[-1], [0.0, 0.5], atol=1e-10)
+    # multipliers estimated independently by NNLS agree
+    kkt = analysis.kkt_residual(example.problem, res.u_final, res.y_final, haberle2021.jacobian)
+    np.testing.assert_allclose(kkt.output_multipliers, [0.0, 0.5], atol=1e-10)
+
+
+def test_step_matches_independent_qp(example: haberle2021.Example) -> None:
+    """sigma_hat from the persistent DAQP workspace equals a fresh QP solved by Clarabel."""
+    import qpsolvers
+
+    rng = np.random.default_rng(3)
+    ctrl = fo.ProjectedGradient(example.problem, 0.3, sensitivity=haberle2021.jacobian)
+    for u in rng.uniform(-1, 1, size=(30, 2)):
+        y = haberle2021.h(u)
+        alpha = 0.3
+        jac = haberle2021.jacobian(u)
+        grad = haberle2021.reduced_gradient(u)
+        g_rows = np.vstack([jac, -jac])
+        h_rows = np.array([(1 - y[0]) / alpha, y[0] / alpha])
+        w_ref = qpsolvers.solve_qp(np.eye(2), grad, g_rows, h_rows, lb=(-1 - u) / alpha,
+                                   ub=(1 - u) / alpha, solver="clarabel")
+        try:
+            info = ctrl.step(u, y)
+        except errors.InfeasibleStepError:
+            assert w_ref is None
+            continue
+        np.testing.assert_allclose(info.direction, w_ref, atol=1e-6)
+
+
+def test_other_solver_same_trajectory(example: haberle2021.Example) -> None:
+    a = fo.simulate(example.plant, fo.ProjectedGradient(example.problem, 0.05), (0.9, -0.9), 500)
+    b = fo.simulate(example.plant, fo.ProjectedGradient(example.problem, 0.05, solver="clarabel"),
+                    (0.9, -0.9), 500, tol=1e-6)
+    k = min(a.n_steps, b.n_steps)
+    np.testing.assert_allclose(a.u[:k], b.u[:k], atol=1e-5)
+
+
+def test_polyhedron_input_set_gives_same_trajectory(example: haberle2021.Example) -> None:
+    poly = fo.Polyhedron(np.vstack([np.eye(2), -np.eye(2)]), np.ones(4))
+    out_poly = fo.Polyhedron(np.array([[1.0], [-1.0]]), np.array([1.0, 0.0]))
+    pb = fo.Problem(example.problem.cost, poly, out_poly)
+    a = fo.simulate(example.plant, fo.ProjectedGradient(example.problem, 0.05), (0.9, -0.9), 500)
+    b = fo.simulate(example.plant, fo.ProjectedGradient(pb, 0.05), (0.9, -0.9), 500)
+    assert b.status == "converged"
+    np.testing.assert_allclose(a.u, b.u, atol=1e-9)
+    np.testing.assert_allclose(b.input_multipliers[-1], [0.0, 3.5, 0.0, 0.0], atol=1e-9)
+    np.testing.assert_allclose(b.output_multipliers[-1], [0.0, 0.5], atol=1e-9)
+
+
+def test_hessian_metric(example: haberle2021.Example) -> None:
+    for metric in (haberle2021.reduced_hessian(), haberle2021.reduced_hessian):
+        res = fo.simulate(example.plant,
+                          fo.ProjectedGradient(example.problem, 0.1, metric=metric), (0, 0), 2000)
+        assert res.status == "converged"
+        np.testing.assert_allclose(res.u_final, [-0.5, 1.0], atol=1e-8)
+    # the metric changes the path: the first Newton step from the interior points at the
+    # unconstrained minimizer (-1.2, 2.6)
+    ctrl = fo.ProjectedGradient(example.problem, 1e-3, sensitivity=haberle2021.jacobian,
+                                metric=haberle2021.reduced_hessian())
+    u = np.array([0.0, 0.0])
+    w = ctrl.step(u, haberle2021.h(u)).direction
+    newton = np.array([-1.2, 2.6]) - u
+    np.testing.assert_allclose(w / np.linalg.norm(w), newton / np.linalg.norm(newton), atol=1e-9)
+
+
+def test_lyapunov_nonincreasing_below_alpha_star(example: haberle2021.Example) -> None:
+    checked = 0
+    for u0 in STARTS:
+        for alpha in (0.01, 0.05, 0.1, 0.2):
+            res = fo.simulate(example.plant, fo.ProjectedGradient(example.problem, alpha), u0, 3000)
+            bound = analysis.step_size_bound(example.problem, haberle2021.h, haberle2021.jacobian,
+                                             step_size=alpha, points=res.u)
+            np.testing.assert_allclose(bound.output_lipschitz, [6.0, 6.0], rtol=1e-4)
+            assert bound.cost_lipschitz == pytest.approx((5 + np.sqrt(5)) / 2, rel=1e-6)
+            if alpha < bound.alpha_star:
+                checked += 1
+                v = analysis.lyapunov(example.problem, haberle2021.h, res.u,
+                                      bound.multiplier_bound)
+                assert np.all(np.diff(v) <= 1e-12)
+    assert checked >= 5  # the certified case is actually exercised
+
+
+def test_step_size_bound_on_all_of_U(example: haberle2021.Example) -> None:
+    bound = analysis.step_size_bound(example.problem, haberle2021.h, haberle2021.jacobian,
+                                     step_size=0.1, n_samples=200)
+    assert bound.lambda_min_metric == pytest.approx(1.0)
+    assert bound.alpha_star == pytest.approx(
+        2 * 1.0 / (bound.cost_lipschitz + bound.multiplier_bound * bound.output_lipschitz.sum()))
+    assert set(bound.method) == {"cost_lipschitz", "output_lipschitz", "multiplier_bound",
+                                 "lambda_min_metric"}
+
+
+def _linear_problem(seed: int):  # noqa: ANN202
+    """h(u) = M u + c, Phi = 1/2 ||u - r||^2 + s^T y: a convex QP with a unique solution."""
+    rng = np.random.default_rng(seed)
+    p, n = 3, 2
+    m = rng.normal(size=(n, p))
+    c = rng.normal(size=n) * 0.1
+    r = rng.normal(size=p) * 2
+    s = rng.normal(size=n)
+    cost = fo.Cost(lambda u, y: 0.5 * float((u - r) @ (u - r)) + float(s @ y),
+                   lambda u, y: u - r, lambda u, y: s)
+    pb = fo.Problem(cost, fo.Box(-np.ones(p), np.ones(p)), fo.Box([-0.3, -np.inf], [0.3, 0.2]))
+    plant = fo.StaticPlant(lambda u: m @ u + c, lambda u: m, n_inputs=p)
+    return pb, plant, m, c, r, s
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_linear_plant_reaches_qp_optimum(seed: int) -> None:
+    pb, plant, m, c, r, s = _linear_problem(seed)
+    # reference: the QP min 1/2||u-r||^2 + s^T M u s.t. box and output rows, solved directly
+    ref = solve_qp_once(np.eye(3), -r + m.T @ s, m, -np.ones(3), np.ones(3),
+                        np.array([-0.3, -np.inf]) - c, np.array([0.3, 0.2]) - c)
+    assert ref.x is not None
+    res = fo.simulate(plant, fo.ProjectedGradient(pb, 0.5), np.zeros(3), 5000)
+    assert res.status == "converged"
+    np.testing.assert_allclose(res.u_final, ref.x, atol=1e-7)
+
+
+def test_inexact_sensitivity_keeps_feasible_equilibria(example: haberle2021.Example) -> None:
+    """An error in dh/du does not affect feasibility of equilibria (end of sec. IV)."""
+    def wrong(u: np.ndarray) -> np.ndarray:
+        return 0.7 * haberle2021.jacobian(u) + np.array([[0.0, 0.2]])
+
+    res = fo.simulate(example.plant, fo.ProjectedGradient(example.problem, 0.05, sensitivity=wrong),
+                      (0.5, -0.5), 5000)
+    assert res.status == "converged"
+    assert res.violation[-1] <= 1e-8
+    assert np.all(np.abs(res.u_final) <= 1.0)
+
+
+def test_noisy_measurements_stay_near_optimum() -> None:
+    ex = haberle2021.make(measurement_noise=1e-3, seed=7)
+    res = fo.simulate(ex.plant, fo.ProjectedGradient(ex.problem, 0.05), (0.0, 0.0), 400)
+    assert res.status == "max_steps"  # noise never lets the residual vanish
+    assert np.linalg.norm(res.u[-100:] - [-0.5, 1.0], axis=1).max() < 0.02
+
+
+class _DisturbedPlant:
+    """y = u + offset, where the offset jumps at step 5 so that Y can no longer be met."""
+
+    n_inputs = 1
+    n_outputs = 1
+
+    def __init__(self) -> None:
+        self.calls = 0
+
+    @property
+    def jacobian(self):  # noqa: ANN201
+        return lambda u: np.ones((1, 1))
+
+    def apply(self, u: np.ndarray) -> np.ndarray:
+        self.calls += 1
+        return u + (0.0 if self.calls <= 5 else 3.0)
+
+    def reset(self) -> None:
+        self.calls = 0
+
+
+def _disturbed_problem() -> fo.Problem:
+    cost = fo.Cost(lambda u, y: float(u[0] ** 2), lambda u, y: 2 * u, lambda u, y: np.zeros(1))
+    return fo.Problem(cost, fo.Box([-1.0], [1.0]), fo.Box([-np.inf], [0.5]))
+
+
+def test_infeasible_step_raises_or_becomes_status() -> None:
+    ctrl = fo.ProjectedGradient(_disturbed_problem(), 0.5, sensitivity=np.ones((1, 1)))
+    with pytest.raises(errors.InfeasibleStepError, match=r"row 0 \(1\*y\[0\] <= 0.5") as info:
+        ctrl.step(np.array([0.0]), np.array([3.0]))
+    assert info.value.conflicting_rows == (0,)
+    assert info.value.slack[0] == pytest.approx(1.5, abs=1e-6)  # y + alpha*w <= 0.5, w >= -2
+    res = fo.simulate(_DisturbedPlant(), fo.ProjectedGradient(_disturbed_problem(), 0.05),
+                      [0.8], 50)
+    assert res.status == "infeasible"
+    assert "row 0" in res.message
+    assert res.n_steps == 5  # five steps ran; the 6th measurement made the QP infeasible
+    assert res.u.shape == (6, 1)
+    # first step: projection onto y <= 0.5; then u+ = u - alpha * 2u
+    np.testing.assert_allclose(res.u[:, 0], np.r_[0.8, 0.5 * 0.9 ** np.arange(5)])
+    assert isinstance(res.error, errors.InfeasibleStepError)
+
+
+def test_infeasible_step_relaxed() -> None:
+    ctrl = fo.ProjectedGradient(_disturbed_problem(), 0.05, on_infeasible="relax")
+    res = fo.simulate(_DisturbedPlant(), ctrl, [0.8], 30)
+    assert res.relaxed[5:].all() and not res.relaxed[:5].any()
+    assert "relaxed output rows" in res.message
+    # relaxed steps push u to its lower limit to reduce the violation as much as possible
+    np.testing.assert_allclose(res.u_final, [-1.0], atol=1e-9)
+    assert res.slack[-1, 0] > 0
+    assert res.status == "max_steps"
