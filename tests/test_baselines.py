@@ -1,0 +1,64 @@
+"""The saddle-point and penalty baselines behave as section V and the introduction say."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import feedbackopt as fo
+from feedbackopt.examples import haberle2021
+
+OPT = np.array([-0.5, 1.0])
+
+
+@pytest.mark.parametrize("gamma, rho", [(0.1, 0.0), (0.5, 0.0), (0.1, 1.0), (1.0, 1.0)])
+def test_primal_dual_converges_for_small_gamma(example: haberle2021.Example, gamma: float,
+                                               rho: float) -> None:
+    res = fo.simulate(example.plant, fo.PrimalDual(example.problem, 0.01, gamma, rho),
+                      (0.5, -0.5), 20000)
+    assert res.status == "converged", res.message
+    np.testing.assert_allclose(res.u_final, OPT, atol=1e-6)
+    # the dual variable converges to the KKT multiplier of -y <= 0
+    np.testing.assert_allclose(res.output_multipliers[-1], [0.0, 0.5], atol=1e-4)
+    # saddle-point schemes violate the output constraint during the transient
+    assert res.violation[1:].max() > 1e-2
+
+
+def test_primal_dual_oscillates_for_gamma_5_rho_1(example: haberle2021.Example) -> None:
+    res = fo.simulate(example.plant, fo.PrimalDual(example.problem, 0.01, 5.0, 1.0),
+                      (0.5, -0.5), 20000)
+    assert res.status == "max_steps"
+    tail = res.u[-2000:, 0]
+    assert np.ptp(tail) > 0.02  # a sustained oscillation of u1 ...
+    assert abs(tail.mean() - OPT[0]) < 0.05  # ... around the optimum
+    # it does not settle: the amplitude at the end is as large as earlier on
+    assert np.ptp(res.u[-2000:, 0]) > 0.5 * np.ptp(res.u[-6000:-4000, 0])
+
+
+def test_primal_dual_unstable_for_gamma_5_rho_1000(example: haberle2021.Example) -> None:
+    res = fo.simulate(example.plant, fo.PrimalDual(example.problem, 0.01, 5.0, 1000.0),
+                      (0.5, -0.5), 5000)
+    assert res.status == "max_steps"
+    tail = res.u[-500:]
+    assert np.ptp(tail, axis=0).min() > 1.5  # bounces across the whole box U
+    assert res.violation[-500:].max() > 0.1
+
+
+def test_penalty_violates_by_order_one_over_weight(example: haberle2021.Example) -> None:
+    final_violation = []
+    for weight in (10.0, 100.0, 1000.0):
+        res = fo.simulate(example.plant, fo.Penalty(example.problem, 1e-3, weight), (0.0, 0.0),
+                          30000, tol=1e-10)
+        assert np.all(np.abs(res.u) <= 1.0)
+        final_violation.append(res.violation[-1])
+    # on u2 = 1 the penalized cost is 1.5 u1^2 + 2 u1 - 1 + weight/2 (u1 + 0.5)^2 for u1 < -0.5:
+    # its minimizer violates y = u1 + 0.5 >= 0 by exactly 0.5 / (weight + 3), i.e. ~ mu*/weight
+    v = np.array(final_violation)
+    np.testing.assert_allclose(v, 0.5 / (np.array([10.0, 100.0, 1000.0]) + 3.0), rtol=1e-6)
+
+
+def test_projected_gradient_has_no_oscillation(example: haberle2021.Example) -> None:
+    """Benign convergence: from a feasible start the cost decreases monotonically."""
+    res = fo.simulate(example.plant, fo.ProjectedGradient(example.problem, 0.01), (0.0, 0.0), 5000)
+    reduced = np.array([haberle2021.reduced_cost(u) for u in res.u])
+    assert np.all(np.diff(reduced) <= 1e-12)
