@@ -33,10 +33,15 @@ class ConstraintSet:
     upper_rows: FloatArray
     _upper_idx: NDArray[np.intp] = field(init=False, repr=False)
     _lower_idx: NDArray[np.intp] = field(init=False, repr=False)
+    _row_map: FloatArray = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "_upper_idx", np.flatnonzero(np.isfinite(self.upper_rows)))
         object.__setattr__(self, "_lower_idx", np.flatnonzero(np.isfinite(self.lower_rows)))
+        m = self.upper_rows.size
+        # row_multipliers as one product: rows of as_inequalities() from the signed two-sided ones
+        eye = np.eye(m)
+        object.__setattr__(self, "_row_map", np.vstack([eye[self._upper_idx], -eye[self._lower_idx]]))
 
     @property
     def dim(self) -> int:
@@ -69,9 +74,7 @@ class ConstraintSet:
 
         ``signed[j] > 0`` means the upper bound of row j is active, ``< 0`` the lower one.
         """
-        return np.concatenate(
-            [np.maximum(signed[self._upper_idx], 0.0), np.maximum(-signed[self._lower_idx], 0.0)]
-        )
+        return np.maximum(self._row_map @ signed, 0.0)
 
     def row_values(self, x: FloatArray) -> FloatArray:
         """Return ``A x - b`` for the rows of :meth:`as_inequalities` (``<= 0`` inside)."""

@@ -118,7 +118,7 @@ class Result:
         if bound.size == 0 or np.all(np.isnan(bound)):
             return None
         vals = np.maximum(self.output_rows[1:], 0.0)
-        ok = vals <= bound + 1e-12 * (1.0 + np.abs(bound))
+        ok = vals <= bound + 1e-9  # the QP meets its rows to the solver tolerance
         return bool(np.all(ok[~self.relaxed]))
 
     def to_pandas(self) -> pd.DataFrame:

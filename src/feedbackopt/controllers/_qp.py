@@ -103,65 +103,48 @@ class StepQP:
         H: FloatArray,  # noqa: N803
         f: FloatArray,
         R: FloatArray | None,  # noqa: N803
-        var_lower: FloatArray | None,
-        var_upper: FloatArray | None,
-        row_lower: FloatArray | None,
-        row_upper: FloatArray | None,
+        lower: FloatArray,
+        upper: FloatArray,
         *,
         update_H: bool = True,  # noqa: N803
         update_R: bool = True,  # noqa: N803
     ) -> QPSolution:
-        """Solve the QP with the given data (arrays of the sizes fixed at construction).
+        """Solve the QP with the given data (sizes fixed at construction).
 
-        ``update_H`` / ``update_R`` False tells the persistent solver that H / R did
-        not change since the last call, which skips their refactorization.
+        ``lower`` and ``upper`` hold the variable bounds first (if the QP has them),
+        then the row bounds. ``update_H`` / ``update_R`` False tells the persistent
+        solver that H / R did not change since the last call.
         """
-        if self.solver == "daqp":
-            return self._solve_daqp(H, f, R, var_lower, var_upper, row_lower, row_upper,
-                                    update_H, update_R)
-        return _solve_qpsolvers(self.solver, H, f, R, var_lower, var_upper, row_lower, row_upper)
-
-    def _solve_daqp(self, H, f, R, vlo, vhi, rlo, rhi, update_H, update_R):  # noqa: ANN001, ANN202, N803
-        if self.has_var_bounds:
-            if self.n_rows:
-                bu = np.concatenate((vhi, rhi))
-                bl = np.concatenate((vlo, rlo))
-            else:
-                bu, bl = vhi, vlo
-        else:
-            bu, bl = rhi, rlo
-        if self.n_rows == 0:
-            rows = np.zeros((0, self.n_vars))
-        else:
-            rows = R
+        if self.solver != "daqp":
+            nb = self.n_vars if self.has_var_bounds else 0
+            return _solve_qpsolvers(
+                self.solver, H, f, R,
+                lower[:nb] if nb else None, upper[:nb] if nb else None, lower[nb:], upper[nb:],
+            )
         model = self._model
         if not self._ready:
-            flag, _ = model.setup(H, f, rows, bu, bl)
+            rows = R if self.n_rows else np.zeros((0, self.n_vars))
+            model.setup(H, f, rows, upper, lower)
             model.settings = _DAQP_SETTINGS
             self._ready = True
-            if flag < 0:
-                # setup itself can detect infeasibility; report through solve below
-                pass
         else:
             model.update(
                 H=H if update_H else None,
                 f=f,
-                A=rows if (update_R and self.n_rows) else None,
-                bupper=bu,
-                blower=bl,
+                A=R if (update_R and self.n_rows) else None,
+                bupper=upper,
+                blower=lower,
             )
         x, _, flag, info = model.solve()
         lam = info["lam"]
         nb = self.n_vars if self.has_var_bounds else 0
         if flag >= 1:
-            return QPSolution(np.array(x), lam[:nb], lam[nb:], "optimal")
-        if flag == -1:
-            self._ready = False  # rebuild from scratch next time: the workspace is spent
-            self._model = self._daqp.Model()
-            return QPSolution(None, np.zeros(nb), np.zeros(self.n_rows), "infeasible")
+            return QPSolution(x.copy(), lam[:nb], lam[nb:], "optimal")
+        # rebuild the workspace from scratch next time: after a failure it is not reusable
         self._ready = False
         self._model = self._daqp.Model()
-        return QPSolution(None, np.zeros(nb), np.zeros(self.n_rows), "failed")
+        status = "infeasible" if flag == -1 else "failed"
+        return QPSolution(None, np.zeros(nb), np.zeros(self.n_rows), status)
 
 
 def _solve_qpsolvers(solver, H, f, R, vlo, vhi, rlo, rhi) -> QPSolution:  # noqa: ANN001, N803
@@ -223,11 +206,16 @@ def solve_qp_once(
     if n_rows:
         row_lower = np.full(n_rows, -np.inf) if row_lower is None else row_lower
         row_upper = np.full(n_rows, np.inf) if row_upper is None else row_upper
-    qp = StepQP(n, n_rows, has_var_bounds=has_bounds, solver=solver)
     if not has_bounds and n_rows == 0:
         x = np.linalg.solve(H, -f)
         return QPSolution(x, np.zeros(0), np.zeros(0), "optimal")
-    return qp.solve(H, f, R, var_lower, var_upper, row_lower, row_upper)
+    qp = StepQP(n, n_rows, has_var_bounds=has_bounds, solver=solver)
+    parts_lo = [var_lower] if has_bounds else []
+    parts_hi = [var_upper] if has_bounds else []
+    if n_rows:
+        parts_lo.append(row_lower)
+        parts_hi.append(row_upper)
+    return qp.solve(H, f, R, np.concatenate(parts_lo), np.concatenate(parts_hi))
 
 
 def project_onto(constraint_set: ConstraintSet, x: FloatArray, solver: str = "daqp") -> FloatArray:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import logging
+import math
 from collections.abc import Callable
 
 import numpy as np
@@ -114,9 +115,11 @@ class ProjectedGradient(Controller):
         )
         if not self._input_is_box:
             self._in_matrix = inp.matrix
-            self._in_lower = inp.lower_rows
-            self._in_upper = inp.upper_rows
+        self._all_lower = np.concatenate((inp.lower_rows, self._out_lower))
+        self._all_upper = np.concatenate((inp.upper_rows, self._out_upper))
         self._rows = np.zeros((n_in_rows + n_out_rows, p))
+        self._zero_slack = np.zeros(problem.n_output_constraints)
+        self._zero_slack.flags.writeable = False
         if n_in_rows:
             self._rows[:n_in_rows] = inp.matrix
 
@@ -136,37 +139,29 @@ class ProjectedGradient(Controller):
                           has_var_bounds=self._input_is_box, solver=self.solver)
         self._first_solve = True
 
-    def _qp_data(self, u: FloatArray, y: FloatArray):  # noqa: ANN202
-        """Bounds and matrices of the QP at (u, y) (sigma_hat rewritten as eq. rewritten_linearized_QP)."""
-        inv_alpha = 1.0 / self.step_size
+    def _qp_data(self, u: FloatArray, y: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """Linear term and bounds of the step QP at (u, y), eq. (rewritten_linearized_QP).
+
+        Updates the output rows ``C dh/du`` in place; returns ``f, lower, upper`` with the
+        input bounds (simple bounds for a box, rows ``A w`` otherwise) before the output rows.
+        """
         jac = self.sensitivity(u)
         cost = self.problem.cost
         f = np.asarray(cost.grad_u(u, y), dtype=np.float64) + jac.T @ np.asarray(
             cost.grad_y(u, y), dtype=np.float64
         )
-        nin = self._n_in_rows
-        inp = self.problem.input_set
-        if self._input_is_box:
-            vlo = (inp.lower_rows - u) * inv_alpha
-            vhi = (inp.upper_rows - u) * inv_alpha
-        else:
-            vlo = vhi = None
         if self._out_is_identity:
-            out_rows = jac
+            self._rows[self._n_in_rows:] = jac
             my = y
         else:
-            out_rows = self._out_matrix @ jac
+            self._rows[self._n_in_rows:] = self._out_matrix @ jac
             my = self._out_matrix @ y
-        self._rows[nin:] = out_rows
-        rlo_out = (self._out_lower - my) * inv_alpha
-        rhi_out = (self._out_upper - my) * inv_alpha
-        if nin:
-            au = self._in_matrix @ u
-            rlo = np.concatenate(((self._in_lower - au) * inv_alpha, rlo_out))
-            rhi = np.concatenate(((self._in_upper - au) * inv_alpha, rhi_out))
-        else:
-            rlo, rhi = rlo_out, rhi_out
-        return f, jac, vlo, vhi, rlo, rhi
+        # the current values of the constrained quantities: u (or A u), then C y
+        current = np.concatenate((u if self._input_is_box else self._in_matrix @ u, my))
+        inv_alpha = 1.0 / self.step_size
+        lower = (self._all_lower - current) * inv_alpha
+        upper = (self._all_upper - current) * inv_alpha
+        return f, lower, upper
 
     def step(self, u: ArrayLike, y: ArrayLike) -> StepInfo:
         """One step of eq. (feedbackupdate): ``u+ = u + alpha * sigma_hat_alpha(u, y)``.
@@ -180,11 +175,11 @@ class ProjectedGradient(Controller):
         y = np.asarray(y, dtype=np.float64)
         if not self._checked:
             self._check_first(u, y)
-        f, _, vlo, vhi, rlo, rhi = self._qp_data(u, y)
-        metric = self.metric(u)
+        f, lower, upper = self._qp_data(u, y)
+        metric = self._metric if self._metric_fun is None else self.metric(u)
         first = self._first_solve
         sol = self._qp.solve(
-            metric, f, self._rows, vlo, vhi, rlo, rhi,
+            metric, f, self._rows, lower, upper,
             update_H=first or self._metric_fun is not None,
             update_R=first or not self.has_constant_sensitivity,
         )
@@ -192,7 +187,6 @@ class ProjectedGradient(Controller):
         relaxed = False
         inp = self.problem.input_set
         out = self.problem.output_set
-        n_out_ineq = 0 if out is None else out.n_inequalities
         if sol.status == "optimal":
             w = sol.x
             assert w is not None
@@ -200,8 +194,8 @@ class ProjectedGradient(Controller):
                 : self._n_in_rows]
             nu = inp.row_multipliers(in_signed)
             mu = (out.row_multipliers(sol.row_multipliers[self._n_in_rows:])
-                  if out is not None else np.zeros(0))
-            slack = np.zeros(n_out_ineq)
+                  if out is not None else self._zero_slack)
+            slack = self._zero_slack
         else:
             self._first_solve = True  # the workspace was rebuilt
             if sol.status == "failed":
@@ -215,9 +209,11 @@ class ProjectedGradient(Controller):
             logger.warning("step QP infeasible at u=%s: relaxed output rows %s by %s",
                            u.tolist(), conflicting.tolist(), slack[conflicting].tolist())
         u_next = u + self.step_size * w
-        if self._input_is_box:
-            np.clip(u_next, inp.lower_rows, inp.upper_rows, out=u_next)
-        residual = float(np.linalg.norm(u_next - u)) / self.step_size
+        if self._input_is_box:  # exact invariance of U (Lemma 2) despite round-off
+            np.maximum(u_next, inp.lower_rows, out=u_next)
+            np.minimum(u_next, inp.upper_rows, out=u_next)
+        delta = u_next - u
+        residual = math.sqrt(float(delta @ delta)) / self.step_size
         return StepInfo(u_next, w, residual, nu, mu, nu > 0.0, mu > 0.0, relaxed, slack)
 
     def _infeasible_message(self, u: FloatArray, rows: NDArray[np.intp], slack: FloatArray) -> str:

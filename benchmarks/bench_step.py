@@ -1,0 +1,140 @@
+"""Cost of one controller step on the paper's example, side by side in one run.
+
+Three implementations of the same step (eq. sigma_hat, G = I) on the same 2000 states:
+
+* ``feedbackopt``: ``ProjectedGradient.step(u, y)``;
+* ``bare DAQP``: a hand-written loop calling ``daqp.Model`` directly with the same matrices
+  (no validation, no multiplier mapping, no step record);
+* ``cvxpy``: the same QP written with cvxpy parameters (DPP, compiled once) and solved by Clarabel.
+
+Targets (issue 2): feedbackopt <= 3x bare DAQP, and >= 50x faster than cvxpy.
+
+Run: ``python benchmarks/bench_step.py``
+"""
+
+from __future__ import annotations
+
+import statistics
+import time
+
+import numpy as np
+
+import feedbackopt as fo
+from feedbackopt.examples import haberle2021 as ex
+
+ALPHA = 0.1
+N_STATES = 2000
+REPEATS = 5
+
+
+def states() -> list[tuple[np.ndarray, np.ndarray]]:
+    """States (u, h(u)) where the step QP is feasible."""
+    rng = np.random.default_rng(0)
+    out = []
+    probe = fo.ProjectedGradient(ex.make().problem, ALPHA, sensitivity=ex.jacobian)
+    while len(out) < N_STATES:
+        u = rng.uniform(-1, 1, size=2)
+        y = ex.h(u)
+        try:
+            probe.step(u, y)
+        except fo.errors.InfeasibleStepError:
+            continue
+        out.append((u, y))
+    return out
+
+
+def run_feedbackopt(points):  # noqa: ANN001, ANN201
+    ctrl = fo.ProjectedGradient(ex.make().problem, ALPHA, sensitivity=ex.jacobian)
+    step = ctrl.step
+    t0 = time.perf_counter()
+    for u, y in points:
+        step(u, y)
+    return (time.perf_counter() - t0) / len(points), ctrl
+
+
+def run_bare_daqp(points):  # noqa: ANN001, ANN201
+    import daqp
+
+    model = daqp.Model()
+    lo_u, hi_u = np.array([-1.0, -1.0]), np.array([1.0, 1.0])
+    lo_y, hi_y = 0.0, 1.0
+    H = np.eye(2)
+    ready = False
+    grad_u, grad_y = ex._grad_u, ex._grad_y
+    t0 = time.perf_counter()
+    for u, y in points:
+        jac = ex.jacobian(u)
+        f = grad_u(u, y) + jac.T @ grad_y(u, y)
+        bu = np.concatenate(((hi_u - u) / ALPHA, (hi_y - y) / ALPHA))
+        bl = np.concatenate(((lo_u - u) / ALPHA, (lo_y - y) / ALPHA))
+        if not ready:
+            model.setup(H, f, jac, bu, bl)
+            ready = True
+        else:
+            model.update(f=f, A=jac, bupper=bu, blower=bl)
+        w, _, flag, info = model.solve()
+        np.clip(u + ALPHA * np.asarray(w), lo_u, hi_u)
+    return (time.perf_counter() - t0) / len(points)
+
+
+def run_cvxpy(points):  # noqa: ANN001, ANN201
+    import cvxpy as cp
+
+    w = cp.Variable(2)
+    f = cp.Parameter(2)
+    jac = cp.Parameter((1, 2))
+    lo_w, hi_w = cp.Parameter(2), cp.Parameter(2)
+    lo_r, hi_r = cp.Parameter(1), cp.Parameter(1)
+    prob = cp.Problem(cp.Minimize(0.5 * cp.sum_squares(w) + f @ w),
+                      [w >= lo_w, w <= hi_w, jac @ w >= lo_r, jac @ w <= hi_r])
+    t0 = time.perf_counter()
+    for u, y in points:
+        j = ex.jacobian(u)
+        f.value = ex._grad_u(u, y) + j.T @ ex._grad_y(u, y)
+        jac.value = j
+        lo_w.value, hi_w.value = (-1 - u) / ALPHA, (1 - u) / ALPHA
+        lo_r.value, hi_r.value = (0 - y) / ALPHA, (1 - y) / ALPHA
+        prob.solve(solver=cp.CLARABEL)
+        np.clip(u + ALPHA * w.value, -1, 1)
+    return (time.perf_counter() - t0) / len(points)
+
+
+def check_same_steps(points) -> float:  # noqa: ANN001
+    """Largest difference between feedbackopt's step and the bare DAQP step (must be ~0)."""
+    import daqp
+
+    ctrl = fo.ProjectedGradient(ex.make().problem, ALPHA, sensitivity=ex.jacobian)
+    worst = 0.0
+    for u, y in points[:200]:
+        jac = ex.jacobian(u)
+        f = ex._grad_u(u, y) + jac.T @ ex._grad_y(u, y)
+        bu = np.concatenate(((1 - u) / ALPHA, (1 - y) / ALPHA))
+        bl = np.concatenate(((-1 - u) / ALPHA, (0 - y) / ALPHA))
+        w_ref = daqp.solve(np.eye(2), f, jac, bu, bl)[0]
+        worst = max(worst, float(np.abs(ctrl.step(u, y).direction - w_ref).max()))
+    return worst
+
+
+def main() -> None:
+    points = states()
+    mismatch = check_same_steps(points)
+    cvx_points = points[:200]
+    ours, bare, cvx = [], [], []
+    for _ in range(REPEATS):
+        ours.append(run_feedbackopt(points)[0])
+        bare.append(run_bare_daqp(points))
+        cvx.append(run_cvxpy(cvx_points))
+    t_ours, t_bare, t_cvx = (statistics.median(x) for x in (ours, bare, cvx))
+    print("one ProjectedGradient step on the paper's example (alpha = 0.1), median of "
+          f"{REPEATS} runs over {len(points)} states ({len(cvx_points)} for cvxpy)")
+    print(f"  largest |w_feedbackopt - w_daqp| over 200 states: {mismatch:.2e}")
+    print(f"  {'implementation':<14} {'us/step':>10} {'ratio to bare DAQP':>20}")
+    print(f"  {'bare DAQP':<14} {t_bare * 1e6:>10.1f} {1.0:>20.2f}")
+    print(f"  {'feedbackopt':<14} {t_ours * 1e6:>10.1f} {t_ours / t_bare:>20.2f}")
+    print(f"  {'cvxpy':<14} {t_cvx * 1e6:>10.1f} {t_cvx / t_bare:>20.2f}")
+    print(f"  feedbackopt / bare DAQP = {t_ours / t_bare:.2f}  (target <= 3)")
+    print(f"  cvxpy / feedbackopt     = {t_cvx / t_ours:.0f}  (target >= 50)")
+
+
+if __name__ == "__main__":
+    main()
