@@ -125,7 +125,7 @@ def test_lyapunov_nonincreasing_below_alpha_star(example: haberle2021.Example) -
     assert checked >= 5  # the certified case is actually exercised
 
 
-def test_step_size_bound_on_all_of_U(example: haberle2021.Example) -> None:
+def test_step_size_bound_on_all_of_u(example: haberle2021.Example) -> None:
     bound = analysis.step_size_bound(example.problem, haberle2021.h, haberle2021.jacobian,
                                      step_size=0.1, n_samples=200)
     assert bound.lambda_min_metric == pytest.approx(1.0)
