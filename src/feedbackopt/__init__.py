@@ -5,14 +5,19 @@ The loop is the architecture: a :class:`Problem` (cost, input set, output set), 
 input) and :func:`simulate`, which runs the loop and returns a :class:`Result`.
 """
 
-from . import analysis, errors
+import logging as _logging
+
+from . import analysis, errors, sensitivity
 from .controllers import Controller, Penalty, PrimalDual, ProjectedGradient, StepInfo
-from .plants import Plant, StaticPlant
+from .plants import LTIPlant, ODEPlant, Plant, StaticPlant
 from .problem import Cost, Problem
 from .sets import Box, ConstraintSet, Polyhedron
 from .simulate import Result, simulate
 
 __version__ = "0.1.0"
+
+# the library logs; it never prints (applications configure handlers)
+_logging.getLogger(__name__).addHandler(_logging.NullHandler())
 
 __all__ = [
     "Box",
@@ -22,6 +27,8 @@ __all__ = [
     "Problem",
     "Plant",
     "StaticPlant",
+    "LTIPlant",
+    "ODEPlant",
     "Controller",
     "StepInfo",
     "ProjectedGradient",
@@ -30,6 +37,7 @@ __all__ = [
     "simulate",
     "Result",
     "analysis",
+    "sensitivity",
     "errors",
     "__version__",
 ]

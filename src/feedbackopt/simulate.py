@@ -272,6 +272,7 @@ def simulate(
     except PlantError as exc:
         raise PlantError(f"the plant failed at u0: {exc}") from exc
     us[0], ys[0] = u, y
+    controller.observe(u, y)
     rows[0] = controller.output_row_values(y) if out is not None else np.zeros(0)
     if not np.all(np.isfinite(y)):
         status, message = "diverged", f"non-finite measurement at u0: y = {y.tolist()}"
@@ -316,6 +317,7 @@ def simulate(
                            f"for u = {u_next.tolist()}")
                 break
             rows[k] = controller.output_row_values(y_next) if out is not None else np.zeros(0)
+            controller.observe(u_next, y_next)
             if ell is not None:
                 bound[k] = 0.5 * ell * float(np.dot(u_next - u, u_next - u))
             u, y = u_next, y_next

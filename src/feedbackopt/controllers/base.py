@@ -93,6 +93,8 @@ class Controller(ABC):
         else:
             self._constant_jacobian = as_matrix(sensitivity, "sensitivity", shape=(n, p))
         self._checked = False
+        observe = getattr(sensitivity, "observe", None)
+        self._observe = observe if callable(observe) else None
         # output rows in two-sided form: lower <= M y <= upper
         out = problem.output_set
         if out is not None:
@@ -168,6 +170,18 @@ class Controller(ABC):
     def reset(self) -> None:
         """Clear the controller's internal state (multipliers, warm starts)."""
         self._checked = False
+        reset = getattr(self._jacobian, "reset", None)
+        if callable(reset):
+            reset()
+
+    def observe(self, u: FloatArray, y: FloatArray) -> None:
+        """Pass a new (input, measurement) pair to a learning sensitivity model, if any.
+
+        :func:`feedbackopt.simulate` calls it after every measurement; models such as
+        :class:`feedbackopt.sensitivity.BroydenSensitivity` update themselves from it.
+        """
+        if self._observe is not None:
+            self._observe(u, y)
 
     def dual_state(self) -> FloatArray | None:
         """The controller's integrated dual variable, if it has one (PrimalDual)."""

@@ -1,6 +1,7 @@
 """Plants: the physical system that maps an input u to a measured output y."""
 
 from .base import Plant
+from .dynamic import LTIPlant, ODEPlant
 from .static import StaticPlant
 
-__all__ = ["Plant", "StaticPlant"]
+__all__ = ["Plant", "StaticPlant", "LTIPlant", "ODEPlant"]

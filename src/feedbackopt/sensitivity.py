@@ -1,0 +1,74 @@
+"""Sensitivity models learned from measurements.
+
+The controllers take their model of dh/du as a callable ``u -> (n, p)``. The
+estimators here are such callables that also *observe* the loop: a controller
+forwards each new (input, measurement) pair to ``observe`` (see
+:meth:`feedbackopt.Controller.observe`), so the model improves while the plant
+is being steered.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from ._validation import as_matrix, check_positive
+
+FloatArray = NDArray[np.float64]
+
+__all__ = ["BroydenSensitivity"]
+
+
+class BroydenSensitivity:
+    """A sensitivity estimate refined by Broyden's rank-one updates from measurements.
+
+    After observing consecutive pairs (u_k, y_k) and (u_{k+1}, y_{k+1}) with
+    ``du = u_{k+1} - u_k`` and ``dy = y_{k+1} - y_k``, the estimate becomes
+
+    .. math::  J^+ = J + \\frac{(dy - J\\,du)\\,du^T}{du^T du}
+
+    the smallest change of J (in the Frobenius norm) consistent with the secant
+    ``J du = dy``. Steps shorter than ``min_step`` are skipped: with noisy
+    measurements they would teach noise.
+
+    Parameters
+    ----------
+    initial : array_like (n, p)
+        The starting model (e.g. a linearization at one operating point).
+    min_step : float
+        Smallest ``||du||`` used for an update.
+    damping : float
+        Fraction in (0, 1] of the Broyden correction applied per update.
+    """
+
+    def __init__(self, initial: ArrayLike, *, min_step: float = 1e-6, damping: float = 1.0) -> None:
+        self._initial = as_matrix(initial, "initial")
+        self.estimate = self._initial.copy()
+        self.min_step = check_positive(min_step, "min_step")
+        self.damping = check_positive(damping, "damping")
+        self._last: tuple[FloatArray, FloatArray] | None = None
+        self.n_updates = 0
+
+    def __call__(self, u: FloatArray) -> FloatArray:
+        """The current estimate (independent of u: a local linear model)."""
+        return self.estimate
+
+    def observe(self, u: FloatArray, y: FloatArray) -> None:
+        """Record the pair (u, y) and update the estimate from the previous pair."""
+        u = np.array(u, dtype=np.float64)
+        y = np.array(y, dtype=np.float64)
+        if self._last is not None and np.all(np.isfinite(y)):
+            du = u - self._last[0]
+            dy = y - self._last[1]
+            step2 = float(du @ du)
+            if step2 >= self.min_step**2:
+                self.estimate = self.estimate + self.damping * np.outer(
+                    dy - self.estimate @ du, du) / step2
+                self.n_updates += 1
+        self._last = (u, y)
+
+    def reset(self) -> None:
+        """Forget what was learned."""
+        self.estimate = self._initial.copy()
+        self._last = None
+        self.n_updates = 0
