@@ -265,19 +265,21 @@ def _restore(
 ) -> FloatArray | None:
     """G-norm projection of ``point`` onto U~ by sequential linearization of h.
 
-    Iterates ``x+ = argmin ||x - point||_G^2 s.t. A x <= b, C (h(x) + dh/du(x) (x+ - x)) <= d``
-    until the violation is below ``tol``; None if it does not get there.
+    Iterates ``x+ = argmin ||x - point||_G^2 s.t. A x <= b, C (h(x) + dh/du(x) (x+ - x)) <= d - tol/2``
+    until the violation is below ``tol``; None if it does not get there. The margin
+    ``tol / 2`` must exceed the QP solver's primal tolerance (1e-10 for DAQP).
     """
     a, b = problem.input_set.as_inequalities()
     c, d = _output_rows(problem)
     x = point.copy()
+    margin = 0.5 * tol  # aim inside U~: the QP solver meets its rows only to ~1e-10
     for _ in range(max_iter):
         if _violation(problem, x, h) <= tol:
             return x
         jac = np.asarray(jacobian(x), dtype=np.float64)
         y = np.asarray(h(x), dtype=np.float64)
         rows = np.vstack([a, c @ jac])
-        upper = np.concatenate([b, d - c @ y + c @ jac @ x])
+        upper = np.concatenate([b, d - c @ y + c @ jac @ x - margin])
         sol = solve_qp_once(metric, -(metric @ point), rows,
                             row_lower=np.full(rows.shape[0], -np.inf), row_upper=upper)
         if sol.x is None:
@@ -296,8 +298,8 @@ def integrate_flow(
     dt: float = 1e-3,
     metric: MetricLike = None,
     tol: float = 1e-8,
-    active_tol: float = 1e-9,
-    restore_tol: float = 1e-12,
+    active_tol: float = 1e-7,
+    restore_tol: float = 1e-9,
     max_restore_iter: int = 20,
 ) -> FlowResult:
     """Integrate the projected gradient flow, eq. (proj_grad), by projected Euler steps.

@@ -1,0 +1,48 @@
+"""``feedbackopt reproduce``: rerun a paper's numerical study and write its figures and tables."""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+from pathlib import Path
+
+#: study name -> one-line description
+STUDIES = {
+    "haberle2021": "Häberle et al. (2021), section V: Figs. 2 and 3, summary and claims",
+}
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Add the arguments of ``feedbackopt reproduce`` to ``parser``."""
+    parser.add_argument("study", choices=sorted(STUDIES),
+                        help="; ".join(f"{k}: {v}" for k, v in STUDIES.items()))
+    parser.add_argument("--out", type=Path, required=True, metavar="DIR",
+                        help="folder for the figures and tables (created if missing)")
+    parser.add_argument("--tuning", action="store_true",
+                        help="also sweep the tuning parameters and write tuning.png")
+    parser.add_argument("--quick", action="store_true",
+                        help="a reduced set of runs (for a smoke test)")
+    parser.add_argument("--quiet", action="store_true",
+                        help="no progress bar and no report")
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run the chosen study; print where the files went and the measured claims."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    from .haberle2021 import run_study
+
+    if not args.quiet:
+        logging.basicConfig(level=logging.WARNING, format="%(levelname)s: %(message)s")
+    out = run_study(args.out, quick=args.quick, tuning=args.tuning, progress=not args.quiet)
+    if not args.quiet:
+        print(f"wrote {len(out['files'])} files to {args.out} in {out['elapsed_s']:.1f} s:")
+        for name in sorted(out["files"]):
+            print(f"  {name}")
+        print("claims:")
+        for claim in out["claims"]:
+            print(f"  [{claim.verdict}] {claim.claim}")
+    sys.stdout.flush()
+    return 0
