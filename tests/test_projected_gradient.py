@@ -12,7 +12,7 @@ from feedbackopt.examples import haberle2021
 
 STARTS = [(0.5, -0.5), (0.0, 0.0), (0.9, -0.9), (-0.9, 0.5), (1.0, -1.0), (-1.0, -1.0),
           (1.0, 1.0), (-0.3, 0.8)]
-STEP_SIZES = [0.01, 0.05, 0.2, 1.0, 5.0]
+STEP_SIZES = [0.01, 0.05, 0.2, 1.0, 5.0, 100.0]  # every alpha tried up to 1e4 converges here
 
 
 def test_reference_has_one_local_minimizer(reference_minimizers: np.ndarray) -> None:

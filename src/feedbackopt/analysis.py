@@ -100,6 +100,8 @@ def kkt_residual(
         nu (q,) and mu (l,) in the row order of ``as_inequalities()``, e.g. the last
         step's ``Result.input_multipliers[-1]``. When omitted they are estimated by
         non-negative least squares over the rows active within ``active_tol``.
+    active_tol : float
+        Rows with ``A_j u - b_j >= -active_tol`` count as active for that estimate.
 
     Returns
     -------
@@ -325,6 +327,19 @@ def lyapunov(problem: Problem, h: MapLike, u: ArrayLike, xi: float) -> float | F
 
 
 def transient_violation_bound(output_lipschitz: ArrayLike, u: ArrayLike, u_next: ArrayLike) -> FloatArray:
-    """Lemma 3: ``C_i h(u+) - d_i <= l_i / 2 * ||u+ - u||^2`` for each output row i."""
+    """Lemma 3: ``C_i h(u+) - d_i <= l_i / 2 * ||u+ - u||^2`` for each output row i.
+
+    Parameters
+    ----------
+    output_lipschitz : array_like (l,)
+        l_i, Lipschitz constants of C_i dh/du on U.
+    u, u_next : array_like (p,)
+        The input before and after the step.
+
+    Returns
+    -------
+    ndarray (l,)
+        The bound on each row's violation after the step.
+    """
     step = np.asarray(u_next, dtype=np.float64) - np.asarray(u, dtype=np.float64)
     return 0.5 * np.asarray(output_lipschitz, dtype=np.float64) * float(step @ step)

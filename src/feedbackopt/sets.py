@@ -26,6 +26,13 @@ class ConstraintSet:
     """A closed convex polyhedral set ``{x : lower <= M x <= upper}``.
 
     Use :class:`Box` or :class:`Polyhedron` to build one.
+
+    Attributes
+    ----------
+    matrix : ndarray (m, dim)
+        M.
+    lower_rows, upper_rows : ndarray (m,)
+        Row bounds (infinite entries allowed).
     """
 
     matrix: FloatArray

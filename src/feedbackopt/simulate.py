@@ -59,6 +59,10 @@ class Result:
         alpha of the controller.
     controller : str
         Name of the controller.
+    output_rows : ndarray (k+1, l)
+        ``C y_j - d`` per output row (``<= 0`` where met).
+    error : Exception or None
+        The exception behind an "infeasible" or "plant_error" status.
     """
 
     u: FloatArray

@@ -70,6 +70,16 @@ class Controller(ABC):
 
     Subclasses implement :meth:`step`; they keep their own state (multipliers,
     warm-started QP) and :meth:`reset` clears it.
+
+    Parameters
+    ----------
+    problem : Problem
+        The problem (constrained_opt).
+    step_size : float
+        alpha > 0.
+    sensitivity : callable, array_like or None
+        The controller's model of dh/du: ``u -> (n, p)``, a constant matrix, or None
+        for the plant's own jacobian (bound by :func:`feedbackopt.simulate`).
     """
 
     #: name used in results and tables
