@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import warnings
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -80,7 +80,7 @@ class StepQP:
         self.n_rows = n_rows
         self.has_var_bounds = has_var_bounds
         self.solver = solver
-        self._model = None
+        self._model: Any = None
         self._ready = False
         if solver == "daqp":
             self._daqp = _import_daqp()
@@ -207,12 +207,15 @@ def solve_qp_once(
         row_lower = np.full(n_rows, -np.inf) if row_lower is None else row_lower
         row_upper = np.full(n_rows, np.inf) if row_upper is None else row_upper
     if not has_bounds and n_rows == 0:
-        x = np.linalg.solve(H, -f)
+        x = np.asarray(np.linalg.solve(H, -f), dtype=np.float64)
         return QPSolution(x, np.zeros(0), np.zeros(0), "optimal")
     qp = StepQP(n, n_rows, has_var_bounds=has_bounds, solver=solver)
-    parts_lo = [var_lower] if has_bounds else []
-    parts_hi = [var_upper] if has_bounds else []
-    if n_rows:
+    parts_lo: list[FloatArray] = []
+    parts_hi: list[FloatArray] = []
+    if var_lower is not None and var_upper is not None:
+        parts_lo.append(var_lower)
+        parts_hi.append(var_upper)
+    if row_lower is not None and row_upper is not None:
         parts_lo.append(row_lower)
         parts_hi.append(row_upper)
     return qp.solve(H, f, R, np.concatenate(parts_lo), np.concatenate(parts_hi))

@@ -204,7 +204,7 @@ class ProjectedGradient(Controller):
             conflicting = np.flatnonzero(slack > 1e-9)
             if self.on_infeasible == "raise":
                 raise InfeasibleStepError(self._infeasible_message(u, conflicting, slack),
-                                          conflicting, slack[conflicting])
+                                          conflicting.tolist(), slack[conflicting].tolist())
             relaxed = True
             logger.warning("step QP infeasible at u=%s: relaxed output rows %s by %s",
                            u.tolist(), conflicting.tolist(), slack[conflicting].tolist())
