@@ -13,6 +13,7 @@ from .plants import LTIPlant, ODEPlant, Plant, StaticPlant
 from .problem import Cost, Problem
 from .sets import Box, ConstraintSet, Polyhedron
 from .simulate import Result, simulate
+from .sweeps import SweepResult, parameter_grid, sweep
 
 __version__ = "0.1.0"
 
@@ -36,6 +37,9 @@ __all__ = [
     "Penalty",
     "simulate",
     "Result",
+    "sweep",
+    "parameter_grid",
+    "SweepResult",
     "analysis",
     "sensitivity",
     "errors",

@@ -23,7 +23,7 @@ from ..sets import Box
 FloatArray = NDArray[np.float64]
 
 __all__ = ["Example", "make", "h", "jacobian", "reduced_cost", "reduced_gradient",
-           "reduced_hessian", "OUTPUT_LIPSCHITZ"]
+           "reduced_hessian", "OUTPUT_LIPSCHITZ", "run"]
 
 #: Lipschitz constant of each row C_i dh/du on U: |d^2 h / du2^2| = |6 u2| <= 6.
 OUTPUT_LIPSCHITZ = 6.0
@@ -103,3 +103,61 @@ def make(measurement_noise: float = 0.0, seed: int | None = None) -> Example:
     problem = Problem(cost, Box([-1.0, -1.0], [1.0, 1.0]), Box([0.0], [1.0]))
     plant = StaticPlant(h, jacobian, n_inputs=2, measurement_noise=measurement_noise, seed=seed)
     return Example(problem, plant, jacobian)
+
+
+def run(
+    method: str = "projected-gradient",
+    step_size: float = 0.1,
+    u0: tuple[float, float] = (0.5, -0.5),
+    n_steps: int = 5000,
+    *,
+    dual_step_size: float = 1.0,
+    augmentation: float = 0.0,
+    weight: float = 100.0,
+    tol: float = 1e-8,
+    measurement_noise: float = 0.0,
+    seed: int | None = None,
+):  # noqa: ANN201 - returns feedbackopt.Result (import cycle avoided)
+    """One closed-loop run of the example (a picklable entry point for sweeps and the CLI).
+
+    Parameters
+    ----------
+    method : {"projected-gradient", "primal-dual", "penalty"}
+        The controller.
+    step_size : float
+        alpha.
+    u0 : tuple of float
+        Initial input in U.
+    n_steps : int
+        Largest number of steps.
+    dual_step_size, augmentation : float
+        gamma and rho of the primal-dual scheme.
+    weight : float
+        Penalty weight of the penalty method.
+    tol : float
+        Convergence tolerance of :func:`feedbackopt.simulate`.
+    measurement_noise : float
+        Standard deviation of the noise on y.
+    seed : int, optional
+        Seed of the noise.
+
+    Returns
+    -------
+    feedbackopt.Result
+    """
+    from ..controllers import Penalty, PrimalDual, ProjectedGradient
+    from ..errors import InvalidArgumentError
+    from ..simulate import simulate
+
+    ex = make(measurement_noise, seed)
+    if method == "projected-gradient":
+        ctrl = ProjectedGradient(ex.problem, step_size)
+    elif method == "primal-dual":
+        ctrl = PrimalDual(ex.problem, step_size, dual_step_size, augmentation)
+    elif method == "penalty":
+        ctrl = Penalty(ex.problem, step_size, weight)
+    else:
+        raise InvalidArgumentError(
+            f"method must be 'projected-gradient', 'primal-dual' or 'penalty', got {method!r}"
+        )
+    return simulate(ex.plant, ctrl, u0, n_steps, tol=tol, output_lipschitz=OUTPUT_LIPSCHITZ)

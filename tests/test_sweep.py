@@ -1,0 +1,54 @@
+"""Sweeps give the same table serially, on processes and on Dask."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import feedbackopt as fo
+from feedbackopt.examples import haberle2021
+
+GRID = fo.parameter_grid(method=["primal-dual"], step_size=[0.01], dual_step_size=[0.1, 5.0],
+                         augmentation=[1.0, 1000.0], n_steps=[3000])
+
+
+def _compare(a: fo.SweepResult, b: fo.SweepResult) -> None:
+    for ra, rb in zip(a.rows, b.rows, strict=True):
+        assert ra["status"] == rb["status"]
+        assert ra["n_steps"] == rb["n_steps"]
+        np.testing.assert_allclose(ra["u_final"], rb["u_final"], atol=0)
+
+
+def test_parameter_grid() -> None:
+    assert len(GRID) == 4
+    assert GRID[1] == {"method": "primal-dual", "step_size": 0.01, "dual_step_size": 0.1,
+                       "augmentation": 1000.0, "n_steps": 3000}
+    with pytest.raises(TypeError, match="axis 'rho' must be a sequence"):
+        fo.parameter_grid(rho=1.0)
+
+
+def test_serial_sweep_matches_direct_runs() -> None:
+    res = fo.sweep(haberle2021.run, GRID, keep_results=True)
+    df = res.to_pandas()
+    assert list(df["status"]) == ["converged", "max_steps", "max_steps", "max_steps"]
+    direct = haberle2021.run(**GRID[0])
+    np.testing.assert_allclose(res.results[0].u, direct.u)
+    assert df.loc[0, "u_final"] == pytest.approx((-0.5, 1.0), abs=1e-6)
+
+
+def test_errors_become_rows() -> None:
+    res = fo.sweep(haberle2021.run, [{"method": "newton"}, {"step_size": 0.1}])
+    assert res.n_failed == 1
+    assert res.rows[0]["status"] == "error" and "method must be" in res.rows[0]["message"]
+    assert res.rows[1]["status"] == "converged"
+
+
+def test_process_and_dask_backends_agree() -> None:
+    serial = fo.sweep(haberle2021.run, GRID)
+    _compare(serial, fo.sweep(haberle2021.run, GRID, backend="processes", n_workers=2))
+    pytest.importorskip("dask")
+    _compare(serial, fo.sweep(haberle2021.run, GRID, backend="dask"))
+    distributed = pytest.importorskip("distributed")
+    with distributed.Client(processes=False, n_workers=1, threads_per_worker=2,
+                            dashboard_address=None) as client:
+        _compare(serial, fo.sweep(haberle2021.run, GRID, backend="dask", client=client))
