@@ -1,0 +1,33 @@
+"""Feedback optimization on power distribution grids, over real power-flow engines.
+
+``import feedbackopt.grid`` does not import power-grid-model or pandapower; they are
+imported when a plant or loader needs them (``pip install 'feedbackopt[grid]'``).
+
+* :func:`load_network` / :class:`GridNetwork`: networks from grid-feedback-optimizer's
+  JSON and Excel files, pandapower nets and ``pandapower.networks``;
+* :class:`GridPlant`: set-points of PV inverters, batteries, EV chargers in, bus
+  voltages (pu) and branch loadings (fraction) out, on power-grid-model (default)
+  or pandapower, with the analytic sensitivity of the power flow;
+* :func:`grid_problem` and its parts :func:`capability_set`, :func:`voltage_loading_set`,
+  :func:`setpoint_cost`.
+"""
+
+from .io import from_peer_dict, load_network, read_peer_excel, read_peer_json
+from .network import GridNetwork
+from .plant import GridPlant, PowerFlowSensitivity, finite_difference_jacobian
+from .problems import capability_set, grid_problem, setpoint_cost, voltage_loading_set
+
+__all__ = [
+    "GridNetwork",
+    "load_network",
+    "from_peer_dict",
+    "read_peer_json",
+    "read_peer_excel",
+    "GridPlant",
+    "PowerFlowSensitivity",
+    "finite_difference_jacobian",
+    "capability_set",
+    "voltage_loading_set",
+    "setpoint_cost",
+    "grid_problem",
+]

@@ -1,0 +1,262 @@
+"""Loaders: grid-feedback-optimizer's JSON / Excel files and pandapower nets.
+
+Every loader returns a :class:`~feedbackopt.grid.network.GridNetwork`, and every
+problem found in a file is an :class:`~feedbackopt.errors.InvalidArgumentError`
+that names the element and the field (``renew_gens[3].p_max``), never a silent
+mix-up.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+import warnings
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from ..errors import InvalidArgumentError, InvalidTypeError
+from .network import TABLES, GridNetwork
+
+logger = logging.getLogger(__name__)
+
+__all__ = ["from_peer_dict", "read_peer_json", "read_peer_excel", "load_network"]
+
+#: the peer's table names -> ours
+PEER_TABLES = {"buses": "buses", "lines": "lines", "transformers": "transformers",
+               "sources": "sources", "renew_gens": "generators", "loads": "loads"}
+_REQUIRED_TABLES = ("buses", "sources")
+#: fields of the peer's schema that we read (plus "index", which is ignored)
+_PEER_FIELDS: dict[str, tuple[str, ...]] = {
+    "buses": ("u_rated", "u_pu_max", "u_pu_min"),
+    "lines": ("from_bus", "to_bus", "r1", "x1", "c1", "tan1", "i_n"),
+    "transformers": ("from_bus", "to_bus", "u1", "u2", "sn", "uk", "pk", "i0", "p0",
+                     "winding_from", "winding_to", "clock", "tap_side", "tap_min", "tap_max",
+                     "tap_size", "tap_pos", "tap_nom"),
+    "sources": ("bus", "u_ref_pu", "sk", "rx_ratio"),
+    "renew_gens": ("bus", "p_max", "s_inv", "q_min", "q_max", "pf_min", "p_min", "q_norm",
+                   "p_norm", "c1_p", "c2_p", "c1_q", "c2_q"),
+    "loads": ("bus", "p_norm", "q_norm"),
+}
+#: fields the peer requires (its pydantic models have no default for them)
+_PEER_REQUIRED: dict[str, tuple[str, ...]] = {
+    "buses": ("u_rated", "u_pu_max", "u_pu_min"),
+    "lines": ("from_bus", "to_bus", "r1", "x1", "c1", "tan1", "i_n"),
+    "transformers": ("from_bus", "to_bus", "u1", "u2", "sn", "uk", "pk", "i0", "p0",
+                     "winding_from", "winding_to", "clock", "tap_side", "tap_min", "tap_max",
+                     "tap_size"),
+    "sources": ("bus", "u_ref_pu"),
+    "renew_gens": ("bus", "p_max"),
+    "loads": ("bus", "p_norm", "q_norm"),
+}
+
+
+def _is_missing(value: Any) -> bool:
+    return value is None or (isinstance(value, float) and math.isnan(value))
+
+
+def from_peer_dict(data: dict[str, Any], *, name: str = "network",
+                   strict_index: bool = False) -> GridNetwork:
+    """Build a network from grid-feedback-optimizer's schema (a parsed JSON file).
+
+    Parameters
+    ----------
+    data : dict
+        ``{"buses": [...], "lines": [...], "transformers": [...], "sources": [...],
+        "renew_gens": [...], "loads": [...]}``, each a list of records. Buses are
+        referenced by position in ``buses``.
+    name : str
+        Label of the network.
+    strict_index : bool
+        The peer ignores the ``index`` fields; so do we, with a warning when they
+        are duplicated or differ from the position (a sign that a file author meant
+        them as ids). With ``strict_index=True`` that is an error instead.
+
+    Returns
+    -------
+    GridNetwork
+
+    Raises
+    ------
+    InvalidArgumentError
+        Naming the element and field: unknown tables or fields, missing required
+        fields, non-numeric values, references to no bus, ``p_min > p_max`` etc.
+    """
+    if not isinstance(data, dict):
+        raise InvalidTypeError(f"a network file must hold a JSON object, got {type(data).__name__}")
+    unknown = sorted(set(data) - set(PEER_TABLES))
+    if unknown:
+        raise InvalidArgumentError(
+            f"unknown table {unknown[0]!r} in the network (known: {', '.join(PEER_TABLES)})"
+        )
+    for table in _REQUIRED_TABLES:
+        if table not in data:
+            raise InvalidArgumentError(f"the network has no {table!r} table")
+    tables: dict[str, pd.DataFrame] = {}
+    for peer_table, ours in PEER_TABLES.items():
+        records = data.get(peer_table, [])
+        if records is None:
+            records = []
+        if not isinstance(records, list):
+            raise InvalidArgumentError(
+                f"{peer_table} must be a list of records, got {type(records).__name__}"
+            )
+        fields = _PEER_FIELDS[peer_table]
+        rows = []
+        indices = []
+        for i, rec in enumerate(records):
+            if not isinstance(rec, dict):
+                raise InvalidArgumentError(
+                    f"{peer_table}[{i}] must be a record (object), got {type(rec).__name__}"
+                )
+            extra = sorted(set(rec) - set(fields) - {"index"})
+            if extra:
+                raise InvalidArgumentError(
+                    f"{peer_table}[{i}]: unknown field {extra[0]!r} "
+                    f"(known: index, {', '.join(fields)})"
+                )
+            for f in _PEER_REQUIRED[peer_table]:
+                if f not in rec or _is_missing(rec[f]):
+                    raise InvalidArgumentError(f"{peer_table}[{i}]: missing field {f!r}")
+            row = {}
+            for f in fields:
+                v = rec.get(f)
+                if _is_missing(v):
+                    continue
+                if isinstance(v, bool) or not isinstance(v, (int, float, np.integer, np.floating)):
+                    raise InvalidArgumentError(
+                        f"{peer_table}[{i}].{f} = {v!r} is not a number"
+                    )
+                row[f] = float(v)
+            rows.append(row)
+            indices.append(rec.get("index"))
+        _check_indices(peer_table, indices, strict_index)
+        df = pd.DataFrame(rows, columns=[f for f in fields if f in TABLES[ours]])
+        tables[ours] = df.astype(float)
+    try:
+        return GridNetwork(**tables, name=name)
+    except InvalidArgumentError as exc:  # name the table the way the file does
+        msg = str(exc).replace("generators[", "renew_gens[").replace("GridNetwork.", "")
+        raise InvalidArgumentError(msg) from exc
+
+
+def _check_indices(table: str, indices: list[Any], strict: bool) -> None:
+    seen: dict[Any, int] = {}
+    for pos, idx in enumerate(indices):
+        if _is_missing(idx):
+            continue
+        if idx in seen:
+            msg = (f"{table}[{pos}].index = {idx!r} duplicates {table}[{seen[idx]}].index; "
+                   "the index field is ignored and elements are referenced by position")
+        elif idx != pos:
+            msg = (f"{table}[{pos}].index = {idx!r} differs from its position {pos}; the index "
+                   "field is ignored and elements are referenced by position")
+        else:
+            seen[idx] = pos
+            continue
+        seen.setdefault(idx, pos)
+        if strict:
+            raise InvalidArgumentError(msg)
+        warnings.warn(msg, UserWarning, stacklevel=4)
+
+
+def read_peer_json(path: str | Path, *, strict_index: bool = False) -> GridNetwork:
+    """Read a network file of grid-feedback-optimizer's JSON schema.
+
+    See :func:`from_peer_dict` for the schema and the errors.
+    """
+    path = Path(path)
+    try:
+        data = json.loads(path.read_text())
+    except json.JSONDecodeError as exc:
+        raise InvalidArgumentError(f"{path} is not valid JSON: {exc}") from exc
+    return from_peer_dict(data, name=path.stem, strict_index=strict_index)
+
+
+def read_peer_excel(path: str | Path, *, strict_index: bool = False) -> GridNetwork:
+    """Read a network workbook of grid-feedback-optimizer (one sheet per table).
+
+    Empty cells are missing values. Needs ``openpyxl``. See :func:`from_peer_dict`.
+    """
+    from ..errors import require_module
+
+    require_module("openpyxl", "grid")
+    path = Path(path)
+    sheets = pd.read_excel(path, sheet_name=None)
+    data: dict[str, Any] = {}
+    for sheet, df in sheets.items():
+        df = df.dropna(how="all")
+        records = []
+        for rec in df.to_dict(orient="records"):
+            clean = {}
+            for k, v in rec.items():
+                if isinstance(k, str) and k.startswith("Unnamed:") and _is_missing(v):
+                    continue
+                clean[str(k)] = None if _is_missing(v) else (
+                    v.item() if isinstance(v, np.generic) else v)
+            records.append(clean)
+        data[str(sheet)] = records
+    return from_peer_dict(data, name=path.stem, strict_index=strict_index)
+
+
+def load_network(source: Any, *, strict_index: bool = False) -> GridNetwork | Any:
+    """Load a network from a file, an object or a name.
+
+    Parameters
+    ----------
+    source : GridNetwork, pandapower net, str or path
+        A :class:`GridNetwork` (returned as is); a pandapower net (returned as is:
+        run it with ``engine="pandapower"``); a path to grid-feedback-optimizer's JSON
+        or Excel file, or to a pandapower JSON file; or the name of a function of
+        ``pandapower.networks`` (e.g. ``"case33bw"``).
+    strict_index : bool
+        See :func:`from_peer_dict`.
+
+    Returns
+    -------
+    GridNetwork or pandapowerNet
+    """
+    if isinstance(source, GridNetwork):
+        return source
+    if type(source).__name__ == "pandapowerNet":
+        return source
+    if not isinstance(source, (str, Path)):
+        raise InvalidTypeError(
+            "network must be a GridNetwork, a pandapower net, a path or a pandapower.networks "
+            f"name, got {type(source).__name__}"
+        )
+    path = Path(source)
+    if path.suffix.lower() in (".xlsx", ".xlsm", ".xls"):
+        if not path.exists():
+            raise InvalidArgumentError(f"network file {str(path)!r} does not exist")
+        return read_peer_excel(path, strict_index=strict_index)
+    if path.suffix.lower() == ".json":
+        if not path.exists():
+            raise InvalidArgumentError(f"network file {str(path)!r} does not exist")
+        text = path.read_text()
+        try:
+            data = json.loads(text)
+        except json.JSONDecodeError as exc:
+            raise InvalidArgumentError(f"{path} is not valid JSON: {exc}") from exc
+        if isinstance(data, dict) and ("_module" in data or "_object" in data):
+            from ..errors import require_module
+
+            pp = require_module("pandapower", "grid")
+            return pp.from_json(str(path))  # type: ignore[attr-defined]
+        return from_peer_dict(data, name=path.stem, strict_index=strict_index)
+    if path.exists():
+        raise InvalidArgumentError(
+            f"cannot tell the format of {str(path)!r}: expected .json or .xlsx"
+        )
+    from ..errors import require_module
+
+    pn = require_module("pandapower.networks", "grid")
+    func = getattr(pn, str(source), None)
+    if func is None or not callable(func):
+        raise InvalidArgumentError(
+            f"network {str(source)!r} is neither a file nor a function of pandapower.networks"
+        )
+    return func()

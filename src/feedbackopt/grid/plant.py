@@ -1,0 +1,300 @@
+"""The grid plant: set-points of controllable units in, power-flow measurements out."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any, Literal
+
+import numpy as np
+import pandas as pd
+from numpy.typing import ArrayLike, NDArray
+
+from .._validation import as_vector
+from ..errors import InvalidArgumentError, PlantError
+from .engines import PowerFlowResult, make_engine
+from .network import GridNetwork
+from .sensitivity import output_jacobian
+
+FloatArray = NDArray[np.float64]
+EngineName = Literal["power-grid-model", "pandapower"]
+
+__all__ = ["GridPlant", "PowerFlowSensitivity", "finite_difference_jacobian"]
+
+
+class GridPlant:
+    """A distribution grid as a feedback-optimization plant, over a real power-flow engine.
+
+    Parameters
+    ----------
+    network : GridNetwork or pandapowerNet
+        The network (see :func:`feedbackopt.grid.load_network`).
+    engine : {"power-grid-model", "pandapower"}
+        The power-flow engine. A pandapower net on power-grid-model is converted
+        first (:func:`~feedbackopt.grid.pandapower_convert.from_pandapower`).
+    power_unit : {"kW", "W", "MW"}
+        Unit of the set-points (and of the losses output): kW and kvar by default.
+        Sensitivities per W are of order 1e-7 pu, which is badly scaled for a QP
+        solver; per kW they are of order 1e-4.
+    losses : bool
+        Append the total branch losses (in ``power_unit``) as the last output.
+    **engine_options
+        Passed to the engine (``tolerance``, ``max_iterations``, for pandapower
+        ``units``).
+
+    Attributes
+    ----------
+    n_units : int
+        Number m of controllable units (generators, storage, chargers).
+    n_inputs : int
+        ``2 m``: the input is ``u = [p_1 .. p_m, q_1 .. q_m]`` in ``power_unit``
+        (kW and kvar by default; generation positive).
+    n_outputs : int
+        ``n_buses + n_lines + n_transformers (+ 1)``: the output is
+        ``y = [|V| (pu) of every bus, line loading, transformer loading, (losses)]``,
+        loadings as fractions (1.0 = 100 %) the way the engine reports them.
+    units : pandas.DataFrame
+        Per unit: ``bus`` and the limits and cost coefficients of
+        :class:`~feedbackopt.grid.network.GridNetwork.generators`, in SI units (W).
+    unit_scale : float
+        W per input unit (1e3 for kW).
+
+    Notes
+    -----
+    :meth:`apply` raises :class:`~feedbackopt.errors.PlantError` when the power flow
+    does not converge; :func:`feedbackopt.simulate` records that as
+    ``status == "plant_error"``.
+    """
+
+    def __init__(self, network: Any, *, engine: EngineName = "power-grid-model",
+                 power_unit: Literal["kW", "W", "MW"] = "kW", losses: bool = False,
+                 **engine_options: Any) -> None:
+        scales = {"W": 1.0, "kW": 1e3, "MW": 1e6}
+        if power_unit not in scales:
+            raise InvalidArgumentError(
+                f"power_unit must be 'W', 'kW' or 'MW', got {power_unit!r}"
+            )
+        self.power_unit = power_unit
+        self.unit_scale = scales[power_unit]
+        self.engine = make_engine(network, engine, **engine_options)
+        self.engine_name = engine
+        self.n_units = int(self.engine.n_units)
+        self.n_inputs = 2 * self.n_units
+        self.with_losses = bool(losses)
+        self._describe()
+        self.n_outputs = self.n_buses + self.n_lines + self.n_transformers + int(losses)
+        self._u: FloatArray | None = None
+        self._y: FloatArray | None = None
+        self.last_result: PowerFlowResult | None = None
+
+    # -- description of inputs and outputs --------------------------------------------------
+    def _describe(self) -> None:
+        eng = self.engine
+        if hasattr(eng, "network"):
+            net: GridNetwork = eng.network
+            self.network = net
+            self.n_buses, self.n_lines = net.n_buses, net.n_lines
+            self.n_transformers = net.n_transformers
+            self.units = net.generators.copy()
+            self.v_min = net.buses["u_pu_min"].to_numpy()
+            self.v_max = net.buses["u_pu_max"].to_numpy()
+            self.line_max_loading = np.ones(self.n_lines)
+            self.transformer_max_loading = np.ones(self.n_transformers)
+            self.bus_labels = [str(i) for i in range(self.n_buses)]
+        else:
+            from .pandapower_convert import pandapower_limits
+
+            lim = pandapower_limits(eng.net, eng.units)
+            self.network = eng.net
+            self.n_buses, self.n_lines = len(eng.net.bus), len(eng.net.line)
+            self.n_transformers = len(eng.net.trafo)
+            self.units = lim["units"]
+            self.v_min, self.v_max = lim["v_min"], lim["v_max"]
+            self.line_max_loading = lim["line_max_loading"]
+            self.transformer_max_loading = lim["transformer_max_loading"]
+            self.bus_labels = [str(i) for i in eng.net.bus.index]
+
+    @property
+    def voltage_slice(self) -> slice:
+        """Where the bus voltages are in ``y``."""
+        return slice(0, self.n_buses)
+
+    @property
+    def line_slice(self) -> slice:
+        """Where the line loadings are in ``y``."""
+        return slice(self.n_buses, self.n_buses + self.n_lines)
+
+    @property
+    def transformer_slice(self) -> slice:
+        """Where the transformer loadings are in ``y``."""
+        start = self.n_buses + self.n_lines
+        return slice(start, start + self.n_transformers)
+
+    @property
+    def losses_index(self) -> int | None:
+        """Index of the losses in ``y`` (None if not an output)."""
+        return self.n_outputs - 1 if self.with_losses else None
+
+    def output_names(self) -> list[str]:
+        """A name for every output, e.g. ``"vm[3]"``, ``"line_loading[0]"``."""
+        names = [f"vm[{b}]" for b in self.bus_labels]
+        names += [f"line_loading[{i}]" for i in range(self.n_lines)]
+        names += [f"transformer_loading[{i}]" for i in range(self.n_transformers)]
+        if self.with_losses:
+            names.append("losses")
+        return names
+
+    def input_names(self) -> list[str]:
+        """``p[k]`` and ``q[k]`` for each unit k."""
+        return [f"p[{k}]" for k in range(self.n_units)] + [f"q[{k}]" for k in
+                                                            range(self.n_units)]
+
+    def initial_input(self) -> FloatArray:
+        """The units' starting set-points ``[p_norm..., q_norm...]`` clipped to their P/Q bounds."""
+        g = self.units
+        p = np.clip(g["p_norm"].to_numpy(), g["p_min"].to_numpy(), g["p_max"].to_numpy())
+        q = g["q_norm"].to_numpy().copy()
+        q = np.where(np.isnan(g["q_min"]), q, np.maximum(q, g["q_min"]))
+        q = np.where(np.isnan(g["q_max"]), q, np.minimum(q, g["q_max"]))
+        return np.concatenate([p, q]).astype(float) / self.unit_scale
+
+    # -- the plant protocol -----------------------------------------------------------------
+    def apply(self, u: FloatArray) -> FloatArray:
+        """Apply the set-points ``u`` and return the measured ``y`` (one power flow).
+
+        Raises
+        ------
+        PlantError
+            If the power flow does not converge.
+        """
+        u = np.asarray(u, dtype=np.float64)
+        m = self.n_units
+        us = u * self.unit_scale
+        try:
+            res = self.engine.solve(us[:m], us[m:])
+        except PlantError:
+            self._u = self._y = None
+            raise
+        self.last_result = res
+        parts = [res.vm_pu, res.line_loading, res.transformer_loading]
+        if self.with_losses:
+            parts.append(np.array([res.losses / self.unit_scale]))
+        y = np.concatenate(parts)
+        self._u = u.copy()
+        self._y = y
+        return y.copy()
+
+    def reset(self) -> None:
+        """Nothing to reset: a power flow has no memory."""
+
+    def _solved_at(self, u: FloatArray) -> None:
+        if self._u is None or not np.array_equal(self._u, u):
+            self.apply(u)
+
+    def output_jacobian(self, u: ArrayLike) -> FloatArray:
+        """The analytic ``dy/du`` (n_outputs, n_inputs) at ``u``.
+
+        Reuses the last power flow if it was solved at ``u``, else runs one.
+        """
+        u = as_vector(u, "u", size=self.n_inputs)
+        self._solved_at(u)
+        lin = self.engine.linearization()
+        jac = output_jacobian(lin, losses=self.with_losses,
+                              loss_scale=1.0 / (lin.power_scale * self.unit_scale))
+        return jac * self.unit_scale if self.unit_scale != 1.0 else jac
+
+    @property
+    def jacobian(self) -> Callable[[FloatArray], FloatArray]:
+        """``u -> dy/du``, the analytic sensitivity at the current operating point."""
+        return self.output_jacobian
+
+    def set_loads(self, p: ArrayLike, q: ArrayLike) -> None:
+        """Change the uncontrolled loads (W, var), e.g. along a day profile."""
+        self.engine.set_loads(np.asarray(p, dtype=float), np.asarray(q, dtype=float))
+        self._u = self._y = None
+
+    @property
+    def n_power_flows(self) -> int:
+        """Power flows run so far."""
+        return int(self.engine.n_power_flows)
+
+    def measurement_frame(self, y: ArrayLike) -> pd.Series:
+        """``y`` as a pandas Series indexed by :meth:`output_names`."""
+        return pd.Series(np.asarray(y, dtype=float), index=self.output_names())
+
+
+class PowerFlowSensitivity:
+    """The controller's sensitivity model ``u -> dy/du``, refreshed on a schedule.
+
+    Parameters
+    ----------
+    plant : GridPlant
+        Where the operating point comes from.
+    update : "every-step", "fixed" or int
+        Recompute the analytic sensitivity at every call (each controller step), only
+        once at the first call (like the peer, which never updates it), or every N calls.
+
+    Examples
+    --------
+    >>> sens = PowerFlowSensitivity(plant, update=10)  # doctest: +SKIP
+    >>> ctrl = fo.ProjectedGradient(problem, 0.5, sensitivity=sens)  # doctest: +SKIP
+    """
+
+    def __init__(self, plant: GridPlant, update: str | int = "every-step") -> None:
+        if update == "every-step":
+            every = 1
+        elif update == "fixed":
+            every = 0
+        elif isinstance(update, (int, np.integer)) and not isinstance(update, bool) and update > 0:
+            every = int(update)
+        else:
+            raise InvalidArgumentError(
+                f"update must be 'every-step', 'fixed' or a positive int, got {update!r}"
+            )
+        self.plant = plant
+        self.every = every
+        self.n_calls = 0
+        self.n_updates = 0
+        self._jac: FloatArray | None = None
+
+    def __call__(self, u: FloatArray) -> FloatArray:
+        """The sensitivity to use at ``u``."""
+        due = self._jac is None or (self.every and self.n_calls % self.every == 0)
+        self.n_calls += 1
+        if due:
+            self._jac = self.plant.output_jacobian(u)
+            self.n_updates += 1
+        assert self._jac is not None
+        return self._jac
+
+    def reset(self) -> None:
+        """Forget the stored sensitivity."""
+        self._jac = None
+        self.n_calls = 0
+
+
+def finite_difference_jacobian(plant: GridPlant, u: ArrayLike, *,
+                               step: float | ArrayLike = 1e-3) -> FloatArray:
+    """Central finite differences of ``y`` through the engine itself: a check of the analytic one.
+
+    Parameters
+    ----------
+    plant : GridPlant
+        The plant.
+    u : array_like (n_inputs,)
+        Operating point.
+    step : float or array_like
+        Perturbation of each input (in the plant's ``power_unit``).
+
+    Returns
+    -------
+    ndarray (n_outputs, n_inputs)
+    """
+    u = as_vector(u, "u", size=plant.n_inputs)
+    h = np.broadcast_to(np.asarray(step, dtype=float), u.shape)
+    jac = np.empty((plant.n_outputs, plant.n_inputs))
+    for j in range(plant.n_inputs):
+        e = np.zeros_like(u)
+        e[j] = h[j]
+        jac[:, j] = (plant.apply(u + e) - plant.apply(u - e)) / (2.0 * h[j])
+    plant.apply(u)
+    return jac

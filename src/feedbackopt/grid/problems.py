@@ -1,0 +1,268 @@
+"""Problem builders for grids: voltage band, loading limits, inverter capability, costs.
+
+All builders read the limits of a :class:`~feedbackopt.grid.plant.GridPlant`
+(those of its network file) unless you override them.
+"""
+
+from __future__ import annotations
+
+import warnings
+from typing import Literal
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from .._validation import as_vector, check_positive
+from ..errors import InvalidArgumentError
+from ..problem import Cost, Problem
+from ..sets import Box, ConstraintSet, Polyhedron
+from .plant import GridPlant
+
+FloatArray = NDArray[np.float64]
+
+__all__ = ["capability_set", "voltage_loading_set", "setpoint_cost", "grid_problem"]
+
+
+def _per_element(value: float | ArrayLike | None, default: FloatArray, name: str) -> FloatArray:
+    if value is None:
+        return default.astype(float).copy()
+    if np.ndim(value) == 0:
+        return np.full(default.shape, float(value))  # type: ignore[arg-type]
+    return as_vector(value, name, size=default.size, allow_inf=True)
+
+
+def capability_set(plant: GridPlant, *, facets: int = 32,
+                   polygon: Literal["inscribed", "circumscribed"] = "inscribed",
+                   power_factor: bool = True) -> ConstraintSet:
+    """The units' capability: P box, Q box, the S circle as a polygon, power-factor limits.
+
+    Parameters
+    ----------
+    plant : GridPlant
+        Where the units and their limits come from (``p_min``, ``p_max``, ``q_min``,
+        ``q_max``, ``s_inv``, ``pf_min``; NaN means no such limit).
+    facets : int
+        Number of facets N >= 4 of the polygon replacing ``p^2 + q^2 <= s_inv^2``
+        (a multiple of 4 keeps the points ``(+-s_inv, 0)`` and ``(0, +-s_inv)``).
+    polygon : {"inscribed", "circumscribed"}
+        "inscribed" (vertices on the circle; never exceeds the rating, gives away at
+        most ``1 - cos(pi / N)`` of it) or "circumscribed" (facets tangent to the
+        circle; exceeds the rating by at most ``1 / cos(pi / N) - 1``).
+    power_factor : bool
+        Impose ``|q| <= tan(arccos(pf_min)) |p|`` where ``pf_min`` is given. For a
+        unit that can both generate and consume this set is not convex: it is
+        skipped with a warning.
+
+    Returns
+    -------
+    Box or Polyhedron
+        A :class:`~feedbackopt.Box` when only P and Q bounds apply (DAQP handles it
+        as simple bounds, faster), else a :class:`~feedbackopt.Polyhedron`. Input
+        layout ``u = [p_1..p_m, q_1..q_m]``.
+    """
+    if isinstance(facets, bool) or not isinstance(facets, (int, np.integer)) or facets < 4:
+        raise InvalidArgumentError(f"facets must be an int >= 4, got {facets!r}")
+    if polygon not in ("inscribed", "circumscribed"):
+        raise InvalidArgumentError(
+            f"polygon must be 'inscribed' or 'circumscribed', got {polygon!r}"
+        )
+    g = plant.units
+    m = plant.n_units
+    p_lo, p_hi = g["p_min"].to_numpy(float), g["p_max"].to_numpy(float)
+    q_lo = np.where(np.isnan(g["q_min"].to_numpy(float)), -np.inf, g["q_min"].to_numpy(float))
+    q_hi = np.where(np.isnan(g["q_max"].to_numpy(float)), np.inf, g["q_max"].to_numpy(float))
+    sc = plant.unit_scale
+    p_lo, p_hi, q_lo, q_hi = p_lo / sc, p_hi / sc, q_lo / sc, q_hi / sc
+    lower = np.concatenate([p_lo, q_lo])
+    upper = np.concatenate([p_hi, q_hi])
+    rows: list[FloatArray] = []
+    rhs: list[float] = []
+    s_inv = g["s_inv"].to_numpy(float) / sc
+    theta = (2 * np.arange(facets) + 1) * np.pi / facets  # facet normals
+    half = np.pi / facets
+    radius = np.cos(half) if polygon == "inscribed" else 1.0
+    for k in range(m):
+        if not np.isnan(s_inv[k]):
+            for th in theta:
+                c, s = np.cos(th), np.sin(th)
+                if (p_lo[k] >= 0 and c < -1e-12) or (p_hi[k] <= 0 and c > 1e-12):
+                    continue  # dominated by its mirror image on this side of q
+                r = s_inv[k] * radius
+                corners_p = (p_lo[k], p_hi[k])
+                corners_q = (q_lo[k], q_hi[k])
+                reach = max(c * pp + s * qq for pp in corners_p for qq in corners_q)
+                if reach <= r:
+                    continue  # the P/Q box lies inside this facet
+                row = np.zeros(2 * m)
+                row[k], row[m + k] = c, s
+                rows.append(row)
+                rhs.append(r)
+        pf = g["pf_min"].to_numpy(float)[k]
+        if power_factor and not np.isnan(pf) and pf < 1.0 or (power_factor and pf == 1.0):
+            t = np.tan(np.arccos(pf))
+            if p_lo[k] >= 0:
+                sign = 1.0
+            elif p_hi[k] <= 0:
+                sign = -1.0
+            else:
+                warnings.warn(
+                    f"unit {k} can both generate and consume (p_min < 0 < p_max): its "
+                    "power-factor limit makes a non-convex set and is skipped",
+                    UserWarning, stacklevel=2)
+                continue
+            for qs in (1.0, -1.0):
+                row = np.zeros(2 * m)
+                row[m + k] = qs
+                row[k] = -sign * t
+                rows.append(row)
+                rhs.append(0.0)
+    if not rows:
+        return Box(lower, upper)
+    a_box = np.vstack([np.eye(2 * m), -np.eye(2 * m)])
+    b_box = np.concatenate([upper, -lower])
+    keep = np.isfinite(b_box)
+    a = np.vstack([a_box[keep], np.array(rows)])
+    b = np.concatenate([b_box[keep], np.array(rhs)])
+    return Polyhedron(a, b)
+
+
+def voltage_loading_set(plant: GridPlant, *, v_min: float | ArrayLike | None = None,
+                        v_max: float | ArrayLike | None = None,
+                        max_loading: float | ArrayLike | None = None,
+                        max_transformer_loading: float | ArrayLike | None = None) -> Box:
+    """The output set: voltage band on every bus and loading limits on every branch.
+
+    Parameters
+    ----------
+    plant : GridPlant
+        The plant (its file's limits are the defaults).
+    v_min, v_max : float or array_like (n_buses,), optional
+        Voltage band in pu.
+    max_loading : float or array_like (n_lines,), optional
+        Largest line loading (1.0 = 100 %); also the transformers' unless
+        ``max_transformer_loading`` is given.
+    max_transformer_loading : float or array_like (n_transformers,), optional
+        Largest transformer loading.
+
+    Returns
+    -------
+    Box
+        ``[v_min, v_max]`` per bus, ``[-inf, max]`` per branch, unbounded losses.
+    """
+    lo_v = _per_element(v_min, plant.v_min, "v_min")
+    hi_v = _per_element(v_max, plant.v_max, "v_max")
+    bad = np.flatnonzero(lo_v > hi_v)
+    if bad.size:
+        i = int(bad[0])
+        raise InvalidArgumentError(f"v_min[{i}] = {lo_v[i]:g} > v_max[{i}] = {hi_v[i]:g}")
+    line = _per_element(max_loading, plant.line_max_loading, "max_loading")
+    if max_transformer_loading is None and max_loading is not None and np.ndim(max_loading) == 0:
+        max_transformer_loading = max_loading
+    trafo = _per_element(max_transformer_loading, plant.transformer_max_loading,
+                         "max_transformer_loading")
+    for name, arr in (("max_loading", line), ("max_transformer_loading", trafo)):
+        if np.any(arr <= 0):
+            raise InvalidArgumentError(f"{name} must be > 0")
+    n_extra = plant.n_outputs - plant.n_buses - plant.n_lines - plant.n_transformers
+    lower = np.concatenate([lo_v, np.full(plant.n_lines + plant.n_transformers + n_extra,
+                                          -np.inf)])
+    upper = np.concatenate([hi_v, line, trafo, np.full(n_extra, np.inf)])
+    return Box(lower, upper)
+
+
+def setpoint_cost(plant: GridPlant, *, voltage_weight: float = 0.0, v_ref: float = 1.0,
+                  loss_weight: float = 0.0) -> Cost:
+    """The peer's set-point cost, plus optional output terms.
+
+    .. math::
+
+        \\Phi(u, y) = \\sum_k c_{1,p} p_k + c_{2,p} (p_k - p_{norm,k})^2
+                    + c_{1,q} q_k + c_{2,q} (q_k - q_{norm,k})^2
+                    + w_v \\sum_i (|V_i| - v_{ref})^2 + w_l P_{loss}
+
+    with ``p``, ``q`` in W and var and the coefficients of the units' table (per W,
+    as in grid-feedback-optimizer's files), divided by ``unit_scale**2`` (1e6 for kW):
+    so that in the plant's input unit the gradient step of a given ``step_size`` is
+    the same step as the peer's with that step size (``step_size=0.5`` and
+    ``c2 = 1`` jump straight to ``p_norm``). The voltage and loss terms are added
+    in these units; the losses are in the plant's ``power_unit``.
+
+    Parameters
+    ----------
+    plant : GridPlant
+        Units and their coefficients ``c1_p, c2_p, c1_q, c2_q, p_norm, q_norm``.
+    voltage_weight : float
+        w_v >= 0, weight of the squared voltage deviation from ``v_ref`` (pu).
+    v_ref : float
+        Reference voltage (pu).
+    loss_weight : float
+        w_l >= 0, weight of the branch losses (W); needs ``GridPlant(losses=True)``.
+
+    Returns
+    -------
+    Cost
+    """
+    g = plant.units
+    m = plant.n_units
+    sc = plant.unit_scale
+    # Phi_peer(sc u) / sc^2 = c1 u / sc + c2 (u - u_norm / sc)^2
+    c1 = np.concatenate([g["c1_p"].to_numpy(float), g["c1_q"].to_numpy(float)]) / sc
+    c2 = np.concatenate([g["c2_p"].to_numpy(float), g["c2_q"].to_numpy(float)])
+    u_norm = np.concatenate([g["p_norm"].to_numpy(float), g["q_norm"].to_numpy(float)]) / sc
+    wv = check_positive(voltage_weight, "voltage_weight", allow_zero=True)
+    wl = check_positive(loss_weight, "loss_weight", allow_zero=True)
+    if wl and plant.losses_index is None:
+        raise InvalidArgumentError("loss_weight > 0 needs a plant built with losses=True")
+    vs = plant.voltage_slice
+    li = plant.losses_index
+    n = plant.n_outputs
+    assert c1.size == 2 * m
+
+    def fun(u: FloatArray, y: FloatArray) -> float:
+        d = u - u_norm
+        val = float(c1 @ u + c2 @ (d * d))
+        if wv:
+            dv = y[vs] - v_ref
+            val += wv * float(dv @ dv)
+        if wl:
+            val += wl * float(y[li])
+        return val
+
+    def grad_u(u: FloatArray, y: FloatArray) -> FloatArray:
+        return c1 + 2.0 * c2 * (u - u_norm)
+
+    zero = np.zeros(n)
+
+    def grad_y(u: FloatArray, y: FloatArray) -> FloatArray:
+        if not (wv or wl):
+            return zero
+        gy = np.zeros(n)
+        if wv:
+            gy[vs] = 2.0 * wv * (y[vs] - v_ref)
+        if wl:
+            gy[li] = wl
+        return gy
+
+    return Cost(fun, grad_u, grad_y)
+
+
+def grid_problem(plant: GridPlant, *, v_min: float | ArrayLike | None = None,
+                 v_max: float | ArrayLike | None = None,
+                 max_loading: float | ArrayLike | None = None,
+                 max_transformer_loading: float | ArrayLike | None = None,
+                 facets: int = 32, polygon: Literal["inscribed", "circumscribed"] = "inscribed",
+                 voltage_weight: float = 0.0, loss_weight: float = 0.0) -> Problem:
+    """A :class:`~feedbackopt.Problem` for ``plant``: capability set, voltage band and
+    loading limits, set-point cost (see the three builders for the arguments)."""
+    cost = setpoint_cost(plant, voltage_weight=voltage_weight, loss_weight=loss_weight)
+    u_set = capability_set(plant, facets=facets, polygon=polygon)
+    y_set = voltage_loading_set(plant, v_min=v_min, v_max=v_max, max_loading=max_loading,
+                                max_transformer_loading=max_transformer_loading)
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", message="input_set is unbounded")
+        problem = Problem(cost, u_set, y_set)
+    lo, hi = u_set.bounding_box()
+    if not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi))):
+        warnings.warn("some units have unbounded reactive power (no s_inv, q_min/q_max or "
+                      "pf_min): the input set is not compact", UserWarning, stacklevel=2)
+    return problem
