@@ -8,7 +8,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from .._validation import as_vector, check_callable, check_positive
-from ..errors import InvalidTypeError, NonFiniteError, ShapeError
+from ..errors import InvalidArgumentError, InvalidTypeError, ShapeError
 
 FloatArray = NDArray[np.float64]
 
@@ -24,8 +24,13 @@ class StaticPlant:
         ``h(u) -> (n,)``, the steady-state input-output map.
     jacobian : callable, optional
         ``jacobian(u) -> (n, p)``, the exact sensitivity dh/du, if known.
-    n_inputs : int
-        Dimension p of the input (used to check ``h`` once).
+    n_inputs : int, optional
+        Dimension p of the input. When given, ``h`` (and ``jacobian``) are evaluated
+        once at ``u = 0`` to check their shapes; otherwise the dimensions are taken
+        from the first call of :meth:`apply`.
+    n_outputs : int, optional
+        Dimension n of the output (skips the evaluation at ``u = 0`` when given
+        together with ``n_inputs``).
     measurement_noise : float or array_like, optional
         Standard deviation of additive Gaussian noise on each measurement (0: exact).
     seed : int or numpy.random.Generator, optional
@@ -45,36 +50,40 @@ class StaticPlant:
         h: Callable[[FloatArray], ArrayLike],
         jacobian: Callable[[FloatArray], ArrayLike] | None = None,
         *,
-        n_inputs: int,
+        n_inputs: int | None = None,
+        n_outputs: int | None = None,
         measurement_noise: float | ArrayLike = 0.0,
         seed: int | np.random.Generator | None = None,
     ) -> None:
         self._h = check_callable(h, "h")
         if jacobian is not None:
             check_callable(jacobian, "jacobian")
-        if not isinstance(n_inputs, (int, np.integer)) or n_inputs < 1:
-            raise InvalidTypeError(f"n_inputs must be a positive int, got {n_inputs!r}")
-        self.n_inputs = int(n_inputs)
-        probe = np.zeros(self.n_inputs)
-        y0 = np.asarray(h(probe), dtype=np.float64)
-        if y0.ndim != 1:
-            raise ShapeError(f"h(u) must return a 1-D array, got shape {y0.shape}")
-        self.n_outputs = int(y0.size)
-        if jacobian is not None:
-            j0 = np.asarray(jacobian(probe), dtype=np.float64)
-            if j0.shape != (self.n_outputs, self.n_inputs):
-                raise ShapeError(
-                    f"jacobian(u) must return shape ({self.n_outputs}, {self.n_inputs}), "
-                    f"got shape {j0.shape}"
-                )
+        for name, value in (("n_inputs", n_inputs), ("n_outputs", n_outputs)):
+            if value is not None and (not isinstance(value, (int, np.integer)) or value < 1):
+                raise InvalidTypeError(f"{name} must be a positive int or None, got {value!r}")
+        self.n_inputs: int | None = None if n_inputs is None else int(n_inputs)
+        self.n_outputs: int | None = None if n_outputs is None else int(n_outputs)
+        if self.n_inputs is not None and self.n_outputs is None:
+            probe = np.zeros(self.n_inputs)
+            y0 = np.asarray(h(probe), dtype=np.float64)
+            if y0.ndim != 1:
+                raise ShapeError(f"h(u) must return a 1-D array, got shape {y0.shape}")
+            self.n_outputs = int(y0.size)
+            if jacobian is not None:
+                j0 = np.asarray(jacobian(probe), dtype=np.float64)
+                if j0.shape != (self.n_outputs, self.n_inputs):
+                    raise ShapeError(
+                        f"jacobian(u) must return shape ({self.n_outputs}, {self.n_inputs}), "
+                        f"got shape {j0.shape}"
+                    )
         self._jacobian = jacobian
         if np.ndim(measurement_noise) == 0:
-            check_positive(measurement_noise, "measurement_noise", allow_zero=True)
-            self._noise = np.full(self.n_outputs, float(measurement_noise))  # type: ignore[arg-type]
+            self._noise: float | FloatArray = check_positive(
+                measurement_noise, "measurement_noise", allow_zero=True)
         else:
             self._noise = as_vector(measurement_noise, "measurement_noise", size=self.n_outputs)
             if np.any(self._noise < 0):
-                raise NonFiniteError("measurement_noise must be >= 0")
+                raise InvalidArgumentError("measurement_noise must be >= 0")
         self._seed = seed
         self._rng = np.random.default_rng(seed)
         self._noisy = bool(np.any(self._noise > 0))
@@ -94,8 +103,10 @@ class StaticPlant:
     def apply(self, u: FloatArray) -> FloatArray:
         """Return the measurement ``h(u)`` plus noise, if any."""
         y = np.asarray(self._h(u), dtype=np.float64)
+        if self.n_outputs is None:  # dimensions learned from the first call
+            self.n_inputs, self.n_outputs = int(np.size(u)), int(y.size)
         if self._noisy:
-            y = y + self._noise * self._rng.standard_normal(self.n_outputs)
+            y = y + self._noise * self._rng.standard_normal(y.size)
         return y
 
     def reset(self) -> None:
