@@ -122,9 +122,11 @@ def figure2(records: Sequence[RunRecord], flow: FlowResult | None,
     ax_l.set_title("New scheme (eq. feedbackupdate), G = I, several step sizes α")
     ax_r.set_title(f"Augmented saddle-point scheme, α = {saddle[0].spec.step_size:g}"
                    if saddle else "Augmented saddle-point scheme")
-    for ax in (ax_l, ax_r):
+    for ax, runs in ((ax_l, left), (ax_r, right)):
+        where = "; ".join(f"({a:g}, {b:g})" for a, b in sorted({r.spec.u0 for r in runs}))
         ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.1), ncol=2, fontsize=7.5,
-                  frameon=False)
+                  frameon=False, title=f"start u0 = {where}" if where else None,
+                  title_fontsize=8)
     fig.suptitle("Trajectories in the $u_1$–$u_2$ plane; arrows: $-G^{-1}\\nabla\\tilde\\Phi(u)$; "
                  "shaded: $\\tilde{\\mathcal{U}} = \\mathcal{U}\\cap h^{-1}(\\mathcal{Y})$; "
                  "one circle per iterate", fontsize=11)

@@ -20,7 +20,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from itertools import pairwise
 from pathlib import Path
-from typing import Any, Literal
+from typing import TYPE_CHECKING, Any, Literal
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -30,6 +30,9 @@ from ..controllers import PrimalDual, ProjectedGradient
 from ..examples import haberle2021 as example
 from ..flow import FlowResult, integrate_flow, projected_gradient_field
 from ..simulate import Result, simulate
+
+if TYPE_CHECKING:
+    import pandas as pd
 
 FloatArray = NDArray[np.float64]
 Method = Literal["new scheme", "saddle point"]
@@ -283,11 +286,6 @@ class RunRecord:
     cost_reversals: int
     elapsed_s: float
 
-    @property
-    def reduced_cost(self) -> FloatArray:
-        """Phi~(u_k) along the run (the plant is exact, so Phi(u_k, y_k) = Phi~(u_k))."""
-        return self.result.cost
-
 
 def iterations_to_gap(gap: ArrayLike, violation: ArrayLike, tol: float = GAP_TOL) -> int | None:
     """First k with ``gap_j <= tol`` and ``violation_j <= tol`` for every j >= k (None: never)."""
@@ -342,7 +340,7 @@ def execute(spec: RunSpec, reference: ReferenceOptimum,
     )
 
 
-def summary_frame(records: Sequence[RunRecord]) -> Any:
+def summary_frame(records: Sequence[RunRecord]) -> pd.DataFrame:
     """One row per run (a pandas DataFrame) with the columns of ``summary.csv``."""
     import pandas as pd
 
@@ -373,7 +371,9 @@ def summary_frame(records: Sequence[RunRecord]) -> Any:
     return frame
 
 
-def _summary_markdown(frame: Any, reference: ReferenceOptimum) -> str:
+def _summary_markdown(frame: pd.DataFrame, reference: ReferenceOptimum) -> str:
+    import pandas as pd
+
     cols = ["method", "parameters", "u0", "u_final", "phi_final", "gap_final",
             "iterations_to_1e-6_gap", "max_transient_violation", "lemma3_held",
             "V_never_increased", "cost_reversals", "status"]
@@ -398,8 +398,7 @@ def _summary_markdown(frame: Any, reference: ReferenceOptimum) -> str:
             "method": row["method"], "parameters": params, "u0": row["u0"],
             "u_final": row["u_final"], "phi_final": f"{row['phi_final']:.8f}",
             "gap_final": f"{row['gap_final']:.2e}",
-            "iterations_to_1e-6_gap": "never" if it is None or it is np.nan or str(it) == "<NA>"
-            else str(int(it)),
+            "iterations_to_1e-6_gap": "never" if pd.isna(it) else str(int(it)),
             "max_transient_violation": f"{row['max_transient_violation']:.2e}",
             "lemma3_held": {True: "yes", False: "no"}.get(row["lemma3_held"], "n/a"),
             "V_never_increased": "yes" if row["V_never_increased"] else "no",
@@ -491,7 +490,7 @@ def lemma6_table(step_sizes: Sequence[float] = (1.0, 0.1, 1e-2, 1e-3, 1e-4, 1e-5
 
 def tracking_error(flow: FlowResult, record: RunRecord) -> float:
     """Largest distance between u_k of a new-scheme run and the flow at time k * alpha."""
-    times = np.arange(record.result.u.shape[0]) * record.spec.step_size
+    times = np.arange(record.result.u.shape[0], dtype=np.float64) * record.spec.step_size
     return float(np.max(np.linalg.norm(_interpolate(flow, times) - record.result.u, axis=1)))
 
 
@@ -658,8 +657,8 @@ class Claim:
     verdict: str
 
 
-def _fmt_list(values: Sequence[float], fmt: str = "{:.3g}") -> str:
-    return ", ".join(fmt.format(v) for v in values)
+def _fmt_list(values: ArrayLike, fmt: str = "{:.3g}") -> str:
+    return ", ".join(fmt.format(float(v)) for v in np.ravel(values))
 
 
 def claims(
@@ -745,7 +744,9 @@ def claims(
         "The new scheme converges without oscillations, unlike saddle-point schemes.",
         "abstract; introduction; section V, 'Comparison'",
         f"Reversals of Φ~(u_k) (decrease ↔ increase): at most {rev_new} in any new-scheme run; "
-        f"saddle-point runs: {', '.join(f'{r.spec.label}: {r.cost_reversals}' for r in saddle)}.",
+        f"saddle-point runs: {', '.join(f'{r.spec.label}: {r.cost_reversals}' for r in saddle)} "
+        f"({sum(v > 5 for v in rev_saddle)} of {len(saddle)} saddle-point tunings reverse more "
+        "than 5 times; a well-tuned one need not oscillate).",
         "supported" if rev_new <= 1 and max(rev_saddle, default=0) > 1 else "partly supported",
     ))
 
@@ -807,8 +808,10 @@ def claims(
                  f"α* ≈ {tuning.alpha_star_feasible:.3g}.")
     else:
         text += f"α*(α)/α = {b.alpha_star / 0.1:.3g} at α = 0.1."
-    text += (" Yet every new-scheme run converged with V non-increasing, also for α far above "
-             "either estimate: the bound is sufficient, not necessary, and very conservative here.")
+    text += (" The implication is not contradicted (V never increased in any new-scheme run, "
+             "and every run converged, also for α far above either estimate), but as stated, "
+             "with ξ over U, its premise is met by no α on this example; with ξ over U~ it is a "
+             "sufficient condition, conservative by a factor of more than 100 here.")
     out.append(Claim(
         "For every α < α* = 2 λ_min(G) / (L + ξ Σ ℓ_i), V is non-increasing and the iteration "
         "converges (Lemma 5).",
@@ -939,7 +942,7 @@ def run_study(
     convergence = global_convergence((0.1, 1.0) if quick else (0.01, 0.1, 1.0, 10.0),
                                      n_grid=5 if quick else 11, reference=reference)
     tick("grid of starts")
-    sweep = tuning_sweep(reference, quick=quick, progress=False) if tuning else None
+    sweep = tuning_sweep(reference, quick=quick, progress=progress) if tuning else None
     tick("tuning sweep" if tuning else "no tuning sweep")
 
     files: dict[str, Path] = {}
