@@ -17,7 +17,7 @@ from __future__ import annotations
 import logging
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from itertools import pairwise
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Literal
@@ -44,6 +44,7 @@ __all__ = [
     "LEFT_START",
     "RIGHT_START",
     "Claim",
+    "FlowReference",
     "ReferenceOptimum",
     "RunRecord",
     "RunSpec",
@@ -51,15 +52,18 @@ __all__ = [
     "claims",
     "claims_markdown",
     "execute",
+    "feasible_samples",
     "feasible_u1_interval",
     "flow_reference",
     "global_convergence",
     "iterations_to_gap",
+    "lemma6_points",
     "lemma6_table",
     "reference_optimum",
     "run_study",
     "study_runs",
     "summary_frame",
+    "tracking_error",
     "tuning_sweep",
 ]
 
@@ -298,7 +302,7 @@ def iterations_to_gap(gap: ArrayLike, violation: ArrayLike, tol: float = GAP_TOL
 
 def _cost_reversals(cost: FloatArray) -> int:
     d = np.diff(cost)
-    d = d[np.abs(d) > 1e-12 * (1.0 + np.abs(cost[:-1][np.abs(d) > 0]).max(initial=0.0))]
+    d = d[np.abs(d) > 1e-12 * (1.0 + float(np.max(np.abs(cost))))]
     if d.size < 2:
         return 0
     return int(np.count_nonzero(np.diff(np.sign(d)) != 0))
@@ -556,7 +560,7 @@ class TuningResult:
     rhos: FloatArray
     saddle_iterations: FloatArray
     saddle_violation: FloatArray
-    n_steps_saddle: int = field(default=10000)
+    n_steps_saddle: int = 10000
 
 
 def _alpha_star(step_size: float, points: FloatArray | None) -> float:
