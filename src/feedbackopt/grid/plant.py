@@ -84,6 +84,7 @@ class GridPlant:
         self.n_outputs = self.n_buses + self.n_lines + self.n_transformers + int(losses)
         self._u: FloatArray | None = None
         self._y: FloatArray | None = None
+        self._jac: FloatArray | None = None
         self.last_result: PowerFlowResult | None = None
 
     # -- description of inputs and outputs --------------------------------------------------
@@ -172,7 +173,7 @@ class GridPlant:
         try:
             res = self.engine.solve(us[:m], us[m:])
         except PlantError:
-            self._u = self._y = None
+            self._u = self._y = self._jac = None
             raise
         self.last_result = res
         parts = [res.vm_pu, res.line_loading, res.transformer_loading]
@@ -181,6 +182,7 @@ class GridPlant:
         y = np.concatenate(parts)
         self._u = u.copy()
         self._y = y
+        self._jac = None
         return y.copy()
 
     def reset(self) -> None:
@@ -197,10 +199,13 @@ class GridPlant:
         """
         u = as_vector(u, "u", size=self.n_inputs)
         self._solved_at(u)
+        if self._jac is not None:
+            return self._jac
         lin = self.engine.linearization()
         jac = output_jacobian(lin, losses=self.with_losses,
                               loss_scale=1.0 / (lin.power_scale * self.unit_scale))
-        return jac * self.unit_scale if self.unit_scale != 1.0 else jac
+        self._jac = jac * self.unit_scale if self.unit_scale != 1.0 else jac
+        return self._jac
 
     @property
     def jacobian(self) -> Callable[[FloatArray], FloatArray]:
@@ -210,7 +215,7 @@ class GridPlant:
     def set_loads(self, p: ArrayLike, q: ArrayLike) -> None:
         """Change the uncontrolled loads (W, var), e.g. along a day profile."""
         self.engine.set_loads(np.asarray(p, dtype=float), np.asarray(q, dtype=float))
-        self._u = self._y = None
+        self._u = self._y = self._jac = None
 
     @property
     def n_power_flows(self) -> int:
@@ -255,11 +260,15 @@ class PowerFlowSensitivity:
         self.n_calls = 0
         self.n_updates = 0
         self._jac: FloatArray | None = None
+        self._u: FloatArray | None = None
 
     def __call__(self, u: FloatArray) -> FloatArray:
-        """The sensitivity to use at ``u``."""
+        """The sensitivity to use at ``u`` (a repeated call at the same ``u`` is free)."""
+        if self._jac is not None and self._u is not None and np.array_equal(u, self._u):
+            return self._jac
         due = self._jac is None or (self.every and self.n_calls % self.every == 0)
         self.n_calls += 1
+        self._u = np.array(u, dtype=np.float64)
         if due:
             self._jac = self.plant.output_jacobian(u)
             self.n_updates += 1
@@ -269,6 +278,7 @@ class PowerFlowSensitivity:
     def reset(self) -> None:
         """Forget the stored sensitivity."""
         self._jac = None
+        self._u = None
         self.n_calls = 0
 
 

@@ -1,0 +1,274 @@
+"""Conversions between :class:`GridNetwork` and pandapower nets, and the limits of a pandapower net.
+
+``to_pandapower`` lets a network of grid-feedback-optimizer's format run on
+pandapower (and its OPF); ``from_pandapower`` lets a pandapower net run on
+power-grid-model. Both model a line as a pi section and a two-winding transformer
+from its short-circuit and no-load data; differences that remain are the
+engines' own (pandapower's ideal ``ext_grid`` against power-grid-model's source
+behind ``sk``; run pandapower with ``trafo_model="pi"`` for the same transformer
+model).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from ..errors import InvalidArgumentError, require_module
+from .network import GridNetwork
+
+__all__ = ["to_pandapower", "from_pandapower", "pandapower_limits"]
+
+#: short-circuit power given to a pandapower ext_grid (ideal) on power-grid-model (VA)
+IDEAL_SOURCE_SK = 1e12
+
+
+def to_pandapower(network: GridNetwork, *, frequency: float = 50.0) -> Any:
+    """A pandapower net with the same buses, lines, transformers, source, loads and units.
+
+    The controllable units become ``sgen`` 0 .. m-1 (in the order of
+    ``network.generators``), with ``max_p_mw``, ``min_p_mw``, ``sn_mva`` and
+    ``controllable=True`` for pandapower's OPF; the voltage band becomes
+    ``min_vm_pu`` / ``max_vm_pu`` and every branch gets ``max_loading_percent = 100``.
+
+    Parameters
+    ----------
+    network : GridNetwork
+        The network.
+    frequency : float
+        System frequency (Hz), to turn ``tan1`` into a shunt conductance.
+
+    Returns
+    -------
+    pandapowerNet
+    """
+    pp = require_module("pandapower", "grid")
+    net = pp.create_empty_network(name=network.name, f_hz=frequency)  # type: ignore[attr-defined]
+    b = network.buses
+    for i in range(network.n_buses):
+        pp.create_bus(net, vn_kv=b["u_rated"].iloc[i] / 1e3, index=i,  # type: ignore[attr-defined]
+                      min_vm_pu=b["u_pu_min"].iloc[i], max_vm_pu=b["u_pu_max"].iloc[i])
+    ln = network.lines
+    for i in range(network.n_lines):
+        r = ln.iloc[i]
+        c = r.c1
+        pp.create_line_from_parameters(  # type: ignore[attr-defined]
+            net, int(r.from_bus), int(r.to_bus), length_km=1.0, r_ohm_per_km=r.r1,
+            x_ohm_per_km=r.x1, c_nf_per_km=c * 1e9, max_i_ka=r.i_n / 1e3,
+            g_us_per_km=r.tan1 * 2 * np.pi * frequency * c * 1e6, max_loading_percent=100.0,
+            index=i)
+    t = network.transformers
+    for i in range(network.n_transformers):
+        r = t.iloc[i]
+        side = "hv" if int(r.tap_side) == 0 else "lv"
+        v_side = r.u1 if side == "hv" else r.u2
+        pp.create_transformer_from_parameters(  # type: ignore[attr-defined]
+            net, int(r.from_bus), int(r.to_bus), sn_mva=r.sn / 1e6, vn_hv_kv=r.u1 / 1e3,
+            vn_lv_kv=r.u2 / 1e3, vkr_percent=r.pk / r.sn * 100, vk_percent=r.uk * 100,
+            pfe_kw=r.p0 / 1e3, i0_percent=r.i0 * 100, shift_degree=float(r.clock) * 30.0,
+            tap_side=side, tap_neutral=float(r.tap_nom), tap_min=float(r.tap_min),
+            tap_max=float(r.tap_max), tap_pos=float(r.tap_pos),
+            tap_step_percent=r.tap_size / v_side * 100 if r.tap_size else np.nan,
+            tap_changer_type="Ratio" if r.tap_size else None,
+            max_loading_percent=100.0, index=i)
+    s = network.sources
+    for i in range(len(s)):
+        pp.create_ext_grid(net, int(s["bus"].iloc[i]), vm_pu=s["u_ref_pu"].iloc[i],  # type: ignore[attr-defined]
+                           s_sc_max_mva=s["sk"].iloc[i] / 1e6, rx_max=s["rx_ratio"].iloc[i])
+    ld = network.loads
+    for i in range(len(ld)):
+        pp.create_load(net, int(ld["bus"].iloc[i]), p_mw=ld["p_norm"].iloc[i] / 1e6,  # type: ignore[attr-defined]
+                       q_mvar=ld["q_norm"].iloc[i] / 1e6)
+    g = network.generators
+    for i in range(len(g)):
+        r = g.iloc[i]
+        sn = r.s_inv / 1e6 if not np.isnan(r.s_inv) else np.nan
+        pp.create_sgen(net, int(r.bus), p_mw=r.p_norm / 1e6, q_mvar=r.q_norm / 1e6,  # type: ignore[attr-defined]
+                       sn_mva=sn, max_p_mw=r.p_max / 1e6, min_p_mw=r.p_min / 1e6,
+                       max_q_mvar=(r.q_max if not np.isnan(r.q_max) else
+                                   (r.s_inv if not np.isnan(r.s_inv) else np.nan)) / 1e6,
+                       min_q_mvar=(r.q_min if not np.isnan(r.q_min) else
+                                   (-r.s_inv if not np.isnan(r.s_inv) else np.nan)) / 1e6,
+                       controllable=True, index=i)
+    return net
+
+
+def _switch_state(net: Any) -> tuple[set[int], set[int]]:
+    """Lines and transformers cut out by open switches; error on closed bus-bus switches."""
+    open_lines: set[int] = set()
+    open_trafos: set[int] = set()
+    if "switch" not in net or len(net.switch) == 0:
+        return open_lines, open_trafos
+    sw = net.switch
+    for idx, row in sw.iterrows():
+        if row.et == "b" and bool(row.closed):
+            raise InvalidArgumentError(
+                f"switch {idx} is a closed bus-bus switch: converting it to power-grid-model is "
+                "not supported; run this net with engine='pandapower'"
+            )
+        if not bool(row.closed):
+            if row.et == "l":
+                open_lines.add(int(row.element))
+            elif row.et == "t":
+                open_trafos.add(int(row.element))
+    return open_lines, open_trafos
+
+
+def from_pandapower(net: Any) -> GridNetwork:
+    """Convert a pandapower net to a :class:`GridNetwork` (to run it on power-grid-model).
+
+    Supported: ``bus``, ``line``, two-winding ``trafo``, ``ext_grid``, ``load``,
+    ``sgen`` (in-service sgens become the controllable units, in the order of
+    ``net.sgen``), ``storage`` (as constant loads), open line/transformer switches.
+    Anything else that would change the power flow (closed bus-bus switches, ``gen``,
+    ``shunt``, ``trafo3w``, ``ward``, ``xward``, ``impedance``, ``dcline``) is an
+    error that names it.
+
+    Returns
+    -------
+    GridNetwork
+        Buses in the order of ``net.bus.index`` (positions 0..n-1).
+    """
+    for table in ("gen", "shunt", "trafo3w", "ward", "xward", "impedance", "dcline"):
+        if table in net and len(net[table]) and net[table]["in_service"].any():
+            raise InvalidArgumentError(
+                f"the pandapower net has in-service {table!r} elements, which the conversion to "
+                "power-grid-model does not support; run it with engine='pandapower'"
+            )
+    open_lines, open_trafos = _switch_state(net)
+    pos = {int(b): i for i, b in enumerate(net.bus.index)}
+    bus = net.bus
+    buses = pd.DataFrame({
+        "u_rated": bus["vn_kv"].to_numpy(float) * 1e3,
+        "u_pu_min": bus["min_vm_pu"].to_numpy(float) if "min_vm_pu" in bus else 0.95,
+        "u_pu_max": bus["max_vm_pu"].to_numpy(float) if "max_vm_pu" in bus else 1.05,
+    })
+    buses["u_pu_min"] = buses["u_pu_min"].fillna(0.95)
+    buses["u_pu_max"] = buses["u_pu_max"].fillna(1.05)
+    f_hz = float(net.f_hz)
+    ln = net.line[net.line["in_service"] & ~net.line.index.isin(list(open_lines))]
+    length = ln["length_km"].to_numpy(float)
+    par = ln["parallel"].to_numpy(float)
+    c = ln["c_nf_per_km"].to_numpy(float) * 1e-9 * length * par
+    g_s = (ln["g_us_per_km"].to_numpy(float) if "g_us_per_km" in ln else 0.0) * 1e-6 * length * par
+    b_s = 2 * np.pi * f_hz * c
+    lines = pd.DataFrame({
+        "from_bus": [pos[int(x)] for x in ln["from_bus"]],
+        "to_bus": [pos[int(x)] for x in ln["to_bus"]],
+        "r1": ln["r_ohm_per_km"].to_numpy(float) * length / par,
+        "x1": ln["x_ohm_per_km"].to_numpy(float) * length / par,
+        "c1": c,
+        "tan1": np.divide(g_s, b_s, out=np.zeros_like(b_s), where=b_s > 0),
+        "i_n": ln["max_i_ka"].to_numpy(float) * 1e3 * ln["df"].to_numpy(float) * par,
+    })
+    tr = net.trafo[net.trafo["in_service"] & ~net.trafo.index.isin(list(open_trafos))]
+    if len(tr) and (tr["parallel"] != 1).any():
+        raise InvalidArgumentError("trafo with parallel != 1: not supported by the conversion")
+    rows = []
+    for idx, r in tr.iterrows():
+        side = 0 if r.get("tap_side", "hv") in ("hv", None) or pd.isna(r.get("tap_side")) else 1
+        v_side = r.vn_hv_kv if side == 0 else r.vn_lv_kv
+        step = r.get("tap_step_percent", np.nan)
+        has_tap = not pd.isna(step) and not pd.isna(r.get("tap_pos", np.nan))
+        if r.get("tap_step_degree", 0) and not pd.isna(r.get("tap_step_degree", np.nan)):
+            raise InvalidArgumentError(f"trafo {idx}: phase-shifting taps are not supported")
+        shift = float(r.shift_degree)
+        if abs(shift / 30.0 - round(shift / 30.0)) > 1e-9:
+            raise InvalidArgumentError(
+                f"trafo {idx}: shift_degree = {shift:g} is not a multiple of 30 degrees"
+            )
+        rows.append({
+            "from_bus": pos[int(r.hv_bus)], "to_bus": pos[int(r.lv_bus)],
+            "u1": r.vn_hv_kv * 1e3, "u2": r.vn_lv_kv * 1e3, "sn": r.sn_mva * 1e6,
+            "uk": r.vk_percent / 100, "pk": r.vkr_percent / 100 * r.sn_mva * 1e6,
+            "i0": r.i0_percent / 100, "p0": r.pfe_kw * 1e3,
+            "winding_from": 2.0, "winding_to": 1.0, "clock": round(shift / 30.0) % 12,
+            "tap_side": float(side),
+            "tap_pos": float(r.tap_pos) if has_tap else 0.0,
+            "tap_nom": float(r.tap_neutral) if has_tap else 0.0,
+            "tap_min": float(r.tap_min) if has_tap else 0.0,
+            "tap_max": float(r.tap_max) if has_tap else 0.0,
+            "tap_size": step / 100 * v_side * 1e3 if has_tap else 0.0,
+        })
+    transformers = pd.DataFrame(rows, columns=list(rows[0]) if rows else ["from_bus", "to_bus",
+                                "u1", "u2", "sn", "uk", "pk"])
+    eg = net.ext_grid[net.ext_grid["in_service"]]
+    if (eg["va_degree"].abs() > 1e-12).any():
+        raise InvalidArgumentError("ext_grid with va_degree != 0 is not supported by the conversion")
+    sources = pd.DataFrame({"bus": [pos[int(x)] for x in eg["bus"]],
+                            "u_ref_pu": eg["vm_pu"].to_numpy(float),
+                            "sk": IDEAL_SOURCE_SK, "rx_ratio": 0.1})
+    load_rows = []
+    ld = net.load[net.load["in_service"]]
+    for _, r in ld.iterrows():
+        load_rows.append({"bus": pos[int(r.bus)], "p_norm": r.p_mw * r.scaling * 1e6,
+                          "q_norm": r.q_mvar * r.scaling * 1e6})
+    if "storage" in net:
+        for _, r in net.storage[net.storage["in_service"]].iterrows():
+            load_rows.append({"bus": pos[int(r.bus)], "p_norm": r.p_mw * r.scaling * 1e6,
+                              "q_norm": r.q_mvar * r.scaling * 1e6})
+    loads = pd.DataFrame(load_rows, columns=["bus", "p_norm", "q_norm"])
+    units = [("sgen", int(i)) for i in net.sgen.index[net.sgen["in_service"]]]
+    lim = pandapower_limits(net, units)
+    gens = lim["units"].copy()
+    gens["bus"] = [pos[int(x)] for x in gens["bus"]]
+    return GridNetwork(buses=buses, lines=lines, transformers=transformers, sources=sources,
+                       generators=gens, loads=loads, name=str(net.name or "pandapower"))
+
+
+def _col(df: pd.DataFrame, name: str, default: float) -> np.ndarray:
+    if name in df:
+        return df[name].to_numpy(dtype=float)
+    return np.full(len(df), default)
+
+
+def pandapower_limits(net: Any, units: list[tuple[str, int]]) -> dict[str, Any]:
+    """Limits and cost data of a pandapower net's units, buses and branches (SI units).
+
+    Units (``sgen`` or ``storage``): ``p_max = max_p_mw`` (else the present ``p_mw``:
+    curtailment only), ``p_min = min_p_mw`` (else 0), ``s_inv = sn_mva`` (else
+    ``p_max / 0.9``, a typical inverter sizing), ``q_min``/``q_max`` from
+    ``min_q_mvar``/``max_q_mvar``; the peer's default costs (c2_p 1, c2_q 0.1,
+    p_norm = p_max, q_norm = 0). For storage, generation is ``-p_mw``, so the
+    bounds are ``[-max_p_mw, -min_p_mw]``. Buses: ``min_vm_pu``/``max_vm_pu`` (else
+    0.95/1.05). Branches: ``max_loading_percent / 100`` (else 1.0).
+    """
+    rows = []
+    for element, idx in units:
+        r = net[element].loc[idx]
+        sign = 1.0 if element == "sgen" else -1.0
+        p_now = sign * float(r.p_mw) * float(r.get("scaling", 1.0)) * 1e6
+        mx = r.get("max_p_mw", np.nan)
+        mn = r.get("min_p_mw", np.nan)
+        if element == "sgen":
+            p_max = float(mx) * 1e6 if not pd.isna(mx) else max(p_now, 0.0)
+            p_min = float(mn) * 1e6 if not pd.isna(mn) else 0.0
+        else:
+            sn = float(r.get("sn_mva", np.nan)) * 1e6
+            p_max = -float(mn) * 1e6 if not pd.isna(mn) else (sn if not np.isnan(sn) else 0.0)
+            p_min = -float(mx) * 1e6 if not pd.isna(mx) else (-sn if not np.isnan(sn) else 0.0)
+        s_inv = r.get("sn_mva", np.nan)
+        s_inv = float(s_inv) * 1e6 if not pd.isna(s_inv) else max(abs(p_max), abs(p_min)) / 0.9
+        q_max = r.get("max_q_mvar", np.nan)
+        q_min = r.get("min_q_mvar", np.nan)
+        rows.append({
+            "bus": int(r.bus), "p_max": p_max, "p_min": min(p_min, p_max),
+            "s_inv": s_inv if s_inv > 0 else np.nan,
+            "q_min": float(q_min) * 1e6 if not pd.isna(q_min) else np.nan,
+            "q_max": float(q_max) * 1e6 if not pd.isna(q_max) else np.nan,
+            "pf_min": np.nan, "p_norm": p_max if p_min >= 0 else (p_min if p_max <= 0 else 0.0),
+            "q_norm": 0.0, "c1_p": 0.0, "c2_p": 1.0, "c1_q": 0.0, "c2_q": 0.1,
+        })
+    table = pd.DataFrame(rows)
+    trafo = net.trafo
+    return {
+        "units": table,
+        "v_min": np.nan_to_num(_col(net.bus, "min_vm_pu", 0.95), nan=0.95),
+        "v_max": np.nan_to_num(_col(net.bus, "max_vm_pu", 1.05), nan=1.05),
+        "line_max_loading": np.nan_to_num(_col(net.line, "max_loading_percent", 100.0),
+                                          nan=100.0) / 100.0,
+        "transformer_max_loading": np.nan_to_num(_col(trafo, "max_loading_percent", 100.0),
+                                                 nan=100.0) / 100.0,
+    }
