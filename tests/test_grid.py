@@ -16,7 +16,7 @@ from feedbackopt import grid
 from feedbackopt.errors import PlantError
 
 PEER = Path("/work/shared/peer-data/grid-feedback-optimizer")
-DATA = Path(__file__).parent / "data" / "grid"
+DATA = grid.DATA_DIR
 
 
 def _peer(name: str) -> grid.GridNetwork:

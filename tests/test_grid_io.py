@@ -13,7 +13,7 @@ import pytest
 from feedbackopt import grid
 from feedbackopt.errors import InvalidArgumentError
 
-DATA = Path(__file__).parent / "data" / "grid"
+DATA = grid.DATA_DIR
 
 
 @pytest.fixture(scope="module")

@@ -4,7 +4,6 @@ cost) and the closed loop on the peer's 97-bus network."""
 from __future__ import annotations
 
 import warnings
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -14,7 +13,7 @@ pytest.importorskip("power_grid_model")
 import feedbackopt as fo
 from feedbackopt import grid
 
-DATA = Path(__file__).parent / "data" / "grid"
+DATA = grid.DATA_DIR
 #: grid-feedback-optimizer 0.1.13's final cost on lv_97bus (gp, alpha 0.5, tol 1e-3,
 #: loading_meas_side="to"), measured by benchmarks/bench_grid_peer.py
 PEER_FINAL_COST = 1278227108.1

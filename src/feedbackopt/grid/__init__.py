@@ -4,7 +4,8 @@
 imported when a plant or loader needs them (``pip install 'feedbackopt[grid]'``).
 
 * :func:`load_network` / :class:`GridNetwork`: networks from grid-feedback-optimizer's
-  JSON and Excel files, pandapower nets and ``pandapower.networks``;
+  JSON and Excel files, pandapower nets and ``pandapower.networks``; the peer's example
+  networks ship with the package (:func:`example_network`, :data:`DATA_DIR`);
 * :class:`GridPlant`: set-points of PV inverters, batteries, EV chargers in, bus
   voltages (pu) and branch loadings (fraction) out, on power-grid-model (default)
   or pandapower, with the analytic sensitivity of the power flow;
@@ -12,12 +13,21 @@ imported when a plant or loader needs them (``pip install 'feedbackopt[grid]'``)
   :func:`setpoint_cost`.
 """
 
-from .io import from_peer_dict, load_network, read_peer_excel, read_peer_json
+from .io import (
+    DATA_DIR,
+    example_network,
+    from_peer_dict,
+    load_network,
+    read_peer_excel,
+    read_peer_json,
+)
 from .network import GridNetwork
 from .plant import GridPlant, PowerFlowSensitivity, finite_difference_jacobian
 from .problems import capability_set, grid_problem, setpoint_cost, voltage_loading_set
 
 __all__ = [
+    "DATA_DIR",
+    "example_network",
     "GridNetwork",
     "load_network",
     "from_peer_dict",

@@ -23,7 +23,12 @@ from .network import TABLES, GridNetwork
 
 logger = logging.getLogger(__name__)
 
-__all__ = ["from_peer_dict", "read_peer_json", "read_peer_excel", "load_network"]
+__all__ = ["DATA_DIR", "example_network", "from_peer_dict", "read_peer_json",
+           "read_peer_excel", "load_network"]
+
+#: the example networks shipped with feedbackopt: grid-feedback-optimizer's (MIT licence,
+#: see LICENSE-grid-feedback-optimizer there)
+DATA_DIR = Path(__file__).parent / "data"
 
 #: the peer's table names -> ours
 PEER_TABLES = {"buses": "buses", "lines": "lines", "transformers": "transformers",
@@ -202,6 +207,28 @@ def read_peer_excel(path: str | Path, *, strict_index: bool = False) -> GridNetw
     return from_peer_dict(data, name=path.stem, strict_index=strict_index)
 
 
+def example_network(name: str) -> GridNetwork:
+    """One of the example networks shipped with the package.
+
+    Parameters
+    ----------
+    name : str
+        "lv_97bus" (97 buses, 54 PV units, one 400 kVA transformer), "simple_example"
+        or "simple_example_with_transformer": grid-feedback-optimizer's examples.
+
+    Returns
+    -------
+    GridNetwork
+    """
+    path = DATA_DIR / f"{name}.json"
+    if not path.exists():
+        known = sorted(p.stem for p in DATA_DIR.glob("*.json"))
+        raise InvalidArgumentError(f"no example network {name!r}; known: {', '.join(known)}")
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", message=r".*index field is ignored")
+        return read_peer_json(path)
+
+
 def load_network(source: Any, *, strict_index: bool = False) -> GridNetwork | Any:
     """Load a network from a file, an object or a name.
 
@@ -210,7 +237,8 @@ def load_network(source: Any, *, strict_index: bool = False) -> GridNetwork | An
     source : GridNetwork, pandapower net, str or path
         A :class:`GridNetwork` (returned as is); a pandapower net (returned as is:
         run it with ``engine="pandapower"``); a path to grid-feedback-optimizer's JSON
-        or Excel file, or to a pandapower JSON file; or the name of a function of
+        or Excel file, or to a pandapower JSON file; the name of an example shipped
+        with the package (:func:`example_network`); or the name of a function of
         ``pandapower.networks`` (e.g. ``"case33bw"``).
     strict_index : bool
         See :func:`from_peer_dict`.
@@ -251,6 +279,8 @@ def load_network(source: Any, *, strict_index: bool = False) -> GridNetwork | An
         raise InvalidArgumentError(
             f"cannot tell the format of {str(path)!r}: expected .json or .xlsx"
         )
+    if (DATA_DIR / f"{source}.json").exists() and path.suffix == "":
+        return example_network(str(source))
     from ..errors import require_module
 
     pn = require_module("pandapower.networks", "grid")
