@@ -806,16 +806,27 @@ def claims(
             f"ξ over {b.n_samples} points of U = {b.multiplier_bound:.3g} gives α* = "
             f"{b.alpha_star:.3g} (< α); ξ over U~ only = {bf.multiplier_bound:.3g} gives α* = "
             f"{bf.alpha_star:.3g}. Over U, ξ grows like 1/α at points outside U~ (the step QP "
-            "must correct the violation in one step), so α < α*(α) holds for no α: ")
+            "must correct the violation in one step), so α*(α)/α stays roughly constant: ")
+    a_star_feasible = float(bf.alpha_star)
     if tuning is not None:
-        text += (f"α*(α)/α = {_fmt_list(tuning.alpha_star_ratio)} on the sweep; with ξ over U~, "
-                 f"α* ≈ {tuning.alpha_star_feasible:.3g}.")
+        a_star_feasible = tuning.alpha_star_feasible
+        never = bool(np.all(tuning.alpha_star_ratio < 1.0))
+        text += (f"α*(α)/α = {_fmt_list(tuning.alpha_star_ratio)} on the sweep "
+                 f"({'below 1 for every α swept' if never else 'not below 1 everywhere'}); with "
+                 f"ξ over U~, α* ≈ {tuning.alpha_star_feasible:.3g} (fixed point of α = α*(α)).")
     else:
-        text += f"α*(α)/α = {b.alpha_star / 0.1:.3g} at α = 0.1."
-    text += (" The implication is not contradicted (V never increased in any new-scheme run, "
-             "and every run converged, also for α far above either estimate), but as stated, "
-             "with ξ over U, its premise is met by no α on this example; with ξ over U~ it is a "
-             "sufficient condition, conservative by a factor of more than 100 here.")
+        never = b.alpha_star < 0.1
+        text += (f"α*(α)/α = {b.alpha_star / 0.1:.3g} at α = 0.1 (the tuning sweep evaluates it "
+                 "for all α).")
+    all_ok = [a for a, (ok, n) in convergence.items() if ok == n]
+    largest = max(all_ok, default=float("nan"))
+    text += (" The implication is not contradicted: V never increased in any new-scheme run, "
+             f"and every start of the grid converged for α up to {largest:g}, "
+             f"{largest / a_star_feasible:.0f} times the α* with ξ over U~. ")
+    if never:
+        text += ("But with ξ over U, as the lemma states it, its premise is met by no α swept."
+                 if tuning is not None else
+                 "But with ξ over U, as the lemma states it, α = 0.1 does not meet its premise.")
     out.append(Claim(
         "For every α < α* = 2 λ_min(G) / (L + ξ Σ ℓ_i), V is non-increasing and the iteration "
         "converges (Lemma 5).",
