@@ -1,0 +1,59 @@
+"""``feedbackopt grid``: the JSON summary, limits from the command line, the figure."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+pytest.importorskip("power_grid_model")
+
+from feedbackopt.cli import main
+
+
+def _run(capsys: pytest.CaptureFixture[str], *argv: str) -> tuple[int, dict]:
+    code = main(["grid", *argv, "--json"])
+    out = capsys.readouterr().out.strip().splitlines()
+    assert len(out) == 1  # one JSON object, nothing else on stdout
+    return code, json.loads(out[0])
+
+
+def test_json_summary_on_the_shipped_97_bus_network(capsys: pytest.CaptureFixture[str],
+                                                    tmp_path: Path) -> None:
+    png = tmp_path / "run.png"
+    code, out = _run(capsys, "lv_97bus", "--facets", "16", "--plot", str(png))
+    assert code == 0
+    for key in ("status", "iterations", "cost", "v_min", "v_max", "max_line_loading",
+                "max_trafo_loading", "max_violation", "ms_per_iteration"):
+        assert key in out
+    assert out["status"] == "converged"
+    assert out["max_trafo_loading"] == pytest.approx(1.0, abs=1e-6)
+    assert out["max_violation"] < 1e-6
+    assert out["cost"] == pytest.approx(1.27767e9, rel=1e-4)
+    assert out["iterations"] == out["sensitivity_updates"]
+    assert png.stat().st_size > 10_000
+
+
+def test_limits_from_the_command_line(capsys: pytest.CaptureFixture[str]) -> None:
+    _, base = _run(capsys, "simple_example")
+    _, tight = _run(capsys, "simple_example", "--v-max", "1.02", "--max-loading", "0.5")
+    assert base["v_max"] > 1.02  # without limits given, the file's 1.05 holds
+    assert tight["v_max"] <= 1.02 + 1e-6
+    assert tight["max_line_loading"] <= 0.5 + 1e-6
+    assert tight["cost"] > base["cost"]
+
+
+def test_primal_dual_and_pandapower_engine(capsys: pytest.CaptureFixture[str]) -> None:
+    pytest.importorskip("pandapower")
+    _, pgm = _run(capsys, "simple_example_with_transformer")
+    code, pdl = _run(capsys, "simple_example_with_transformer", "--algorithm", "primal-dual",
+                     "--engine", "pandapower", "--max-iter", "3000")
+    assert code == 0 and pdl["engine"] == "pandapower"
+    assert pdl["status"] == "converged"
+    assert pdl["cost"] == pytest.approx(pgm["cost"], rel=1e-3)
+
+
+def test_errors_are_reported_not_raised(capsys: pytest.CaptureFixture[str]) -> None:
+    code, out = _run(capsys, "no_such_network.json")
+    assert code == 2 and out["status"] == "error" and "does not exist" in out["message"]
