@@ -806,7 +806,7 @@ def claims(
             f"ξ over {b.n_samples} points of U = {b.multiplier_bound:.3g} gives α* = "
             f"{b.alpha_star:.3g} (< α); ξ over U~ only = {bf.multiplier_bound:.3g} gives α* = "
             f"{bf.alpha_star:.3g}. Over U, ξ grows like 1/α at points outside U~ (the step QP "
-            "must correct the violation in one step), so α*(α)/α stays roughly constant: ")
+            "must correct the violation in one step), so α*(α)/α does not grow as α shrinks: ")
     a_star_feasible = float(bf.alpha_star)
     if tuning is not None:
         a_star_feasible = tuning.alpha_star_feasible
