@@ -28,6 +28,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from ._validation import as_matrix, as_vector, check_positive, check_spd
+from .analysis import _output_rows
 from .controllers._qp import solve_qp_once
 from .errors import InvalidArgumentError, SolverError
 from .problem import Problem
@@ -54,12 +55,6 @@ def _metric_at(metric: MetricLike, u: FloatArray) -> FloatArray:
         return np.eye(p)
     g = metric(u) if callable(metric) else metric
     return check_spd(as_matrix(g, "metric", shape=(p, p)), "metric")
-
-
-def _output_rows(problem: Problem) -> tuple[FloatArray, FloatArray]:
-    if problem.output_set is None:
-        return np.zeros((0, problem.n_outputs)), np.zeros(0)
-    return problem.output_set.as_inequalities()
 
 
 def active_constraints(
