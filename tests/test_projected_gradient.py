@@ -233,3 +233,21 @@ def test_infeasible_step_relaxed() -> None:
     np.testing.assert_allclose(res.u_final, [-1.0], atol=1e-9)
     assert res.slack[-1, 0] > 0
     assert res.status == "max_steps"
+
+
+def test_alpha_star_over_feasible_set_certifies_small_steps(example: haberle2021.Example) -> None:
+    """xi taken over U~: alpha* ~ 0.07 certifies alpha = 0.01 and 0.05, and V never increases."""
+    for alpha in (0.01, 0.05):
+        bound = analysis.step_size_bound(example.problem, haberle2021.h, haberle2021.jacobian,
+                                         step_size=alpha, n_samples=300, feasible_only=True)
+        assert bound.certifies
+        assert 0.05 < bound.alpha_star < 0.1
+        for u0 in [(0.0, 0.0), (-0.8, -0.7), (0.3, 0.9), (-0.2, -0.3)]:
+            assert example.problem.output_violation(haberle2021.h(np.array(u0))) == 0.0
+            res = fo.simulate(example.plant, fo.ProjectedGradient(example.problem, alpha), u0, 3000)
+            v = analysis.lyapunov(example.problem, haberle2021.h, res.u, bound.multiplier_bound)
+            assert np.all(np.diff(v) <= 1e-12)
+    # over all of U (the paper's definition) the bound stays below alpha: never certifies
+    whole = analysis.step_size_bound(example.problem, haberle2021.h, haberle2021.jacobian,
+                                     step_size=0.01, n_samples=300)
+    assert not whole.certifies

@@ -138,7 +138,7 @@ def test_saddle_point_rows(summary):
     assert good["status"] == "converged"
     assert 250 <= good["iterations_to_1e-6_gap"] <= 400
     assert good["cost_reversals"] > 5  # it oscillates into the optimum
-    assert not good["lemma3_held"]
+    assert pd.isna(good["lemma3_held"])  # Lemma 3 is about the new scheme: n/a here
     for gamma, rho in ((5.0, 1.0), (5.0, 1000.0)):  # the paper's two failing tunings
         bad = _row(summary, "saddle point", 0.01, u0, gamma, rho)
         assert bad["status"] == "max_steps"

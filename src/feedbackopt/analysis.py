@@ -70,9 +70,7 @@ def _reduced_gradient(problem: Problem, u: FloatArray, y: FloatArray, jac: Float
 
 
 def _output_rows(problem: Problem) -> tuple[FloatArray, FloatArray]:
-    if problem.output_set is None:
-        return np.zeros((0, problem.n_outputs)), np.zeros(0)
-    return problem.output_set.as_inequalities()
+    return problem.output_inequalities()
 
 
 def kkt_residual(
@@ -199,6 +197,7 @@ def step_size_bound(
     n_samples: int = 400,
     seed: int = 0,
     points: ArrayLike | None = None,
+    feasible_only: bool = False,
     fd_step: float = 1e-5,
 ) -> StepSizeBound:
     """Estimate alpha* of Lemma 5, eq. (alpha_bound), by sampling U.
@@ -221,6 +220,11 @@ def step_size_bound(
         Seed of the samples.
     points : array_like (m, p), optional
         Evaluate at these points instead (e.g. a trajectory: a bound along it).
+    feasible_only : bool
+        Take xi over the points of U~ (``h(u) in Y``) only. The paper's xi is a
+        supremum over all of U, but at points outside U~ the step QP's multipliers
+        grow like 1/alpha, which makes that alpha* very conservative; starting in
+        U~ with small steps, the iterates stay close to U~ (Lemma 3).
     fd_step : float
         Step of the central finite differences for the Hessians.
 
@@ -274,9 +278,13 @@ def step_size_bound(
     xi = 0.0
     lam_min = np.inf
     n_infeasible = 0
+    n_skipped = 0
     for v in pts:
         yv = np.asarray(h(v), dtype=np.float64)
         lam_min = min(lam_min, float(np.linalg.eigvalsh(ctrl.metric(v)).min()))
+        if feasible_only and problem.output_violation(yv) > 0.0:
+            n_skipped += 1
+            continue
         try:
             info = ctrl.step(v, yv)
         except InfeasibleStepError:
@@ -293,7 +301,9 @@ def step_size_bound(
         "output_lipschitz": f"largest |eigenvalue| of the Hessian of each C_i h (central "
                             f"differences of the jacobian) over {where}",
         "multiplier_bound": f"largest output multiplier of the step QP at alpha={alpha:g}, "
-                            f"y = h(u), over {where} ({n_infeasible} infeasible skipped)",
+                            f"y = h(u), over {where}"
+                            + (f" in U~ ({n_skipped} outside U~ skipped)" if feasible_only else "")
+                            + f" ({n_infeasible} with an infeasible QP skipped)",
         "lambda_min_metric": f"smallest eigenvalue of G(u) over {where}",
     }
     return StepSizeBound(alpha_star, lip_cost, lip_out, xi, lam_min, alpha, int(pts.shape[0]),

@@ -28,7 +28,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from ._validation import as_matrix, as_vector, check_positive, check_spd
-from .analysis import _output_rows
+from .analysis import _output_rows  # (Problem.output_inequalities)
 from .controllers._qp import solve_qp_once
 from .errors import InvalidArgumentError, SolverError
 from .problem import Problem

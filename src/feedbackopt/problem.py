@@ -153,6 +153,12 @@ class Problem:
         """Number q of input-constraint rows (rows of A in A u <= b)."""
         return self.input_set.n_inequalities
 
+    def output_inequalities(self) -> tuple[FloatArray, FloatArray]:
+        """``(C, d)`` with ``Y = {y : C y <= d}``; empty ``(0, n)`` and ``(0,)`` without output constraints."""
+        if self.output_set is None:
+            return np.zeros((0, self.n_outputs)), np.zeros(0)
+        return self.output_set.as_inequalities()
+
     def output_violation(self, y: ArrayLike) -> float:
         """Largest output-constraint violation ``max(0, max_i C_i y - d_i)``."""
         return 0.0 if self.output_set is None else self.output_set.violation(y)

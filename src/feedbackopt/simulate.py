@@ -50,7 +50,8 @@ class Result:
         Output-row relaxations of those steps (output units).
     violation_bound : ndarray (k+1, l)
         Lemma 3's bound ``l_i / 2 ||u_j - u_{j-1}||^2`` on row i's violation at step j
-        (NaN at j = 0 and when no ``output_lipschitz`` was given to :func:`simulate`).
+        (NaN at j = 0, when no ``output_lipschitz`` was given to :func:`simulate`, and for
+        controllers other than ProjectedGradient, to which Lemma 3 does not apply).
     status : str
         "converged", "max_steps", "infeasible", "diverged", "stopped" or "plant_error".
     message : str
@@ -109,14 +110,15 @@ class Result:
 
     @property
     def max_transient_violation(self) -> float:
-        """Largest output violation over the whole run."""
-        return float(np.nanmax(self.violation)) if self.violation.size else 0.0
+        """Largest output violation after the first step (k >= 1; ``violation[0]`` is the start's)."""
+        return float(np.nanmax(self.violation[1:], initial=0.0))
 
     @property
     def lemma3_holds(self) -> bool | None:
         """Whether every row's violation stayed below Lemma 3's bound at every step.
 
-        None when no bound was recorded (no ``output_lipschitz`` given).
+        None when no bound was recorded (no ``output_lipschitz`` given, or a controller
+        to which Lemma 3 does not apply, such as PrimalDual and Penalty).
         """
         bound = self.violation_bound[1:]
         if bound.size == 0 or np.all(np.isnan(bound)):
@@ -322,7 +324,7 @@ def simulate(
                 break
             rows[k] = controller.output_row_values(y_next) if out is not None else np.zeros(0)
             controller.observe(u_next, y_next)
-            if ell is not None:
+            if ell is not None and controller.lemma3_applies:
                 bound[k] = 0.5 * ell * float(np.dot(u_next - u, u_next - u))
             u, y = u_next, y_next
             viol = float(max(0.0, rows[k].max())) if l_rows else 0.0

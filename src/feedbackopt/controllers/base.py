@@ -84,6 +84,8 @@ class Controller(ABC):
 
     #: name used in results and tables
     name: str = "controller"
+    #: whether Lemma 3's transient bound applies to this controller's steps
+    lemma3_applies: bool = False
 
     def __init__(self, problem: Problem, step_size: float, sensitivity: SensitivityLike) -> None:
         if not isinstance(problem, Problem):

@@ -71,6 +71,7 @@ class ProjectedGradient(Controller):
     """
 
     name = "projected-gradient"
+    lemma3_applies = True
 
     def __init__(
         self,
