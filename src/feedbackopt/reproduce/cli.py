@@ -41,6 +41,16 @@ def run(args: argparse.Namespace) -> int:
         print(f"wrote {len(out['files'])} files to {args.out} in {out['elapsed_s']:.1f} s:")
         for name in sorted(out["files"]):
             print(f"  {name}")
+        print("runs:")
+        for _, row in out["summary"].iterrows():
+            params = f"alpha={row['alpha']:g}"
+            if row["method"] == "saddle point":
+                params += f", gamma={row['gamma']:g}, rho={row['rho']:g}"
+            its = row["iterations_to_1e-6_gap"]
+            its_text = "never" if its is None or str(its) == "<NA>" else f"{int(its)}"
+            print(f"  {row['method']:<12} {params:<30} u0={row['u0']:<12} u={row['u_final']:<22} "
+                  f"gap={row['gap_final']:.1e}  iters(1e-6)={its_text:<6} "
+                  f"max viol={row['max_transient_violation']:.2e}  {row['status']}")
         print("claims:")
         for claim in out["claims"]:
             print(f"  [{claim.verdict}] {claim.claim}")

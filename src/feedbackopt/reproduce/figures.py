@@ -27,7 +27,8 @@ __all__ = ["draw_plane", "figure2", "figure3", "tuning_figure"]
 MAX_MARKERS = 1500
 
 _NEW_COLORS = ("#1b9e77", "#66a61e", "#e6ab02", "#d95f02", "#a6761d")
-_SADDLE_COLORS = ("#1f78b4", "#6a3d9a", "#e7298a", "#7570b3", "#ff7f00")
+# (5, 1) purple and (5, 1000) orange, as in the paper
+_SADDLE_COLORS = ("#1f78b4", "#33a02c", "#e7298a", "#6a3d9a", "#ff7f00")
 
 
 def draw_plane(ax: Axes, *, n_arrows: int = 17, margin: float = 0.12) -> None:
