@@ -41,17 +41,29 @@ class QPSolution:
     ----------
     x : ndarray or None
         Primal solution (None when infeasible or failed).
-    var_multipliers, row_multipliers : ndarray
-        Signed multipliers of the simple bounds and of the rows: > 0 where the
-        upper bound is active, < 0 where the lower bound is active (DAQP's convention).
+    multipliers : ndarray
+        Signed multipliers, simple bounds first, then rows: > 0 where the upper bound
+        is active, < 0 where the lower bound is active (DAQP's convention).
+    n_var_bounds : int
+        How many of them belong to simple bounds.
     status : str
         "optimal", "infeasible" or "failed".
     """
 
     x: FloatArray | None
-    var_multipliers: FloatArray
-    row_multipliers: FloatArray
+    multipliers: FloatArray
+    n_var_bounds: int
     status: str
+
+    @property
+    def var_multipliers(self) -> FloatArray:
+        """Signed multipliers of the simple bounds."""
+        return self.multipliers[: self.n_var_bounds]
+
+    @property
+    def row_multipliers(self) -> FloatArray:
+        """Signed multipliers of the rows."""
+        return self.multipliers[self.n_var_bounds:]
 
 
 def _import_daqp():  # noqa: ANN202
@@ -139,12 +151,12 @@ class StepQP:
         lam = info["lam"]
         nb = self.n_vars if self.has_var_bounds else 0
         if flag >= 1:
-            return QPSolution(x.copy(), lam[:nb], lam[nb:], "optimal")
+            return QPSolution(x.copy(), lam, nb, "optimal")
         # rebuild the workspace from scratch next time: after a failure it is not reusable
         self._ready = False
         self._model = self._daqp.Model()
         status = "infeasible" if flag == -1 else "failed"
-        return QPSolution(None, np.zeros(nb), np.zeros(self.n_rows), status)
+        return QPSolution(None, np.zeros(nb + self.n_rows), nb, status)
 
 
 def _solve_qpsolvers(solver, H, f, R, vlo, vhi, rlo, rhi) -> QPSolution:  # noqa: ANN001, N803
@@ -174,7 +186,8 @@ def _solve_qpsolvers(solver, H, f, R, vlo, vhi, rlo, rhi) -> QPSolution:  # noqa
         raise SolverError(f"QP solver {solver!r} failed: {exc}") from exc
     n_rows = 0 if R is None else R.shape[0]
     if not sol.found or sol.x is None:
-        return QPSolution(None, np.zeros(0 if vlo is None else n), np.zeros(n_rows), "infeasible")
+        nb = 0 if vlo is None else n
+        return QPSolution(None, np.zeros(nb + n_rows), nb, "infeasible")
     row_mult = np.zeros(n_rows)
     if G is not None and sol.z is not None:
         z = np.asarray(sol.z)
@@ -183,7 +196,8 @@ def _solve_qpsolvers(solver, H, f, R, vlo, vhi, rlo, rhi) -> QPSolution:  # noqa
     var_mult = np.zeros(n) if vlo is not None else np.zeros(0)
     if vlo is not None and sol.z_box is not None:
         var_mult = np.asarray(sol.z_box, dtype=np.float64)
-    return QPSolution(np.asarray(sol.x, dtype=np.float64), var_mult, row_mult, "optimal")
+    return QPSolution(np.asarray(sol.x, dtype=np.float64), np.concatenate((var_mult, row_mult)),
+                      var_mult.size, "optimal")
 
 
 def solve_qp_once(
@@ -208,7 +222,7 @@ def solve_qp_once(
         row_upper = np.full(n_rows, np.inf) if row_upper is None else row_upper
     if not has_bounds and n_rows == 0:
         x = np.asarray(np.linalg.solve(H, -f), dtype=np.float64)
-        return QPSolution(x, np.zeros(0), np.zeros(0), "optimal")
+        return QPSolution(x, np.zeros(0), 0, "optimal")
     qp = StepQP(n, n_rows, has_var_bounds=has_bounds, solver=solver)
     parts_lo: list[FloatArray] = []
     parts_hi: list[FloatArray] = []

@@ -119,6 +119,15 @@ class ProjectedGradient(Controller):
         self._all_lower = np.concatenate((inp.lower_rows, self._out_lower))
         self._all_upper = np.concatenate((inp.upper_rows, self._out_upper))
         self._rows = np.zeros((n_in_rows + n_out_rows, p))
+        # signed QP multipliers (bounds, then rows) -> [nu; mu] in as_inequalities() row order
+        q, l_rows = problem.n_input_constraints, problem.n_output_constraints
+        n_signed = (p if self._input_is_box else n_in_rows) + n_out_rows
+        self._mult_map = np.zeros((q + l_rows, n_signed))
+        n_in_signed = n_signed - n_out_rows
+        self._mult_map[:q, :n_in_signed] = inp._row_map
+        if problem.output_set is not None:
+            self._mult_map[q:, n_in_signed:] = problem.output_set._row_map
+        self._q = q
         self._zero_slack = np.zeros(problem.n_output_constraints)
         self._zero_slack.flags.writeable = False
         if n_in_rows:
@@ -187,15 +196,11 @@ class ProjectedGradient(Controller):
         self._first_solve = False
         relaxed = False
         inp = self.problem.input_set
-        out = self.problem.output_set
         if sol.status == "optimal":
             w = sol.x
             assert w is not None
-            in_signed = sol.var_multipliers if self._input_is_box else sol.row_multipliers[
-                : self._n_in_rows]
-            nu = inp.row_multipliers(in_signed)
-            mu = (out.row_multipliers(sol.row_multipliers[self._n_in_rows:])
-                  if out is not None else self._zero_slack)
+            mult = np.maximum(self._mult_map @ sol.multipliers, 0.0)
+            nu, mu = mult[: self._q], mult[self._q:]
             slack = self._zero_slack
         else:
             self._first_solve = True  # the workspace was rebuilt
@@ -215,7 +220,8 @@ class ProjectedGradient(Controller):
             np.minimum(u_next, inp.upper_rows, out=u_next)
         delta = u_next - u
         residual = math.sqrt(float(delta @ delta)) / self.step_size
-        return StepInfo(u_next, w, residual, nu, mu, nu > 0.0, mu > 0.0, relaxed, slack)
+        active = (nu > 0.0, mu > 0.0) if relaxed else _split(mult > 0.0, self._q)
+        return StepInfo(u_next, w, residual, nu, mu, active[0], active[1], relaxed, slack)
 
     def _infeasible_message(self, u: FloatArray, rows: NDArray[np.intp], slack: FloatArray) -> str:
         out = self.problem.output_set
@@ -281,3 +287,7 @@ class ProjectedGradient(Controller):
             nu = inp.row_multipliers(sol.row_multipliers[:nq])
             mu = np.maximum(sol.row_multipliers[nq:], 0.0)
         return w, nu, mu, alpha * s
+
+
+def _split(arr: NDArray[np.bool_], at: int) -> tuple[NDArray[np.bool_], NDArray[np.bool_]]:
+    return arr[:at], arr[at:]
