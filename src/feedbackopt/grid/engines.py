@@ -25,7 +25,7 @@ from numpy.typing import NDArray
 from ..errors import InvalidArgumentError, PlantError, require_module
 from .admittance import build_admittance
 from .network import GridNetwork
-from .sensitivity import BranchLoading, Linearization, prefer_dense
+from .sensitivity import BranchLoading, JacobianPattern, Linearization
 
 __all__ = ["PowerFlowResult", "PowerGridModelEngine", "PandapowerEngine", "make_engine"]
 
@@ -90,14 +90,15 @@ class PowerGridModelEngine:
         self._update = pgm.initialize_array(  # type: ignore[attr-defined]
             pgm.DatasetType.update, ct.sym_gen, self.n_units)  # type: ignore[attr-defined]
         self._update["id"] = self._input[ct.sym_gen]["id"]
-        self._output_types = {ct.node: ["u_pu", "u_angle"],
-                              ct.line: ["loading", "p_from", "p_to"]}
-        if network.n_transformers:
-            self._output_types[ct.transformer] = ["loading", "p_from", "p_to"]
+        # row-based output of whole components is faster than a columnar attribute filter
+        self._output_types = {ct.node, ct.line} | (
+            {ct.transformer} if network.n_transformers else set())
         self.admittance = build_admittance(network)
         adm = self.admittance
         nb = network.n_buses
-        self._ybus = prefer_dense(adm.ybus, nb)
+        self._ybus = sp.csr_matrix(adm.ybus)
+        self._pattern = JacobianPattern(self._ybus, np.zeros(nb, dtype=bool),
+                                        np.zeros(nb, dtype=bool))
         nl = network.n_lines
         ib = adm.i_base
         self._lines = BranchLoading(
@@ -233,7 +234,7 @@ class PowerGridModelEngine:
             self._ybus, adm.branch_y, adm.from_bus, adm.to_bus, self._v, adm.source_current,
             np.zeros(n, dtype=bool), np.zeros(n, dtype=bool),
             self.network.generators["bus"].to_numpy().astype(np.int64), 1.0 / adm.s_base,
-            np.arange(n), self._lines, self._trafos)
+            np.arange(n), self._lines, self._trafos, self._pattern)
 
     @property
     def s_base(self) -> float:
@@ -381,7 +382,7 @@ class PandapowerEngine:
             np.asarray(yf[rows, fb]).ravel(), np.asarray(yf[rows, tb]).ravel(),
             np.asarray(yt[rows, fb]).ravel(), np.asarray(yt[rows, tb]).ravel()])
         self._lin = Linearization(
-            prefer_dense(ybus, nb), branch_y, fb, tb, v,
+            sp.csr_matrix(ybus), branch_y, fb, tb, v,
             np.zeros(nb, dtype=complex), btype == REF, btype == PV, unit_bus,
             1.0 / (base * 1e6), out_bus, lines, trafos)
         return self._lin

@@ -202,9 +202,9 @@ class GridPlant:
         if self._jac is not None:
             return self._jac
         lin = self.engine.linearization()
-        jac = output_jacobian(lin, losses=self.with_losses,
-                              loss_scale=1.0 / (lin.power_scale * self.unit_scale))
-        self._jac = jac * self.unit_scale if self.unit_scale != 1.0 else jac
+        self._jac = output_jacobian(lin, losses=self.with_losses,
+                                    loss_scale=1.0 / (lin.power_scale * self.unit_scale),
+                                    input_scale=self.unit_scale)
         return self._jac
 
     @property

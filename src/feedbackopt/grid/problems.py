@@ -93,6 +93,13 @@ def capability_set(plant: GridPlant, *, facets: int = 32,
                 reach = max(c * pp + s * qq for pp in corners_p for qq in corners_q)
                 if reach <= r:
                     continue  # the P/Q box lies inside this facet
+                # the facet's edge runs between two vertices; if the P/Q box cuts all of
+                # it away, the facet is redundant
+                ends = s_inv[k] * radius / np.cos(half) * np.array(
+                    [[np.cos(th - half), np.sin(th - half)], [np.cos(th + half), np.sin(th + half)]])
+                if (np.all(ends[:, 0] > p_hi[k]) or np.all(ends[:, 0] < p_lo[k])
+                        or np.all(ends[:, 1] > q_hi[k]) or np.all(ends[:, 1] < q_lo[k])):
+                    continue
                 row = np.zeros(2 * m)
                 row[k], row[m + k] = c, s
                 rows.append(row)

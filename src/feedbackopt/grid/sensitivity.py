@@ -10,8 +10,8 @@ set-points of the controllable units: the real Jacobian
                          \\partial Q/\\partial\\theta & \\partial Q/\\partial|V| \\end{bmatrix}
 
 (rows: P at every non-slack bus, Q at every PQ bus; columns: the free angles and
-magnitudes) is factorized once per operating point and solved for all inputs at
-once, which gives ``d theta/du`` and ``d|V|/du``; branch currents ``I = Y_f V`` and
+magnitudes) is assembled in a fixed sparsity pattern, factorized by a sparse LU
+once per operating point and solved for all inputs at once, which gives ``d theta/du`` and ``d|V|/du``; branch currents ``I = Y_f V`` and
 their magnitudes, branch powers and losses follow by the chain rule.
 """
 
@@ -20,13 +20,12 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-import scipy.linalg as sla
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 from numpy.typing import NDArray
 
-__all__ = ["Linearization", "BranchLoading", "output_jacobian", "voltage_jacobian",
-           "branch_losses", "prefer_dense"]
+__all__ = ["Linearization", "BranchLoading", "JacobianPattern", "output_jacobian",
+           "voltage_jacobian", "branch_losses"]
 
 FloatArray = NDArray[np.float64]
 ComplexArray = NDArray[np.complex128]
@@ -62,10 +61,8 @@ class Linearization:
 
     Attributes
     ----------
-    ybus : ndarray or sparse (N, N)
-        Bus admittance matrix used by the power-flow equations (per unit); a dense
-        array selects dense linear algebra (faster for small networks, see
-        :func:`prefer_dense`).
+    ybus : sparse (N, N)
+        Bus admittance matrix used by the power-flow equations (per unit).
     branch_y : ndarray complex (M, 4)
         Two-port admittances ``[y_ff, y_ft, y_tf, y_tt]`` of each branch:
         ``I_f = y_ff V_f + y_ft V_t``, ``I_t = y_tf V_f + y_tt V_t``.
@@ -88,9 +85,11 @@ class Linearization:
         Engine bus of each voltage output.
     lines, transformers : BranchLoading
         Loading definitions.
+    pattern : JacobianPattern, optional
+        The Jacobian's sparsity pattern, if the engine keeps one (built when None).
     """
 
-    ybus: sp.spmatrix | np.ndarray
+    ybus: sp.spmatrix
     branch_y: ComplexArray
     from_bus: NDArray[np.int64]
     to_bus: NDArray[np.int64]
@@ -103,17 +102,99 @@ class Linearization:
     output_bus: NDArray[np.int64]
     lines: BranchLoading
     transformers: BranchLoading
+    pattern: JacobianPattern | None = None
 
 
-#: networks with at most this many buses use dense linear algebra (faster when small)
-DENSE_LIMIT = 600
+class JacobianPattern:
+    """The sparsity pattern of the power-flow Jacobian of one network, built once.
+
+    Rows are P at the non-slack buses, then Q at the PQ buses; columns the angles of
+    the non-slack buses, then the magnitudes of the PQ buses. Each step only the
+    values change, and they are written straight into the CSC arrays.
+
+    Parameters
+    ----------
+    ybus : sparse (N, N)
+        The bus admittance matrix (its pattern; the diagonal is always included).
+    slack, pv : ndarray of bool (N,)
+        Buses with fixed angle and magnitude / fixed magnitude.
+    """
+
+    def __init__(self, ybus: sp.spmatrix, slack: NDArray[np.bool_], pv: NDArray[np.bool_]) -> None:
+        n = ybus.shape[0]
+        pattern = sp.coo_matrix(sp.csr_matrix(abs(sp.csr_matrix(ybus))) + sp.eye(n, format="csr"))
+        bi, bj = pattern.row.astype(np.int64), pattern.col.astype(np.int64)
+        self.n = n
+        self.bus_i, self.bus_j = bi, bj
+        self.is_diag = bi == bj
+        self.p_eq = np.flatnonzero(~slack)
+        self.q_eq = np.flatnonzero(~slack & ~pv)
+        npq = self.p_eq.size
+        self.size = npq + self.q_eq.size
+        p_pos = np.full(n, -1)
+        p_pos[self.p_eq] = np.arange(npq)
+        q_pos = np.full(n, -1)
+        q_pos[self.q_eq] = npq + np.arange(self.q_eq.size)
+        self.p_pos, self.q_pos = p_pos, q_pos
+        # four blocks: (P, theta) re dS/dth, (P, |V|) re dS/dvm, (Q, theta) im, (Q, |V|) im
+        rows, cols, take = [], [], []
+        for rpos, cpos, code in ((p_pos, p_pos, 0), (p_pos, q_pos, 1), (q_pos, p_pos, 2),
+                                 (q_pos, q_pos, 3)):
+            ok = (rpos[bi] >= 0) & (cpos[bj] >= 0)
+            rows.append(rpos[bi[ok]])
+            cols.append(cpos[bj[ok]])
+            take.append(code * bi.size + np.flatnonzero(ok))
+        r = np.concatenate(rows)
+        c = np.concatenate(cols)
+        self._take = np.concatenate(take)
+        order = sp.csc_matrix((np.arange(1, r.size + 1, dtype=float), (r, c)),
+                              shape=(self.size, self.size))
+        self.indices, self.indptr = order.indices, order.indptr
+        self._perm = order.data.astype(np.int64) - 1  # csc position -> entry
+        self.y_values = np.asarray(sp.csr_matrix(ybus)[bi, bj]).ravel()
+
+    def matrix(self, v: ComplexArray, i_net: ComplexArray) -> sp.csc_matrix:
+        """The real Jacobian at bus voltages ``v`` with net injected currents ``i_net``."""
+        bi, bj = self.bus_i, self.bus_j
+        w = v[bi] * np.conj(self.y_values * v[bj])  # V_i conj(Y_ij V_j)
+        unit_j = 1.0 / np.abs(v[bj])
+        ds_dth = -1j * w
+        ds_dvm = w * unit_j
+        d = self.is_diag
+        ds_dth[d] += 1j * v[bi[d]] * np.conj(i_net[bi[d]])
+        ds_dvm[d] += np.conj(i_net[bi[d]]) * v[bi[d]] * unit_j[d]
+        values = np.concatenate([ds_dth.real, ds_dvm.real, ds_dth.imag, ds_dvm.imag])
+        data = values[self._take][self._perm]
+        return sp.csc_matrix((data, self.indices, self.indptr), shape=(self.size, self.size))
 
 
-def prefer_dense(a: sp.spmatrix | np.ndarray, n_buses: int) -> sp.spmatrix | np.ndarray:
-    """``a`` as a dense array for networks of at most :data:`DENSE_LIMIT` buses, else CSR."""
-    if n_buses <= DENSE_LIMIT:
-        return a.toarray() if sp.issparse(a) else np.asarray(a)
-    return sp.csr_matrix(a)
+def _solve(lin: Linearization, input_scale: float = 1.0) -> tuple[ComplexArray, FloatArray]:
+    """``dV/du`` (complex) and ``d|V|/du`` (real), both (N, 2m), per ``input_scale`` W."""
+    pat = lin.pattern if lin.pattern is not None else JacobianPattern(lin.ybus, lin.slack, lin.pv)
+    v = lin.v
+    n = v.size
+    i_net = lin.ybus @ v - lin.i_const
+    jac = pat.matrix(v, i_net)
+    m = lin.unit_bus.size
+    # right-hand side: input j changes the P (or Q) injection at its bus
+    rhs = np.zeros((pat.size, 2 * m))
+    cols = np.arange(m)
+    rp = pat.p_pos[lin.unit_bus]
+    rq = pat.q_pos[lin.unit_bus]
+    scale = lin.power_scale * input_scale
+    rhs[rp[rp >= 0], cols[rp >= 0]] = scale
+    rhs[rq[rq >= 0], m + cols[rq >= 0]] = scale
+    sol = spla.splu(jac, permc_spec="MMD_AT_PLUS_A").solve(rhs)
+    npq = pat.p_eq.size
+    if npq == n and pat.q_eq.size == n:  # every bus free (power-grid-model)
+        dth, dvm = sol[:n], sol[n:]
+    else:
+        dth = np.zeros((n, 2 * m))
+        dvm = np.zeros((n, 2 * m))
+        dth[pat.p_eq] = sol[:npq]
+        dvm[pat.q_eq] = sol[npq:]
+    dv = (1j * v)[:, None] * dth + (v / np.abs(v))[:, None] * dvm
+    return dv, dvm
 
 
 def voltage_jacobian(lin: Linearization) -> ComplexArray:
@@ -129,67 +210,7 @@ def voltage_jacobian(lin: Linearization) -> ComplexArray:
     ndarray complex (N, 2 m)
         Derivative of every bus voltage (per unit) with respect to each input.
     """
-    v = lin.v
-    n = v.size
-    vm = np.abs(v)
-    dv_dvm = v / vm
-    dense = not sp.issparse(lin.ybus)
-    if dense:
-        y = np.asarray(lin.ybus)
-        i_net = y @ v - lin.i_const
-        # dS/dtheta = j diag(V) conj(diag(I) - Y diag(V))
-        ds_dth = -1j * v[:, None] * np.conj(y) * np.conj(v)[None, :]
-        ds_dth[np.diag_indices(n)] += 1j * v * np.conj(i_net)
-        # dS/d|V| = diag(V) conj(Y) diag(conj(V/|V|)) + diag(conj(I) V/|V|)
-        ds_dvm = v[:, None] * np.conj(y) * np.conj(dv_dvm)[None, :]
-        ds_dvm[np.diag_indices(n)] += np.conj(i_net) * dv_dvm
-    else:
-        y = sp.csr_matrix(lin.ybus)
-        i_net = y @ v - lin.i_const
-        diag = sp.diags
-        ds_dth = sp.csr_matrix(1j * diag(v) @ (diag(np.conj(i_net)) - np.conj(y)
-                                                @ diag(np.conj(v))))
-        ds_dvm = sp.csr_matrix(diag(v) @ np.conj(y) @ diag(np.conj(dv_dvm))
-                               + diag(np.conj(i_net) * dv_dvm))
-    p_eq = np.flatnonzero(~lin.slack)
-    q_eq = np.flatnonzero(~lin.slack & ~lin.pv)
-    m = lin.unit_bus.size
-    # right-hand side: input j changes the P (or Q) injection at its bus
-    pos_p = np.full(n, -1)
-    pos_p[p_eq] = np.arange(p_eq.size)
-    pos_q = np.full(n, -1)
-    pos_q[q_eq] = p_eq.size + np.arange(q_eq.size)
-    rhs = np.zeros((p_eq.size + q_eq.size, 2 * m))
-    cols = np.arange(m)
-    ok_p = pos_p[lin.unit_bus] >= 0
-    ok_q = pos_q[lin.unit_bus] >= 0
-    rhs[pos_p[lin.unit_bus[ok_p]], cols[ok_p]] = lin.power_scale
-    rhs[pos_q[lin.unit_bus[ok_q]], m + cols[ok_q]] = lin.power_scale
-    if dense:
-        if p_eq.size == n and q_eq.size == n:  # no fixed buses: no sub-matrices to cut
-            jac = np.empty((2 * n, 2 * n))
-            jac[:n, :n] = ds_dth.real
-            jac[:n, n:] = ds_dvm.real
-            jac[n:, :n] = ds_dth.imag
-            jac[n:, n:] = ds_dvm.imag
-        else:
-            jac = np.block([
-                [ds_dth[np.ix_(p_eq, p_eq)].real, ds_dvm[np.ix_(p_eq, q_eq)].real],
-                [ds_dth[np.ix_(q_eq, p_eq)].imag, ds_dvm[np.ix_(q_eq, q_eq)].imag],
-            ])
-        sol = sla.lu_solve(sla.lu_factor(jac, overwrite_a=True, check_finite=False), rhs,
-                           overwrite_b=True, check_finite=False)
-    else:
-        jac = sp.bmat([
-            [ds_dth[p_eq][:, p_eq].real, ds_dvm[p_eq][:, q_eq].real],
-            [ds_dth[q_eq][:, p_eq].imag, ds_dvm[q_eq][:, q_eq].imag],
-        ], format="csc")
-        sol = spla.splu(jac).solve(rhs)
-    dth = np.zeros((n, 2 * m))
-    dvm = np.zeros((n, 2 * m))
-    dth[p_eq] = sol[: p_eq.size]
-    dvm[q_eq] = sol[p_eq.size:]
-    return (1j * v)[:, None] * dth + dv_dvm[:, None] * dvm
+    return _solve(lin)[0]
 
 
 def _magnitude_derivative(z: ComplexArray, dz: ComplexArray) -> FloatArray:
@@ -209,31 +230,34 @@ def _branch_currents(lin: Linearization, x: ComplexArray) -> tuple[ComplexArray,
 
 
 def _loading_jacobian(lin: Linearization, spec: BranchLoading, dv: ComplexArray,
-                      i_f: ComplexArray, i_t: ComplexArray, di_f: ComplexArray,
-                      di_t: ComplexArray) -> FloatArray:
+                      dvm: FloatArray, i_f: ComplexArray, i_t: ComplexArray) -> FloatArray:
+    """Rows of ``d loading / du``, each differentiated at the branch's worse end."""
     rows = spec.rows
     if rows.size == 0:
         return np.zeros((0, dv.shape[1]))
-    d_if = _magnitude_derivative(i_f[rows], di_f[rows])
-    d_it = _magnitude_derivative(i_t[rows], di_t[rows])
+    fb, tb = lin.from_bus[rows], lin.to_bus[rows]
     q_f = np.abs(i_f[rows])
     q_t = np.abs(i_t[rows])
     if spec.kind == "power":
-        fb, tb = lin.from_bus[rows], lin.to_bus[rows]
-        vf, vt = np.abs(lin.v[fb]), np.abs(lin.v[tb])
-        d_vf = _magnitude_derivative(lin.v[fb], dv[fb])
-        d_vt = _magnitude_derivative(lin.v[tb], dv[tb])
-        d_if = q_f[:, None] * d_vf + vf[:, None] * d_if
-        d_it = q_t[:, None] * d_vt + vt[:, None] * d_it
-        q_f = q_f * vf
-        q_t = q_t * vt
-    from_worse = q_f / spec.rating_from >= q_t / spec.rating_to
-    return np.where(from_worse[:, None], d_if / spec.rating_from[:, None],
-                    d_it / spec.rating_to[:, None])
+        q_f = q_f * np.abs(lin.v[fb])
+        q_t = q_t * np.abs(lin.v[tb])
+    worse_from = q_f / spec.rating_from >= q_t / spec.rating_to
+    # the current at the worse end: I = y_a V_from + y_b V_to
+    y = lin.branch_y[rows]
+    ya = np.where(worse_from, y[:, 0], y[:, 2])
+    yb = np.where(worse_from, y[:, 1], y[:, 3])
+    current = np.where(worse_from, i_f[rows], i_t[rows])
+    d_current = ya[:, None] * dv[fb] + yb[:, None] * dv[tb]
+    d_mag = _magnitude_derivative(current, d_current)
+    rating = np.where(worse_from, spec.rating_from, spec.rating_to)
+    if spec.kind == "power":  # |S| = |V| |I| at that end
+        end = np.where(worse_from, fb, tb)
+        d_mag = np.abs(current)[:, None] * dvm[end] + np.abs(lin.v[end])[:, None] * d_mag
+    return d_mag / rating[:, None]
 
 
-def output_jacobian(lin: Linearization, *, losses: bool = False,
-                    loss_scale: float = 1.0) -> FloatArray:
+def output_jacobian(lin: Linearization, *, losses: bool = False, loss_scale: float = 1.0,
+                    input_scale: float = 1.0) -> FloatArray:
     """``dy/du`` for ``y = [|V| (pu), line loading, transformer loading, (losses)]``.
 
     Parameters
@@ -244,19 +268,21 @@ def output_jacobian(lin: Linearization, *, losses: bool = False,
         Append the row of the total branch losses.
     loss_scale : float
         Output units of the losses per unit power (e.g. ``s_base`` for W).
+    input_scale : float
+        Size of one input unit in the units of ``lin.power_scale`` (1e3: inputs in kW
+        when ``power_scale`` is per W).
 
     Returns
     -------
     ndarray (n_outputs, 2 m)
     """
-    dv = voltage_jacobian(lin)
+    dv, dvm = _solve(lin, input_scale)
     i_f, i_t = _branch_currents(lin, lin.v)
-    di_f, di_t = _branch_currents(lin, dv)
-    ob = lin.output_bus
-    blocks = [_magnitude_derivative(lin.v[ob], dv[ob]),
-              _loading_jacobian(lin, lin.lines, dv, i_f, i_t, di_f, di_t),
-              _loading_jacobian(lin, lin.transformers, dv, i_f, i_t, di_f, di_t)]
+    blocks = [dvm[lin.output_bus],
+              _loading_jacobian(lin, lin.lines, dv, dvm, i_f, i_t),
+              _loading_jacobian(lin, lin.transformers, dv, dvm, i_f, i_t)]
     if losses:
+        di_f, di_t = _branch_currents(lin, dv)
         fb, tb = lin.from_bus, lin.to_bus
         # losses = Re sum_b (V_f conj(I_f) + V_t conj(I_t))
         dl = (dv[fb] * np.conj(i_f)[:, None] + lin.v[fb][:, None] * np.conj(di_f)
