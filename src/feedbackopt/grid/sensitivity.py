@@ -11,8 +11,9 @@ set-points of the controllable units: the real Jacobian
 
 (rows: P at every non-slack bus, Q at every PQ bus; columns: the free angles and
 magnitudes) is assembled in a fixed sparsity pattern, factorized by a sparse LU
-once per operating point and solved for all inputs at once, which gives ``d theta/du`` and ``d|V|/du``; branch currents ``I = Y_f V`` and
-their magnitudes, branch powers and losses follow by the chain rule.
+once per operating point and solved for all inputs at once, which gives
+``d theta/du`` and ``d|V|/du``; branch currents ``I = Y_f V`` and their magnitudes,
+branch powers and losses follow by the chain rule.
 """
 
 from __future__ import annotations
