@@ -180,10 +180,11 @@ def main() -> int:
     version = next((ln.split()[-1] for ln in version.splitlines() if ln.startswith("Version")),
                    "?")
     rows: dict[str, dict] = {}
-    peer_to, peer_from, ours, fixed, pd_ = [], [], [], [], []
+    peer_to, peer_from, ours, every2, fixed, pd_ = [], [], [], [], [], []
     for _ in range(args.repeats):  # interleaved, so that machine load hits both sides alike
         peer_to.append(run_peer(python, "to"))
         ours.append(run_ours())
+        every2.append(run_ours(update=2))
         fixed.append(run_ours(update="fixed"))
         pd_.append(run_ours(algorithm="primal-dual"))
     peer_from.append(run_peer(python, "from"))
@@ -191,6 +192,7 @@ def main() -> int:
     rows[f"grid-feedback-optimizer {version} gp, loading side 'from' (its default)"] = \
         _best(peer_from)
     rows["feedbackopt ProjectedGradient, sensitivity every step"] = _best(ours)
+    rows["feedbackopt ProjectedGradient, sensitivity every 2 steps"] = _best(every2)
     rows["feedbackopt ProjectedGradient, sensitivity fixed at start (as the peer)"] = _best(fixed)
     rows["feedbackopt PrimalDual (gamma 2000), sensitivity every step"] = _best(pd_)
     ref = rows[f"grid-feedback-optimizer {version} gp, loading side 'to'"]

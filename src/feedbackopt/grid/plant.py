@@ -192,6 +192,19 @@ class GridPlant:
         if self._u is None or not np.array_equal(self._u, u):
             self.apply(u)
 
+    def output_at(self, u: ArrayLike) -> FloatArray:
+        """``y = h(u)``, reusing the last power flow when it was solved at ``u``.
+
+        Raises
+        ------
+        PlantError
+            If the power flow does not converge.
+        """
+        u = np.asarray(u, dtype=np.float64)
+        self._solved_at(u)
+        assert self._y is not None
+        return self._y.copy()
+
     def output_jacobian(self, u: ArrayLike) -> FloatArray:
         """The analytic ``dy/du`` (n_outputs, n_inputs) at ``u``.
 
