@@ -14,7 +14,7 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["add_arguments", "run", "run_network"]
+__all__ = ["add_arguments", "run", "run_network", "run_day"]
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -48,6 +48,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="facets of the polygon replacing each inverter's S circle")
     parser.add_argument("--sensitivity-update", default="every-step",
                         help="every-step (default), fixed, or an int N: every N steps")
+    parser.add_argument("--day", action="store_true",
+                        help="instead of one run: a day of operation (synthetic load and PV "
+                             "profiles), comparing no control, Volt/VAr droop (IEEE 1547), "
+                             "primal-dual and projected gradient")
+    parser.add_argument("--intervals", type=int, default=96,
+                        help="intervals of the day (default 96: 15 minutes)")
+    parser.add_argument("--steps-per-interval", type=int, default=5, metavar="K",
+                        help="controller steps per interval of the day (default 5)")
     parser.add_argument("--json", action="store_true", help="print one JSON object")
     parser.add_argument("--plot", default=None, metavar="FILE", help="save a figure of the run")
 
@@ -160,9 +168,88 @@ def run_network(network: Any, *, algorithm: str = "projected-gradient", step_siz
     return summary
 
 
+def run_day(network: Any, *, intervals: int = 96, steps_per_interval: int = 5,
+            step_size: float = 0.5, dual_step_size: float = 2000.0, facets: int = 16,
+            v_min: float | None = None, v_max: float | None = None,
+            max_loading: float | None = None) -> dict[str, Any]:
+    """A day of operation with the four strategies (what ``feedbackopt grid --day`` prints).
+
+    Parameters
+    ----------
+    network : str, path or GridNetwork
+        See :func:`feedbackopt.grid.load_network` (a pandapower net is converted).
+    intervals : int
+        Intervals of the day.
+    steps_per_interval : int
+        Controller steps per interval.
+    step_size, dual_step_size : float
+        alpha and gamma.
+    facets : int
+        Facets of the capability polygons.
+    v_min, v_max, max_loading : float, optional
+        Limits overriding the network's.
+
+    Returns
+    -------
+    dict
+        ``strategies``: metrics per strategy; ``"_results"``: the
+        :class:`~feedbackopt.grid.day.DayResult` list; ``"_plant"``.
+    """
+    from .day import STRATEGIES, simulate_day, synthetic_day
+    from .io import load_network
+    from .plant import GridPlant
+
+    plant = GridPlant(load_network(network))
+    prof = synthetic_day(intervals)
+    results = [simulate_day(plant, s, profile=prof, steps_per_interval=steps_per_interval,
+                            step_size=step_size, dual_step_size=dual_step_size, facets=facets,
+                            v_min=v_min, v_max=v_max, max_loading=max_loading)
+               for s in STRATEGIES]
+    return {"network": str(getattr(network, "name", network)), "intervals": intervals,
+            "steps_per_interval": steps_per_interval,
+            "strategies": {r.strategy: r.metrics() for r in results},
+            "_results": results, "_plant": plant}
+
+
+def _print_day(out: dict[str, Any]) -> None:
+    print(f"{out['network']}: a day in {out['intervals']} intervals, "
+          f"{out['steps_per_interval']} steps per interval")
+    print("| strategy | voltage violation (h) | loading violation (h) | max violation "
+          "| curtailed (kWh) | reactive (kvarh) |")
+    print("|---|---:|---:|---:|---:|---:|")
+    for name, r in out["strategies"].items():
+        print(f"| {name} | {r['voltage_violation_h']:.2f} | {r['loading_violation_h']:.2f} | "
+              f"{r['max_violation']:.3g} | {r['curtailed_kwh']:.1f} | "
+              f"{r['reactive_kvarh']:.1f} |")
+
+
 def run(args: argparse.Namespace) -> int:
     """Run ``feedbackopt grid`` with parsed arguments; print; return the exit code."""
     from ..errors import FeedbackOptError
+
+    if args.day:
+        try:
+            out = run_day(args.network, intervals=args.intervals,
+                          steps_per_interval=args.steps_per_interval, step_size=args.step_size,
+                          dual_step_size=args.dual_step_size, facets=args.facets,
+                          v_min=args.v_min, v_max=args.v_max, max_loading=args.max_loading)
+        except (FeedbackOptError, ValueError, TypeError) as exc:
+            print(json.dumps({"status": "error", "message": str(exc)}) if args.json
+                  else f"error: {exc}")
+            return 2
+        results = out.pop("_results")
+        out.pop("_plant")
+        if args.plot:
+            from .day import plot_day
+
+            plot_day(results, v_max=args.v_max, title=f"{out['network']}: a day of operation"
+                     ).savefig(args.plot, dpi=120)
+            out["plot"] = args.plot
+        if args.json:
+            print(json.dumps(out))
+        else:
+            _print_day(out)
+        return 0
 
     try:
         out = run_network(

@@ -20,7 +20,8 @@ from .plant import GridPlant
 
 FloatArray = NDArray[np.float64]
 
-__all__ = ["capability_set", "voltage_loading_set", "setpoint_cost", "grid_problem"]
+__all__ = ["capability_set", "CapabilitySet", "voltage_loading_set", "setpoint_cost",
+           "grid_problem"]
 
 
 def _per_element(value: float | ArrayLike | None, default: FloatArray, name: str) -> FloatArray:
@@ -130,7 +131,62 @@ def capability_set(plant: GridPlant, *, facets: int = 32,
     keep = np.isfinite(b_box)
     a = np.vstack([a_box[keep], np.array(rows)])
     b = np.concatenate([b_box[keep], np.array(rhs)])
-    return Polyhedron(a, b)
+    return CapabilitySet(a, b, m)
+
+
+class CapabilitySet(Polyhedron):
+    """A :class:`~feedbackopt.Polyhedron` whose rows each involve one unit's (p_k, q_k) only.
+
+    Being a product of 2-D polygons, its bounding box is computed exactly unit by
+    unit (from the polygons' vertices) instead of by ``2 * dim`` linear programs.
+
+    Parameters
+    ----------
+    A, b : array_like
+        ``A u <= b``; every row must involve at most the columns ``k`` and ``m + k``.
+    n_units : int
+        m.
+    """
+
+    def __init__(self, A: ArrayLike, b: ArrayLike, n_units: int) -> None:  # noqa: N803
+        super().__init__(A, b)
+        m = int(n_units)
+        nz = self.matrix != 0
+        cols = np.arange(2 * m)
+        unit_of_col = np.where(cols < m, cols, cols - m)
+        for i in range(self.matrix.shape[0]):
+            units = np.unique(unit_of_col[nz[i]])
+            if units.size > 1:
+                raise InvalidArgumentError(f"row {i} couples units {units.tolist()}")
+        self.n_units = m
+
+    def bounding_box(self) -> tuple[FloatArray, FloatArray]:
+        """Smallest box containing the set, from the vertices of each unit's polygon."""
+        m = self.n_units
+        a, b = self.as_inequalities()
+        lo = np.full(2 * m, -np.inf)
+        hi = np.full(2 * m, np.inf)
+        big = 1e15
+        for k in range(m):
+            sel = (a[:, k] != 0) | (a[:, m + k] != 0)
+            ak = np.vstack([a[sel][:, [k, m + k]], np.eye(2), -np.eye(2)])
+            bk = np.concatenate([b[sel], np.full(4, big)])
+            i, j = np.triu_indices(ak.shape[0], 1)
+            det = ak[i, 0] * ak[j, 1] - ak[i, 1] * ak[j, 0]
+            ok = np.abs(det) > 1e-12
+            i, j, det = i[ok], j[ok], det[ok]
+            x = (bk[i] * ak[j, 1] - ak[i, 1] * bk[j]) / det
+            yv = (ak[i, 0] * bk[j] - bk[i] * ak[j, 0]) / det
+            pts = np.column_stack([x, yv])
+            feas = np.all(pts @ ak.T <= bk + 1e-9 * (1.0 + np.abs(bk)), axis=1)
+            pts = pts[feas]
+            if pts.size == 0:
+                continue
+            for col, vals in ((k, pts[:, 0]), (m + k, pts[:, 1])):
+                vmin, vmax = float(vals.min()), float(vals.max())
+                lo[col] = -np.inf if vmin <= -0.5 * big else vmin
+                hi[col] = np.inf if vmax >= 0.5 * big else vmax
+        return lo, hi
 
 
 def voltage_loading_set(plant: GridPlant, *, v_min: float | ArrayLike | None = None,

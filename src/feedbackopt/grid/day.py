@@ -1,0 +1,324 @@
+"""A day of operation: load and PV profiles, four ways to run the inverters.
+
+The profiles are synthetic and ship with the package (:func:`synthetic_day`): a
+clear summer day with a passing cloud for PV, a residential load curve with
+morning and evening peaks. In every interval the loads and the available PV
+power change; the strategies then act for ``steps_per_interval`` measurement
+steps (the controller "tracks" the moving optimum), and the state at the end of
+the interval is what the metrics count:
+
+* ``"no-control"``: every unit at its available power, no reactive power;
+* ``"volt-var"``: local Volt/VAr droop Q(V), IEEE 1547-2018's default curve for
+  category B (V1..V4 = 0.92, 0.98, 1.02, 1.08 pu; Q1 = +44 %, Q4 = -44 % of the
+  inverter rating), with watt priority (|q| <= sqrt(s^2 - p^2)) and a first-order
+  response (half the remaining change per step);
+* ``"primal-dual"``: the projected saddle-point scheme (:class:`feedbackopt.PrimalDual`),
+  its dual variable carried over from interval to interval;
+* ``"projected-gradient"``: the paper's scheme (:class:`feedbackopt.ProjectedGradient`).
+"""
+
+from __future__ import annotations
+
+import warnings
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+import pandas as pd
+from numpy.typing import NDArray
+
+from ..errors import InvalidArgumentError
+from .plant import GridPlant
+from .problems import grid_problem
+
+if TYPE_CHECKING:
+    from matplotlib.figure import Figure
+
+FloatArray = NDArray[np.float64]
+
+__all__ = ["STRATEGIES", "synthetic_day", "volt_var_curve", "DayResult", "simulate_day",
+           "plot_day"]
+
+STRATEGIES = ("no-control", "volt-var", "primal-dual", "projected-gradient")
+
+#: IEEE 1547-2018 default Volt/VAr curve, category B: (V in pu, Q as a fraction of rating)
+IEEE1547_B = ((0.92, 0.44), (0.98, 0.0), (1.02, 0.0), (1.08, -0.44))
+
+
+def synthetic_day(n_intervals: int = 96) -> pd.DataFrame:
+    """The package's synthetic day: PV availability and load, as fractions of nominal.
+
+    Parameters
+    ----------
+    n_intervals : int
+        Number of equal intervals in the 24 hours (96: 15 minutes).
+
+    Returns
+    -------
+    pandas.DataFrame
+        Columns ``hour`` (start of the interval), ``pv`` (available PV power / rated,
+        0 at night, 1 at a clear noon; a cloud halves it around 13:30) and ``load``
+        (load / the network's nominal load: 0.35 at night, peaks of 0.65 at 07:30 and
+        1.0 at 19:00).
+    """
+    if isinstance(n_intervals, bool) or not isinstance(n_intervals, (int, np.integer)) \
+            or n_intervals < 1:
+        raise InvalidArgumentError(f"n_intervals must be a positive int, got {n_intervals!r}")
+    hour = np.arange(n_intervals) * 24.0 / n_intervals
+    mid = hour + 12.0 / n_intervals
+    sun = np.clip(np.sin(np.pi * (mid - 6.0) / 14.0), 0.0, None) ** 1.5
+    sun = np.where((mid > 6.0) & (mid < 20.0), sun, 0.0)
+    cloud = 1.0 - 0.5 * np.exp(-(((mid - 13.5) / 0.35) ** 2))
+    load = (0.35 + 0.30 * np.exp(-(((mid - 7.5) / 1.2) ** 2))
+            + 0.65 * np.exp(-(((mid - 19.0) / 2.0) ** 2)))
+    return pd.DataFrame({"hour": hour, "pv": sun * cloud, "load": load})
+
+
+def volt_var_curve(v: FloatArray, curve: tuple[tuple[float, float], ...] = IEEE1547_B
+                   ) -> FloatArray:
+    """Reactive power (fraction of the inverter rating; > 0 injects) of a Volt/VAr curve.
+
+    Parameters
+    ----------
+    v : array_like
+        Voltage in pu.
+    curve : tuple of (V, Q) points
+        Piecewise-linear curve, flat outside its end points; IEEE 1547-2018's
+        category B default by default.
+
+    Returns
+    -------
+    ndarray
+    """
+    pts = np.asarray(curve, dtype=float)
+    return np.interp(np.asarray(v, dtype=float), pts[:, 0], pts[:, 1])
+
+
+@dataclass
+class DayResult:
+    """One strategy over the day.
+
+    Attributes
+    ----------
+    strategy : str
+        Which strategy.
+    hours : ndarray (T,)
+        Start of each interval (h).
+    interval_h : float
+        Length of an interval (h).
+    v_max, v_min : ndarray (T,)
+        Highest and lowest bus voltage at the end of each interval (pu).
+    max_line_loading, max_transformer_loading : ndarray (T,)
+        Largest loadings at the end of each interval.
+    violation : ndarray (T,)
+        Largest output-constraint violation at the end of each interval.
+    p_available, p, q : ndarray (T, m)
+        Available active power and the set-points at the end of each interval (kW, kvar).
+    statuses : list of str
+        The closed loop's status per interval (controllers only).
+    """
+
+    strategy: str
+    hours: FloatArray
+    interval_h: float
+    v_max: FloatArray
+    v_min: FloatArray
+    max_line_loading: FloatArray
+    max_transformer_loading: FloatArray
+    violation: FloatArray
+    p_available: FloatArray
+    p: FloatArray
+    q: FloatArray
+    statuses: list[str] = field(default_factory=list)
+
+    def metrics(self, *, threshold: float = 1e-3) -> dict[str, float]:
+        """Voltage-violation time, loading-violation time, curtailed and reactive energy.
+
+        Parameters
+        ----------
+        threshold : float
+            A limit counts as violated when exceeded by more than this (pu, fraction).
+
+        Returns
+        -------
+        dict
+            ``voltage_violation_h``, ``loading_violation_h``, ``max_violation``,
+            ``curtailed_kwh``, ``reactive_kvarh`` (sum of |q|) and ``pv_kwh`` (available).
+        """
+        dt = self.interval_h
+        return {
+            "voltage_violation_h": float(dt * np.sum(self._v_viol > threshold)),
+            "loading_violation_h": float(dt * np.sum(self._l_viol > threshold)),
+            "max_violation": float(np.max(self.violation)),
+            "curtailed_kwh": float(dt * np.sum(self.p_available - self.p)),
+            "reactive_kvarh": float(dt * np.sum(np.abs(self.q))),
+            "pv_kwh": float(dt * np.sum(self.p_available)),
+        }
+
+    _v_viol: FloatArray = field(default=None, repr=False)  # type: ignore[assignment]
+    _l_viol: FloatArray = field(default=None, repr=False)  # type: ignore[assignment]
+
+
+def simulate_day(plant: GridPlant, strategy: str, *, profile: pd.DataFrame | None = None,
+                 steps_per_interval: int = 5, step_size: float = 0.5,
+                 dual_step_size: float = 2000.0, facets: int = 16,
+                 v_min: float | None = None, v_max: float | None = None,
+                 max_loading: float | None = None) -> DayResult:
+    """Run one strategy through a day of load and PV profiles.
+
+    Parameters
+    ----------
+    plant : GridPlant
+        A plant on power-grid-model (its ``set_loads`` changes the loads); the units'
+        ``p_max`` is the rated PV power, scaled by the profile's ``pv`` each interval.
+        The plant's unit table is restored at the end.
+    strategy : {"no-control", "volt-var", "primal-dual", "projected-gradient"}
+        See the module's description.
+    profile : pandas.DataFrame, optional
+        Columns ``hour``, ``pv``, ``load`` (default :func:`synthetic_day`).
+    steps_per_interval : int
+        Measurement steps k per interval.
+    step_size, dual_step_size : float
+        alpha, and gamma of the primal-dual scheme.
+    facets : int
+        Facets of the capability polygons.
+    v_min, v_max, max_loading : float, optional
+        Limits overriding the network's (also used to count violations).
+
+    Returns
+    -------
+    DayResult
+    """
+    import feedbackopt as fo
+
+    if strategy not in STRATEGIES:
+        raise InvalidArgumentError(f"strategy must be one of {STRATEGIES}, got {strategy!r}")
+    if isinstance(steps_per_interval, bool) or not isinstance(steps_per_interval, int) \
+            or steps_per_interval < 1:
+        raise InvalidArgumentError(
+            f"steps_per_interval must be a positive int, got {steps_per_interval!r}"
+        )
+    if not hasattr(plant, "network") or not hasattr(plant.network, "loads"):
+        raise InvalidArgumentError("simulate_day needs a plant built from a GridNetwork")
+    prof = synthetic_day() if profile is None else profile
+    for col in ("hour", "pv", "load"):
+        if col not in prof:
+            raise InvalidArgumentError(f"profile lacks the column {col!r}")
+    t_n = len(prof)
+    dt = 24.0 / t_n if t_n else 1.0
+    m = plant.n_units
+    sc = plant.unit_scale
+    base_units = plant.units.copy()
+    loads = plant.network.loads
+    p_rated = base_units["p_max"].to_numpy()
+    s_rated = base_units["s_inv"].to_numpy() / sc
+    y_set_any = grid_problem(plant, v_min=v_min, v_max=v_max, max_loading=max_loading,
+                             facets=facets).output_set
+    assert y_set_any is not None
+    lo, hi = y_set_any.lower, y_set_any.upper
+    rec: dict[str, list[Any]] = {k: [] for k in ("vmax", "vmin", "ll", "tl", "viol", "vv", "lv",
+                                                 "pa", "p", "q", "status")}
+    u = plant.initial_input()
+    mu = None
+    try:
+        for t in range(t_n):
+            pv, ld = float(prof["pv"].iloc[t]), float(prof["load"].iloc[t])
+            plant.set_loads(loads["p_norm"].to_numpy() * ld, loads["q_norm"].to_numpy() * ld)
+            avail = p_rated * pv
+            plant.units["p_max"] = avail
+            plant.units["p_norm"] = avail
+            status = ""
+            if strategy in ("no-control", "volt-var"):
+                u = np.concatenate([avail / sc, np.zeros(m) if strategy == "no-control"
+                                    else u[m:]])
+                y = plant.apply(u)
+                if strategy == "volt-var":
+                    for _ in range(steps_per_interval):
+                        q_cap = np.sqrt(np.maximum(s_rated**2 - u[:m] ** 2, 0.0))
+                        target = volt_var_curve(y[plant.voltage_slice][
+                            plant.units["bus"].to_numpy()]) * s_rated
+                        q_new = u[m:] + 0.5 * (np.clip(target, -q_cap, q_cap) - u[m:])
+                        u = np.concatenate([u[:m], q_new])
+                        y = plant.apply(u)
+            else:
+                with warnings.catch_warnings():
+                    warnings.simplefilter("ignore", UserWarning)
+                    problem = grid_problem(plant, v_min=v_min, v_max=v_max,
+                                           max_loading=max_loading, facets=facets)
+                u = problem.input_set.project(u)
+                if strategy == "projected-gradient":
+                    ctrl: fo.Controller = fo.ProjectedGradient(
+                        problem, step_size, on_infeasible="relax")
+                else:
+                    ctrl = fo.PrimalDual(problem, step_size, dual_step_size, dual_initial=mu)
+                res = fo.simulate(plant, ctrl, u, steps_per_interval, tol=1e-9)
+                status = res.status
+                if res.status == "plant_error":
+                    raise RuntimeError(res.message)
+                u = res.u_final
+                y = res.y_final
+                mu = ctrl.dual_state()
+            vs = y[plant.voltage_slice]
+            rows = np.concatenate([y - hi, lo - y])
+            n_b = plant.n_buses
+            rec["vv"].append(max(0.0, float(np.max(vs - hi[:n_b])), float(np.max(lo[:n_b] - vs))))
+            rec["lv"].append(max(0.0, float(np.max((y - hi)[n_b:], initial=0.0))))
+            rec["viol"].append(max(0.0, float(np.max(rows[np.isfinite(rows)]))))
+            rec["vmax"].append(float(vs.max()))
+            rec["vmin"].append(float(vs.min()))
+            rec["ll"].append(float(np.max(y[plant.line_slice], initial=0.0)))
+            rec["tl"].append(float(np.max(y[plant.transformer_slice], initial=0.0)))
+            rec["pa"].append(avail / sc)
+            rec["p"].append(u[:m].copy())
+            rec["q"].append(u[m:].copy())
+            rec["status"].append(status)
+    finally:
+        plant.units = base_units
+        plant.set_loads(loads["p_norm"].to_numpy(), loads["q_norm"].to_numpy())
+    out = DayResult(strategy, prof["hour"].to_numpy(dtype=float), dt, np.array(rec["vmax"]),
+                    np.array(rec["vmin"]), np.array(rec["ll"]), np.array(rec["tl"]),
+                    np.array(rec["viol"]), np.array(rec["pa"]), np.array(rec["p"]),
+                    np.array(rec["q"]), rec["status"])
+    out._v_viol = np.array(rec["vv"])
+    out._l_viol = np.array(rec["lv"])
+    return out
+
+
+def plot_day(results: list[DayResult], *, v_max: float | None = None,
+             title: str | None = None) -> Figure:
+    """Voltage, transformer loading, curtailment and reactive power over the day.
+
+    Parameters
+    ----------
+    results : list of DayResult
+        One per strategy.
+    v_max : float, optional
+        Upper voltage limit to draw.
+    title : str, optional
+        Figure title.
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+    """
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(8.0, 9.0), layout="constrained")
+    ax = fig.subplots(4, 1, sharex=True)
+    for r in results:
+        h = r.hours + r.interval_h / 2
+        ax[0].plot(h, r.v_max, label=r.strategy)
+        ax[1].plot(h, r.max_transformer_loading, label=r.strategy)
+        ax[2].plot(h, np.sum(r.p_available - r.p, axis=1), label=r.strategy)
+        ax[3].plot(h, np.sum(r.q, axis=1), label=r.strategy)
+    if v_max is not None:
+        ax[0].axhline(v_max, color="grey", ls="--", lw=0.8)
+    ax[1].axhline(1.0, color="grey", ls="--", lw=0.8)
+    ax[0].set_ylabel("max |V| (pu)")
+    ax[1].set_ylabel("transformer loading")
+    ax[2].set_ylabel("curtailed P (kW)")
+    ax[3].set_ylabel("total Q (kvar)")
+    ax[3].set_xlabel("hour of the day")
+    ax[0].legend(loc="best", fontsize="small")
+    fig.suptitle(title or "a day of operation")
+    return fig
