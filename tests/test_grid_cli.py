@@ -57,3 +57,16 @@ def test_primal_dual_and_pandapower_engine(capsys: pytest.CaptureFixture[str]) -
 def test_errors_are_reported_not_raised(capsys: pytest.CaptureFixture[str]) -> None:
     code, out = _run(capsys, "no_such_network.json")
     assert code == 2 and out["status"] == "error" and "does not exist" in out["message"]
+
+
+def test_day_of_operation_table(capsys: pytest.CaptureFixture[str], tmp_path: Path) -> None:
+    png = tmp_path / "day.png"
+    code, out = _run(capsys, "lv_97bus", "--day", "--intervals", "24", "--steps-per-interval",
+                     "3", "--plot", str(png))
+    assert code == 0 and out["intervals"] == 24
+    s = out["strategies"]
+    assert list(s) == ["no-control", "volt-var", "primal-dual", "projected-gradient"]
+    assert s["no-control"]["voltage_violation_h"] >= 4.0
+    assert s["projected-gradient"]["voltage_violation_h"] == 0.0
+    assert s["projected-gradient"]["loading_violation_h"] == 0.0
+    assert png.stat().st_size > 10_000

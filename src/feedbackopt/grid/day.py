@@ -112,6 +112,8 @@ class DayResult:
         Largest loadings at the end of each interval.
     violation : ndarray (T,)
         Largest output-constraint violation at the end of each interval.
+    voltage_violation, loading_violation : ndarray (T,)
+        The same, of the voltage band only and of the loading limits only.
     p_available, p, q : ndarray (T, m)
         Available active power and the set-points at the end of each interval (kW, kvar).
     statuses : list of str
@@ -126,6 +128,8 @@ class DayResult:
     max_line_loading: FloatArray
     max_transformer_loading: FloatArray
     violation: FloatArray
+    voltage_violation: FloatArray
+    loading_violation: FloatArray
     p_available: FloatArray
     p: FloatArray
     q: FloatArray
@@ -147,16 +151,13 @@ class DayResult:
         """
         dt = self.interval_h
         return {
-            "voltage_violation_h": float(dt * np.sum(self._v_viol > threshold)),
-            "loading_violation_h": float(dt * np.sum(self._l_viol > threshold)),
+            "voltage_violation_h": float(dt * np.sum(self.voltage_violation > threshold)),
+            "loading_violation_h": float(dt * np.sum(self.loading_violation > threshold)),
             "max_violation": float(np.max(self.violation)),
             "curtailed_kwh": float(dt * np.sum(self.p_available - self.p)),
             "reactive_kvarh": float(dt * np.sum(np.abs(self.q))),
             "pv_kwh": float(dt * np.sum(self.p_available)),
         }
-
-    _v_viol: FloatArray = field(default=None, repr=False)  # type: ignore[assignment]
-    _l_viol: FloatArray = field(default=None, repr=False)  # type: ignore[assignment]
 
 
 def simulate_day(plant: GridPlant, strategy: str, *, profile: pd.DataFrame | None = None,
@@ -275,13 +276,10 @@ def simulate_day(plant: GridPlant, strategy: str, *, profile: pd.DataFrame | Non
     finally:
         plant.units = base_units
         plant.set_loads(loads["p_norm"].to_numpy(), loads["q_norm"].to_numpy())
-    out = DayResult(strategy, prof["hour"].to_numpy(dtype=float), dt, np.array(rec["vmax"]),
+    return DayResult(strategy, prof["hour"].to_numpy(dtype=float), dt, np.array(rec["vmax"]),
                     np.array(rec["vmin"]), np.array(rec["ll"]), np.array(rec["tl"]),
-                    np.array(rec["viol"]), np.array(rec["pa"]), np.array(rec["p"]),
-                    np.array(rec["q"]), rec["status"])
-    out._v_viol = np.array(rec["vv"])
-    out._l_viol = np.array(rec["lv"])
-    return out
+                    np.array(rec["viol"]), np.array(rec["vv"]), np.array(rec["lv"]),
+                    np.array(rec["pa"]), np.array(rec["p"]), np.array(rec["q"]), rec["status"])
 
 
 def plot_day(results: list[DayResult], *, v_max: float | None = None,

@@ -15,6 +15,7 @@ Both raise :class:`~feedbackopt.errors.PlantError` when the power flow does not 
 
 from __future__ import annotations
 
+import copy
 from dataclasses import dataclass
 from typing import Any
 
@@ -271,7 +272,7 @@ class PandapowerEngine:
                  tolerance_mva: float = 1e-9, max_iterations: int = 30) -> None:
         pp = require_module("pandapower", "grid")
         self._pp = pp
-        self.net = pp.copy.deepcopy(net) if hasattr(pp, "copy") else net.deepcopy()
+        self.net = copy.deepcopy(net)
         net = self.net
         if units is None:
             units = [("sgen", int(i)) for i in net.sgen.index[net.sgen.in_service]]

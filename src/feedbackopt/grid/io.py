@@ -171,7 +171,17 @@ def _check_indices(table: str, indices: list[Any], strict: bool) -> None:
 def read_peer_json(path: str | Path, *, strict_index: bool = False) -> GridNetwork:
     """Read a network file of grid-feedback-optimizer's JSON schema.
 
-    See :func:`from_peer_dict` for the schema and the errors.
+    Parameters
+    ----------
+    path : str or path
+        The file.
+    strict_index : bool
+        Make duplicated or misplaced ``index`` fields an error (see :func:`from_peer_dict`,
+        which also lists the schema and the errors).
+
+    Returns
+    -------
+    GridNetwork
     """
     path = Path(path)
     try:
@@ -184,7 +194,18 @@ def read_peer_json(path: str | Path, *, strict_index: bool = False) -> GridNetwo
 def read_peer_excel(path: str | Path, *, strict_index: bool = False) -> GridNetwork:
     """Read a network workbook of grid-feedback-optimizer (one sheet per table).
 
-    Empty cells are missing values. Needs ``openpyxl``. See :func:`from_peer_dict`.
+    Empty cells are missing values. Needs ``openpyxl``.
+
+    Parameters
+    ----------
+    path : str or path
+        The workbook (``.xlsx``).
+    strict_index : bool
+        See :func:`from_peer_dict`.
+
+    Returns
+    -------
+    GridNetwork
     """
     from ..errors import require_module
 

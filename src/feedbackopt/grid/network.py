@@ -254,21 +254,6 @@ class GridNetwork:
         default = np.where(pmin >= 0, pmax, np.where(pmax <= 0, pmin, 0.0))
         g["p_norm"] = np.where(np.isnan(pn), default, pn)
 
-    # -- derived quantities --------------------------------------------------------------
-    def initial_setpoints(self) -> np.ndarray:
-        """The generators' starting set-points ``u0 = (p_norm, q_norm)``, projected onto
-        the [p_min, p_max] and [q_min, q_max] bounds, in the input layout ``[p..., q...]``."""
-        g = self.generators
-        p = np.clip(g["p_norm"].to_numpy(), g["p_min"].to_numpy(), g["p_max"].to_numpy())
-        q = g["q_norm"].to_numpy().copy()
-        q = np.where(np.isnan(g["q_min"]), q, np.maximum(q, g["q_min"]))
-        q = np.where(np.isnan(g["q_max"]), q, np.minimum(q, g["q_max"]))
-        return np.concatenate([p, q])
-
-    def line_rated_current(self) -> np.ndarray:
-        """Rated current of each line (A)."""
-        return self.lines["i_n"].to_numpy()
-
     def summary(self) -> str:
         """One line: the sizes of the tables."""
         return (f"{self.name}: {self.n_buses} buses, {self.n_lines} lines, "

@@ -126,6 +126,11 @@ def from_pandapower(net: Any) -> GridNetwork:
     ``shunt``, ``trafo3w``, ``ward``, ``xward``, ``impedance``, ``dcline``) is an
     error that names it.
 
+    Parameters
+    ----------
+    net : pandapowerNet
+        The net.
+
     Returns
     -------
     GridNetwork
@@ -234,6 +239,20 @@ def pandapower_limits(net: Any, units: list[tuple[str, int]]) -> dict[str, Any]:
     p_norm = p_max, q_norm = 0). For storage, generation is ``-p_mw``, so the
     bounds are ``[-max_p_mw, -min_p_mw]``. Buses: ``min_vm_pu``/``max_vm_pu`` (else
     0.95/1.05). Branches: ``max_loading_percent / 100`` (else 1.0).
+
+    Parameters
+    ----------
+    net : pandapowerNet
+        The net.
+    units : list of (element, index)
+        The controllable units.
+
+    Returns
+    -------
+    dict
+        ``units`` (a table like :attr:`GridNetwork.generators`, ``bus`` being the
+        pandapower bus index), ``v_min``, ``v_max``, ``line_max_loading``,
+        ``transformer_max_loading``.
     """
     rows = []
     for element, idx in units:

@@ -6,7 +6,6 @@ from collections.abc import Callable
 from typing import Any, Literal
 
 import numpy as np
-import pandas as pd
 from numpy.typing import ArrayLike, NDArray
 
 from .._validation import as_vector
@@ -234,10 +233,6 @@ class GridPlant:
     def n_power_flows(self) -> int:
         """Power flows run so far."""
         return int(self.engine.n_power_flows)
-
-    def measurement_frame(self, y: ArrayLike) -> pd.Series:
-        """``y`` as a pandas Series indexed by :meth:`output_names`."""
-        return pd.Series(np.asarray(y, dtype=float), index=self.output_names())
 
 
 class PowerFlowSensitivity:

@@ -316,7 +316,23 @@ def grid_problem(plant: GridPlant, *, v_min: float | ArrayLike | None = None,
                  facets: int = 32, polygon: Literal["inscribed", "circumscribed"] = "inscribed",
                  voltage_weight: float = 0.0, loss_weight: float = 0.0) -> Problem:
     """A :class:`~feedbackopt.Problem` for ``plant``: capability set, voltage band and
-    loading limits, set-point cost (see the three builders for the arguments)."""
+    loading limits, set-point cost.
+
+    Parameters
+    ----------
+    plant : GridPlant
+        The plant.
+    v_min, v_max, max_loading, max_transformer_loading : float or array_like, optional
+        Output limits, see :func:`voltage_loading_set` (default: the network's).
+    facets, polygon : int, str
+        The S circle's polygon, see :func:`capability_set`.
+    voltage_weight, loss_weight : float
+        Output terms of the cost, see :func:`setpoint_cost`.
+
+    Returns
+    -------
+    Problem
+    """
     cost = setpoint_cost(plant, voltage_weight=voltage_weight, loss_weight=loss_weight)
     u_set = capability_set(plant, facets=facets, polygon=polygon)
     y_set = voltage_loading_set(plant, v_min=v_min, v_max=v_max, max_loading=max_loading,

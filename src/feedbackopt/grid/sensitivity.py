@@ -26,7 +26,7 @@ import scipy.sparse.linalg as spla
 from numpy.typing import NDArray
 
 __all__ = ["Linearization", "BranchLoading", "JacobianPattern", "output_jacobian",
-           "voltage_jacobian", "branch_losses"]
+           "voltage_jacobian"]
 
 FloatArray = NDArray[np.float64]
 ComplexArray = NDArray[np.complex128]
@@ -290,10 +290,3 @@ def output_jacobian(lin: Linearization, *, losses: bool = False, loss_scale: flo
               + dv[tb] * np.conj(i_t)[:, None] + lin.v[tb][:, None] * np.conj(di_t)).real
         blocks.append(loss_scale * dl.sum(axis=0, keepdims=True))
     return np.vstack(blocks)
-
-
-def branch_losses(lin: Linearization) -> float:
-    """Total branch losses ``Re sum (V_f conj(I_f) + V_t conj(I_t))`` in per unit."""
-    i_f, i_t = _branch_currents(lin, lin.v)
-    return float((lin.v[lin.from_bus] * np.conj(i_f) + lin.v[lin.to_bus] * np.conj(i_t))
-                 .real.sum())
