@@ -65,10 +65,6 @@ class KKTResidual:
                    self.dual_feasibility, self.complementarity)
 
 
-def _reduced_gradient(problem: Problem, u: FloatArray, y: FloatArray, jac: FloatArray) -> FloatArray:
-    return problem.cost.total_gradient(u, y, jac)
-
-
 def _output_rows(problem: Problem) -> tuple[FloatArray, FloatArray]:
     return problem.output_inequalities()
 
@@ -112,7 +108,7 @@ def kkt_residual(
     jac = np.asarray(jacobian(uu) if callable(jacobian) else jacobian, dtype=np.float64)
     a, b = problem.input_set.as_inequalities()
     c, d = _output_rows(problem)
-    grad = _reduced_gradient(problem, uu, yy, jac)
+    grad = problem.cost.total_gradient(uu, yy, jac)
     g_in = a @ uu - b
     g_out = c @ yy - d
     cj = c @ jac
@@ -254,7 +250,7 @@ def step_size_bound(
         return np.asarray(jacobian(v), dtype=np.float64)
 
     def red_grad(v: FloatArray) -> FloatArray:
-        return _reduced_gradient(problem, v, np.asarray(h(v), dtype=np.float64), jac_at(v))
+        return problem.cost.total_gradient(v, np.asarray(h(v), dtype=np.float64), jac_at(v))
 
     lip_cost = 0.0
     lip_out = np.zeros(l_rows)

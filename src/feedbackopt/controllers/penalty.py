@@ -51,11 +51,7 @@ class Penalty(Controller):
     ) -> None:
         super().__init__(problem, step_size, sensitivity)
         self.weight = check_positive(weight, "weight")
-        out = problem.output_set
-        if out is not None:
-            self._c, self._d = out.as_inequalities()
-        else:
-            self._c, self._d = np.zeros((0, problem.n_outputs)), np.zeros(0)
+        self._c, self._d = problem.output_inequalities()
         q = problem.input_set.n_inequalities
         self._no_input_mult = np.zeros(q)
         self._no_active = np.zeros(q, dtype=bool)
@@ -68,9 +64,7 @@ class Penalty(Controller):
         if not self._checked:
             self._check_first(u, y)
         jac = self.sensitivity(u)
-        cost = self.problem.cost
-        grad = np.asarray(cost.grad_u(u, y), dtype=np.float64) + jac.T @ np.asarray(
-            cost.grad_y(u, y), dtype=np.float64)
+        grad = self.problem.cost.total_gradient(u, y, jac)
         excess = np.maximum(self._c @ y - self._d, 0.0)
         grad = grad + self.weight * (self._c @ jac).T @ excess
         u_next = project_onto(self.problem.input_set, u - self.step_size * grad)

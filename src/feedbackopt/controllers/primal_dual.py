@@ -58,11 +58,7 @@ class PrimalDual(Controller):
         super().__init__(problem, step_size, sensitivity)
         self.dual_step_size = check_positive(dual_step_size, "dual_step_size")
         self.augmentation = check_positive(augmentation, "augmentation", allow_zero=True)
-        out = problem.output_set
-        if out is not None:
-            self._c, self._d = out.as_inequalities()
-        else:
-            self._c, self._d = np.zeros((0, problem.n_outputs)), np.zeros(0)
+        self._c, self._d = problem.output_inequalities()
         l_rows = self._c.shape[0]
         if dual_initial is None:
             self._mu0 = np.zeros(l_rows)
@@ -94,9 +90,7 @@ class PrimalDual(Controller):
         if not self._checked:
             self._check_first(u, y)
         jac = self.sensitivity(u)
-        cost = self.problem.cost
-        grad = np.asarray(cost.grad_u(u, y), dtype=np.float64) + jac.T @ np.asarray(
-            cost.grad_y(u, y), dtype=np.float64)
+        grad = self.problem.cost.total_gradient(u, y, jac)
         g_rows = self._c @ y - self._d
         weight = self.mu + self.augmentation * np.maximum(g_rows, 0.0)
         grad_l = grad + (self._c @ jac).T @ weight

@@ -156,10 +156,7 @@ class ProjectedGradient(Controller):
         input bounds (simple bounds for a box, rows ``A w`` otherwise) before the output rows.
         """
         jac = self.sensitivity(u)
-        cost = self.problem.cost
-        f = np.asarray(cost.grad_u(u, y), dtype=np.float64) + jac.T @ np.asarray(
-            cost.grad_y(u, y), dtype=np.float64
-        )
+        f = self.problem.cost.total_gradient(u, y, jac)  # H(u)^T grad Phi(u, y)^T
         if self._out_is_identity:
             self._rows[self._n_in_rows:] = jac
             my = y
