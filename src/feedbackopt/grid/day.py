@@ -260,11 +260,11 @@ def simulate_day(plant: GridPlant, strategy: str, *, profile: pd.DataFrame | Non
                 y = res.y_final
                 mu = ctrl.dual_state()
             vs = y[plant.voltage_slice]
-            rows = np.concatenate([y - hi, lo - y])
+            excess = np.maximum(np.maximum(y - hi, lo - y), 0.0)  # per output, 0 inside
             n_b = plant.n_buses
-            rec["vv"].append(max(0.0, float(np.max(vs - hi[:n_b])), float(np.max(lo[:n_b] - vs))))
-            rec["lv"].append(max(0.0, float(np.max((y - hi)[n_b:], initial=0.0))))
-            rec["viol"].append(max(0.0, float(np.max(rows[np.isfinite(rows)]))))
+            rec["vv"].append(float(excess[:n_b].max()))
+            rec["lv"].append(float(np.max(excess[n_b:], initial=0.0)))
+            rec["viol"].append(float(excess.max()))
             rec["vmax"].append(float(vs.max()))
             rec["vmin"].append(float(vs.min()))
             rec["ll"].append(float(np.max(y[plant.line_slice], initial=0.0)))

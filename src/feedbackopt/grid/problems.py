@@ -126,12 +126,8 @@ def capability_set(plant: GridPlant, *, facets: int = 32,
                 rhs.append(0.0)
     if not rows:
         return Box(lower, upper)
-    a_box = np.vstack([np.eye(2 * m), -np.eye(2 * m)])
-    b_box = np.concatenate([upper, -lower])
-    keep = np.isfinite(b_box)
-    a = np.vstack([a_box[keep], np.array(rows)])
-    b = np.concatenate([b_box[keep], np.array(rhs)])
-    return CapabilitySet(a, b, m)
+    a_box, b_box = Box(lower, upper).as_inequalities()
+    return CapabilitySet(np.vstack([a_box, np.array(rows)]), np.concatenate([b_box, rhs]), m)
 
 
 class CapabilitySet(Polyhedron):
