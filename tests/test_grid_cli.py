@@ -59,6 +59,14 @@ def test_errors_are_reported_not_raised(capsys: pytest.CaptureFixture[str]) -> N
     assert code == 2 and out["status"] == "error" and "does not exist" in out["message"]
 
 
+@pytest.mark.xfail(strict=True, reason="core: StepQP ignores the exit flag of daqp.Model.setup, "
+                   "so an infeasible first step QP raises RuntimeError instead of a status")
+def test_impossible_limits_are_an_infeasible_status(capsys: pytest.CaptureFixture[str]) -> None:
+    # the source holds bus 0 at 1.0 pu: no set-point can bring it below 0.99
+    code, out = _run(capsys, "simple_example", "--v-max", "0.99")
+    assert out["status"] == "infeasible" and "row 0" in out["message"]
+
+
 def test_day_of_operation_table(capsys: pytest.CaptureFixture[str], tmp_path: Path) -> None:
     png = tmp_path / "day.png"
     code, out = _run(capsys, "lv_97bus", "--day", "--intervals", "24", "--steps-per-interval",

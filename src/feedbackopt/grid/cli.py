@@ -257,11 +257,13 @@ def run(args: argparse.Namespace) -> int:
             dual_step_size=args.dual_step_size, v_min=args.v_min, v_max=args.v_max,
             max_loading=args.max_loading, engine=args.engine, max_iter=args.max_iter,
             tol=args.tol, facets=args.facets, sensitivity_update=_update(args.sensitivity_update))
-    except (FeedbackOptError, ValueError, TypeError) as exc:
+    except (FeedbackOptError, ValueError, TypeError, RuntimeError) as exc:
+        # RuntimeError: a QP solver that fails outside the library's own error handling
+        message = f"{type(exc).__name__}: {exc}"
         if args.json:
-            print(json.dumps({"status": "error", "message": str(exc)}))
+            print(json.dumps({"status": "error", "message": message}))
         else:
-            print(f"error: {exc}")
+            print(f"error: {message}")
         return 2
     res = out.pop("_result")
     plant = out.pop("_plant")
