@@ -85,7 +85,8 @@ fo_ = res.final_output
 v = np.asarray(fo_[ComponentType.node]["u_pu"])
 vmax = np.array([b.u_pu_max for b in net.buses]); vmin = np.array([b.u_pu_min for b in net.buses])
 line = np.asarray(fo_[ComponentType.line]["loading"])
-trafo = np.asarray(fo_[ComponentType.transformer]["loading"])
+trafo = (np.asarray(fo_[ComponentType.transformer]["loading"])
+         if ComponentType.transformer in fo_ else np.zeros(1))
 steps = np.array(timers["step"]); flows = np.array(timers["power_flow"])
 n = len(steps)
 print(json.dumps({
@@ -121,12 +122,12 @@ def ensure_peer_venv(venv: Path) -> Path:
     return python
 
 
-def run_peer(python: Path, side: str) -> dict:
+def run_peer(python: Path, side: str, network: Path = NETWORK) -> dict:
     with tempfile.NamedTemporaryFile("w", suffix=".py", delete=False) as fh:
         fh.write(PEER_RUNNER)
         runner = fh.name
     try:
-        proc = subprocess.run([str(python), runner, str(NETWORK), side], capture_output=True,
+        proc = subprocess.run([str(python), runner, str(network), side], capture_output=True,
                               text=True, env=dict(os.environ, MPLBACKEND="Agg"), check=True)
     finally:
         os.unlink(runner)
@@ -134,21 +135,24 @@ def run_peer(python: Path, side: str) -> dict:
 
 
 def run_ours(*, update: str | int = "every-step", algorithm: str = "projected-gradient",
-             facets: int = 32) -> dict:
+             facets: int = 32, network: Path = NETWORK, solver: str = "daqp") -> dict:
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        net = grid.load_network(NETWORK)
+        net = grid.load_network(network)
     plant = grid.GridPlant(net)
     problem = grid.grid_problem(plant, facets=facets)
     sens = grid.PowerFlowSensitivity(plant, update)
     if algorithm == "projected-gradient":
-        ctrl: fo.Controller = fo.ProjectedGradient(problem, 0.5, sensitivity=sens)
+        ctrl: fo.Controller = fo.ProjectedGradient(problem, 0.5, sensitivity=sens,
+                                                    solver=solver)
     else:
         ctrl = fo.PrimalDual(problem, 0.5, 2000.0, sensitivity=sens)
     u0 = plant.initial_input()
     t0 = time.perf_counter()
     res = fo.simulate(plant, ctrl, u0, 1000, tol=1e-6)
     elapsed = time.perf_counter() - t0
+    if res.status == "infeasible":
+        return {"reported": res.status, "message": res.message}
     y = res.y_final
     v = y[plant.voltage_slice]
     return {
@@ -207,6 +211,28 @@ def main() -> int:
               f"{ref['ms_per_iteration'] / r['ms_per_iteration']:.1f}x | {r['cost']:.6e} | "
               f"{100 * (r['cost'] / ref['cost'] - 1):+.3f} % | {r['voltage_violation']:.1e} | "
               f"{load_v:.1e} | {r['reported']} |")
+    # an impossible problem: the source holds bus 0 at 1.0 pu, its limit says 0.99
+    data = json.loads((grid.DATA_DIR / "simple_example.json").read_text())
+    data["buses"][0]["u_pu_max"] = 0.99
+    with tempfile.TemporaryDirectory() as tmp:
+        bad = Path(tmp) / "impossible.json"
+        bad.write_text(json.dumps(data))
+        peer_bad = run_peer(python, "to", bad)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # the QP solver's own "infeasible" warning
+            # clarabel: the core's DAQP path raises on an infeasible *first* QP (see notes)
+            ours_bad = run_ours(network=bad, solver="clarabel")
+    print("\nsimple_example with bus 0 limited to 0.99 pu while its source holds 1.0 pu "
+          "(the step QP is infeasible):\n")
+    print("| implementation | status reported | message |")
+    print("|---|---|---|")
+    print(f"| grid-feedback-optimizer {version} gp | {peer_bad['reported']} after "
+          f"{peer_bad['iterations']} iteration(s) | its QP solver said infeasible "
+          f"{peer_bad['infeasible_steps']} time(s) (printed, not returned) |")
+    print(f"| feedbackopt ProjectedGradient | {ours_bad['reported']} | "
+          f"{ours_bad.get('message', '')[:160]}... |")
+    rows["impossible: peer"] = peer_bad
+    rows["impossible: feedbackopt"] = ours_bad
     if args.json:
         args.json.write_text(json.dumps(rows, indent=2))
     return 0
