@@ -29,7 +29,7 @@ from numpy.typing import NDArray
 
 from ..errors import InvalidArgumentError
 from .plant import GridPlant
-from .problems import grid_problem
+from .problems import grid_problem, voltage_loading_set
 
 if TYPE_CHECKING:
     from matplotlib.figure import Figure
@@ -213,10 +213,8 @@ def simulate_day(plant: GridPlant, strategy: str, *, profile: pd.DataFrame | Non
     loads = plant.network.loads
     p_rated = base_units["p_max"].to_numpy()
     s_rated = base_units["s_inv"].to_numpy() / sc
-    y_set_any = grid_problem(plant, v_min=v_min, v_max=v_max, max_loading=max_loading,
-                             facets=facets).output_set
-    assert y_set_any is not None
-    lo, hi = y_set_any.lower, y_set_any.upper
+    y_set = voltage_loading_set(plant, v_min=v_min, v_max=v_max, max_loading=max_loading)
+    lo, hi = y_set.lower, y_set.upper
     rec: dict[str, list[Any]] = {k: [] for k in ("vmax", "vmin", "ll", "tl", "viol", "vv", "lv",
                                                  "pa", "p", "q", "status")}
     u = plant.initial_input()

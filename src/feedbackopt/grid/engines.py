@@ -270,7 +270,7 @@ class PandapowerEngine:
 
     def __init__(self, net: Any, *, units: list[tuple[str, int]] | None = None,
                  tolerance_mva: float = 1e-9, max_iterations: int = 30) -> None:
-        pp = require_module("pandapower", "grid")
+        pp: Any = require_module("pandapower", "grid")
         self._pp = pp
         self.net = copy.deepcopy(net)
         net = self.net
