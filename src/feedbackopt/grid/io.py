@@ -9,7 +9,6 @@ mix-up.
 from __future__ import annotations
 
 import json
-import logging
 import math
 import warnings
 from pathlib import Path
@@ -20,8 +19,6 @@ import pandas as pd
 
 from ..errors import InvalidArgumentError, InvalidTypeError
 from .network import TABLES, GridNetwork
-
-logger = logging.getLogger(__name__)
 
 __all__ = ["DATA_DIR", "example_network", "from_peer_dict", "read_peer_json",
            "read_peer_excel", "load_network"]
