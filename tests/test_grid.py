@@ -186,3 +186,46 @@ def test_sensitivity_update_schedules(lv97: grid.GridNetwork) -> None:
     assert abs(results["fixed"][0].cost[-1] - results["every-step"][0].cost[-1]) > 1.0
     with pytest.raises(ValueError, match="update"):
         grid.PowerFlowSensitivity(plant, 0)
+
+
+def test_storage_unit_on_pandapower_sign_and_sensitivity() -> None:
+    pp = pytest.importorskip("pandapower")
+    net = _case33_with_pv()
+    st = pp.create_storage(net, 12, p_mw=0.0, max_e_mwh=1.0, sn_mva=0.25, max_p_mw=0.2,
+                           min_p_mw=-0.2)
+    units = [("sgen", int(i)) for i in net.sgen.index] + [("storage", int(st))]
+    plant = grid.GridPlant(net, engine="pandapower", units=units)
+    # generation positive: a discharging battery (p > 0) is pandapower's p_mw < 0
+    assert plant.units["p_min"].iloc[-1] == -0.2e6 and plant.units["p_max"].iloc[-1] == 0.2e6
+    u = np.array([300.0, 250.0, 200.0, 100.0, 150.0, 0.0, 0.0, 0.0, 0.0, 40.0])
+    plant.apply(u)
+    assert plant.engine.net.storage.at[st, "p_mw"] == pytest.approx(-0.15)
+    jac = plant.output_jacobian(u)
+    ref = grid.finite_difference_jacobian(plant, u, step=1e-2)
+    assert max(_blockwise_error(plant, jac, ref).values()) < 1e-4
+    # discharging raises the voltage at the battery's bus
+    assert jac[12, 4] > 0
+
+
+def test_conversion_to_power_grid_model_names_what_it_cannot_take() -> None:
+    pp = pytest.importorskip("pandapower")
+    from feedbackopt.errors import InvalidArgumentError
+    from feedbackopt.grid.pandapower_convert import from_pandapower
+
+    net = _case33_with_pv()
+    back = from_pandapower(net)
+    # the five open tie lines of case33bw (in_service=False) are left out
+    assert (back.n_buses, back.n_lines, back.n_generators) == (33, 32, 4)
+    u = np.array([300.0, 250.0, 200.0, 100.0, 20.0, -30.0, 10.0, 0.0])
+    on_pgm = grid.GridPlant(back).apply(u)
+    on_pp = grid.GridPlant(net, engine="pandapower").apply(u)
+    # equal up to the 1e12 VA source impedance that stands in for the ideal ext_grid
+    assert np.abs(on_pgm[:33] - on_pp[:33]).max() < 5e-6
+    pp.create_gen(net, 5, p_mw=0.1, vm_pu=1.0)
+    with pytest.raises(InvalidArgumentError, match="in-service 'gen' elements"):
+        from_pandapower(net)
+    net2 = _case33_with_pv()
+    b = pp.create_bus(net2, vn_kv=12.66)
+    pp.create_switch(net2, 3, b, et="b", closed=True)
+    with pytest.raises(InvalidArgumentError, match="closed bus-bus switch"):
+        from_pandapower(net2)
