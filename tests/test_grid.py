@@ -37,8 +37,12 @@ def _blockwise_error(plant: grid.GridPlant, jac: np.ndarray, ref: np.ndarray) ->
                      ("transformer", plant.transformer_slice)):
         if ref[sl].size:
             out[name] = float(np.abs(jac[sl] - ref[sl]).max() / np.abs(ref[sl]).max())
-    if plant.with_losses:
-        out["losses"] = float(abs(jac[-1] - ref[-1]).max() / np.abs(ref[-1]).max())
+    if plant.losses_index is not None:
+        i = plant.losses_index
+        out["losses"] = float(abs(jac[i] - ref[i]).max() / np.abs(ref[i]).max())
+    if plant.source_power_slice is not None:
+        sl = plant.source_power_slice
+        out["source_power"] = float(np.abs(jac[sl] - ref[sl]).max() / np.abs(ref[sl]).max())
     return out
 
 
@@ -91,11 +95,18 @@ def test_analytic_sensitivity_matches_finite_differences_pgm(lv97: grid.GridNetw
 
 
 def test_transformer_network_sensitivity_small() -> None:
-    plant = grid.GridPlant(_peer("simple_example_with_transformer.json"), losses=True)
+    plant = grid.GridPlant(_peer("simple_example_with_transformer.json"), losses=True,
+                           source_power=True)
     u = np.array([30.0, 5.0])
     err = _blockwise_error(plant, plant.output_jacobian(u),
                            grid.finite_difference_jacobian(plant, u, step=1e-3))
+    assert set(err) == {"voltage", "line", "transformer", "losses", "source_power"}
     assert max(err.values()) < 1e-5, err
+    # the grid supplies the load minus the PV plus the losses
+    y = plant.apply(u)
+    p_src, q_src = y[plant.source_power_slice]
+    assert p_src == pytest.approx(10.0 - 30.0 + y[plant.losses_index], rel=1e-9)
+    assert plant.output_names()[-2:] == ["source_p", "source_q"]
     # raising reactive power raises the voltage at the generator bus (bus 2)
     assert plant.output_jacobian(u)[2, 1] > 0
 
@@ -111,7 +122,7 @@ def _case33_with_pv():  # noqa: ANN202
 
 def test_analytic_sensitivity_matches_finite_differences_pandapower() -> None:
     net = _case33_with_pv()
-    plant = grid.GridPlant(net, engine="pandapower", losses=True)
+    plant = grid.GridPlant(net, engine="pandapower", losses=True, source_power=True)
     u = np.array([300.0, 250.0, 200.0, 100.0, 20.0, -30.0, 10.0, 0.0])
     jac = plant.output_jacobian(u)
     ref = grid.finite_difference_jacobian(plant, u, step=1e-2)

@@ -45,12 +45,15 @@ class PowerFlowResult:
         Loading as the engine reports it (1.0 = 100 %).
     losses : float
         Active-power losses of all branches (W).
+    source_power : complex
+        Power drawn from the upstream grid, summed over the sources (W + j var).
     """
 
     vm_pu: FloatArray
     line_loading: FloatArray
     transformer_loading: FloatArray
     losses: float
+    source_power: complex = 0j
 
 
 class PowerGridModelEngine:
@@ -92,7 +95,7 @@ class PowerGridModelEngine:
             pgm.DatasetType.update, ct.sym_gen, self.n_units)  # type: ignore[attr-defined]
         self._update["id"] = self._input[ct.sym_gen]["id"]
         # row-based output of whole components is faster than a columnar attribute filter
-        self._output_types = {ct.node, ct.line} | (
+        self._output_types = {ct.node, ct.line, ct.source} | (
             {ct.transformer} if network.n_transformers else set())
         self.admittance = build_admittance(network)
         adm = self.admittance
@@ -222,8 +225,10 @@ class PowerGridModelEngine:
             losses += float(np.sum(tr["p_from"] + tr["p_to"]))
         else:
             t_loading = np.zeros(0)
+        src = out[ct.source]
         return PowerFlowResult(node["u_pu"].astype(float), line["loading"].astype(float),
-                               t_loading, losses)
+                               t_loading, losses,
+                               complex(float(src["p"].sum()), float(src["q"].sum())))
 
     def linearization(self) -> Linearization:
         """The :class:`Linearization` of the last solved power flow."""
@@ -235,7 +240,8 @@ class PowerGridModelEngine:
             self._ybus, adm.branch_y, adm.from_bus, adm.to_bus, self._v, adm.source_current,
             np.zeros(n, dtype=bool), np.zeros(n, dtype=bool),
             self.network.generators["bus"].to_numpy().astype(np.int64), 1.0 / adm.s_base,
-            np.arange(n), self._lines, self._trafos, self._pattern)
+            np.arange(n), self._lines, self._trafos, self._pattern,
+            adm.source_bus, adm.source_admittance)
 
     @property
     def s_base(self) -> float:
@@ -329,7 +335,9 @@ class PandapowerEngine:
               if len(net.trafo) else np.zeros(0))
         losses = float(net.res_line["pl_mw"].sum() + (net.res_trafo["pl_mw"].sum()
                                                       if len(net.trafo) else 0.0)) * 1e6
-        return PowerFlowResult(vm, ll, tl, losses)
+        eg = net.res_ext_grid
+        source = complex(float(eg["p_mw"].sum()), float(eg["q_mvar"].sum())) * 1e6
+        return PowerFlowResult(vm, ll, tl, losses, source)
 
     def linearization(self) -> Linearization:
         """The :class:`Linearization` of the last ``runpp`` solution (from its ppc)."""

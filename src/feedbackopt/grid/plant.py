@@ -35,7 +35,10 @@ class GridPlant:
         Sensitivities per W are of order 1e-7 pu, which is badly scaled for a QP
         solver; per kW they are of order 1e-4.
     losses : bool
-        Append the total branch losses (in ``power_unit``) as the last output.
+        Append the total branch losses (in ``power_unit``) to the outputs.
+    source_power : bool
+        Append the active and reactive power drawn from the upstream grid (summed over
+        the sources, in ``power_unit``; negative when the grid feeds back) after them.
     **engine_options
         Passed to the engine (``tolerance``, ``max_iterations``, for pandapower
         ``units``).
@@ -48,9 +51,10 @@ class GridPlant:
         ``2 m``: the input is ``u = [p_1 .. p_m, q_1 .. q_m]`` in ``power_unit``
         (kW and kvar by default; generation positive).
     n_outputs : int
-        ``n_buses + n_lines + n_transformers (+ 1)``: the output is
-        ``y = [|V| (pu) of every bus, line loading, transformer loading, (losses)]``,
-        loadings as fractions (1.0 = 100 %) the way the engine reports them.
+        ``n_buses + n_lines + n_transformers (+ 1) (+ 2)``: the output is
+        ``y = [|V| (pu) of every bus, line loading, transformer loading, (losses),
+        (P, Q from the upstream grid)]``, loadings as fractions (1.0 = 100 %) the way
+        the engine reports them.
     units : pandas.DataFrame
         Per unit: ``bus`` and the limits and cost coefficients of
         :class:`~feedbackopt.grid.network.GridNetwork.generators`, in SI units (W).
@@ -66,7 +70,7 @@ class GridPlant:
 
     def __init__(self, network: Any, *, engine: EngineName = "power-grid-model",
                  power_unit: Literal["kW", "W", "MW"] = "kW", losses: bool = False,
-                 **engine_options: Any) -> None:
+                 source_power: bool = False, **engine_options: Any) -> None:
         scales = {"W": 1.0, "kW": 1e3, "MW": 1e6}
         if power_unit not in scales:
             raise InvalidArgumentError(
@@ -79,8 +83,10 @@ class GridPlant:
         self.n_units = int(self.engine.n_units)
         self.n_inputs = 2 * self.n_units
         self.with_losses = bool(losses)
+        self.with_source_power = bool(source_power)
         self._describe()
-        self.n_outputs = self.n_buses + self.n_lines + self.n_transformers + int(losses)
+        self.n_outputs = (self.n_buses + self.n_lines + self.n_transformers + int(losses)
+                          + 2 * int(source_power))
         self._u: FloatArray | None = None
         self._y: FloatArray | None = None
         self._jac: FloatArray | None = None
@@ -132,7 +138,16 @@ class GridPlant:
     @property
     def losses_index(self) -> int | None:
         """Index of the losses in ``y`` (None if not an output)."""
-        return self.n_outputs - 1 if self.with_losses else None
+        if not self.with_losses:
+            return None
+        return self.n_buses + self.n_lines + self.n_transformers
+
+    @property
+    def source_power_slice(self) -> slice | None:
+        """Where P and Q from the upstream grid are in ``y`` (None if not outputs)."""
+        if not self.with_source_power:
+            return None
+        return slice(self.n_outputs - 2, self.n_outputs)
 
     def output_names(self) -> list[str]:
         """A name for every output, e.g. ``"vm[3]"``, ``"line_loading[0]"``."""
@@ -141,6 +156,8 @@ class GridPlant:
         names += [f"transformer_loading[{i}]" for i in range(self.n_transformers)]
         if self.with_losses:
             names.append("losses")
+        if self.with_source_power:
+            names += ["source_p", "source_q"]
         return names
 
     def input_names(self) -> list[str]:
@@ -178,6 +195,9 @@ class GridPlant:
         parts = [res.vm_pu, res.line_loading, res.transformer_loading]
         if self.with_losses:
             parts.append(np.array([res.losses / self.unit_scale]))
+        if self.with_source_power:
+            s = res.source_power / self.unit_scale
+            parts.append(np.array([s.real, s.imag]))
         y = np.concatenate(parts)
         self._u = u.copy()
         self._y = y
@@ -216,7 +236,8 @@ class GridPlant:
         lin = self.engine.linearization()
         self._jac = output_jacobian(lin, losses=self.with_losses,
                                     loss_scale=1.0 / (lin.power_scale * self.unit_scale),
-                                    input_scale=self.unit_scale)
+                                    input_scale=self.unit_scale,
+                                    source_power=self.with_source_power)
         return self._jac
 
     @property

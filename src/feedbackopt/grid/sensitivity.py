@@ -88,6 +88,9 @@ class Linearization:
         Loading definitions.
     pattern : JacobianPattern, optional
         The Jacobian's sparsity pattern, if the engine keeps one (built when None).
+    source_bus, source_admittance : ndarray, optional
+        Buses and admittances of sources behind an impedance (power-grid-model); when
+        None, the sources are the ideal ``slack`` buses (pandapower).
     """
 
     ybus: sp.spmatrix
@@ -104,6 +107,8 @@ class Linearization:
     lines: BranchLoading
     transformers: BranchLoading
     pattern: JacobianPattern | None = None
+    source_bus: NDArray[np.int64] | None = None
+    source_admittance: ComplexArray | None = None
 
 
 class JacobianPattern:
@@ -257,9 +262,25 @@ def _loading_jacobian(lin: Linearization, spec: BranchLoading, dv: ComplexArray,
     return d_mag / rating[:, None]
 
 
+def _source_power_jacobian(lin: Linearization, dv: ComplexArray) -> ComplexArray:
+    """``d S_source / du`` (2m,): the power drawn from the upstream grid, summed over sources."""
+    if lin.source_bus is not None and lin.source_admittance is not None:
+        # S = V conj(y_s (u_ref - V)) = V conj(i_const) - |V|^2 conj(y_s)
+        b, ys = lin.source_bus, lin.source_admittance
+        vb = lin.v[b]
+        d_abs2 = 2.0 * (np.conj(vb)[:, None] * dv[b]).real
+        ds = dv[b] * np.conj(lin.i_const[b])[:, None] - np.conj(ys)[:, None] * d_abs2
+        return ds.sum(axis=0)
+    # ideal slack: S = V conj(Y V) at the slack buses, where dV = 0
+    ref = np.flatnonzero(lin.slack)
+    y_ref = sp.csr_matrix(lin.ybus)[ref]
+    return (lin.v[ref][:, None] * np.conj(y_ref @ dv)).sum(axis=0)
+
+
 def output_jacobian(lin: Linearization, *, losses: bool = False, loss_scale: float = 1.0,
-                    input_scale: float = 1.0) -> FloatArray:
-    """``dy/du`` for ``y = [|V| (pu), line loading, transformer loading, (losses)]``.
+                    input_scale: float = 1.0, source_power: bool = False) -> FloatArray:
+    """``dy/du`` for ``y = [|V| (pu), line loading, transformer loading, (losses), (P, Q
+    from the upstream grid)]``.
 
     Parameters
     ----------
@@ -272,6 +293,9 @@ def output_jacobian(lin: Linearization, *, losses: bool = False, loss_scale: flo
     input_scale : float
         Size of one input unit in the units of ``lin.power_scale`` (1e3: inputs in kW
         when ``power_scale`` is per W).
+    source_power : bool
+        Append the rows of the active and reactive power drawn from the upstream grid
+        (scaled like the losses).
 
     Returns
     -------
@@ -289,4 +313,7 @@ def output_jacobian(lin: Linearization, *, losses: bool = False, loss_scale: flo
         dl = (dv[fb] * np.conj(i_f)[:, None] + lin.v[fb][:, None] * np.conj(di_f)
               + dv[tb] * np.conj(i_t)[:, None] + lin.v[tb][:, None] * np.conj(di_t)).real
         blocks.append(loss_scale * dl.sum(axis=0, keepdims=True))
+    if source_power:
+        ds = loss_scale * _source_power_jacobian(lin, dv)
+        blocks.append(np.vstack([ds.real, ds.imag]))
     return np.vstack(blocks)
