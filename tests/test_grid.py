@@ -240,3 +240,23 @@ def test_conversion_to_power_grid_model_names_what_it_cannot_take() -> None:
     pp.create_switch(net2, 3, b, et="b", closed=True)
     with pytest.raises(InvalidArgumentError, match="closed bus-bus switch"):
         from_pandapower(net2)
+
+
+def test_current_based_transformer_loading_on_power_grid_model(lv97: grid.GridNetwork) -> None:
+    """With transformer_loading="current", power-grid-model's transformer loading is
+    pandapower's definition, and the sensitivity follows it."""
+    pytest.importorskip("pandapower")
+    cur = grid.GridPlant(lv97, transformer_loading="current")
+    pp_plant = grid.GridPlant(lv97, engine="pandapower")
+    pw = grid.GridPlant(lv97)
+    u = cur.initial_input()
+    u[: cur.n_units] *= 0.5
+    t = cur.transformer_slice
+    y_cur, y_pp, y_pw = cur.apply(u)[t], pp_plant.apply(u)[t], pw.apply(u)[t]
+    assert y_cur == pytest.approx(y_pp, abs=2e-4)  # both current based; sources differ
+    assert abs(y_pw[0] - y_cur[0]) > 1e-3  # s / sn is another number (|V| != 1)
+    jac = cur.output_jacobian(u)
+    ref = grid.finite_difference_jacobian(cur, u, step=1e-3)
+    assert max(_blockwise_error(cur, jac, ref).values()) < 1e-4
+    with pytest.raises(ValueError, match="transformer_loading"):
+        grid.GridPlant(lv97, transformer_loading="apparent")

@@ -41,6 +41,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         default="auto",
                         help="power-flow engine (auto: power-grid-model for the peer's files, "
                              "pandapower for pandapower nets)")
+    parser.add_argument("--transformer-loading", choices=["engine", "current"], default="engine",
+                        help="power-grid-model's transformer loading: its own s / sn (engine) "
+                             "or current based like pandapower (current)")
     parser.add_argument("--max-iter", type=int, default=1000, metavar="N")
     parser.add_argument("--tol", type=float, default=1e-6,
                         help="stop when ||u+ - u|| / alpha (kW) and the violation are below it")
@@ -73,7 +76,8 @@ def run_network(network: Any, *, algorithm: str = "projected-gradient", step_siz
                 dual_step_size: float = 2000.0, v_min: float | None = None,
                 v_max: float | None = None, max_loading: float | None = None,
                 engine: str = "auto", max_iter: int = 1000, tol: float = 1e-6,
-                facets: int = 32, sensitivity_update: str | int = "every-step") -> dict[str, Any]:
+                facets: int = 32, sensitivity_update: str | int = "every-step",
+                transformer_loading: str = "engine") -> dict[str, Any]:
     """Run the closed loop on a network and summarize it (what the CLI prints).
 
     Parameters
@@ -96,6 +100,8 @@ def run_network(network: Any, *, algorithm: str = "projected-gradient", step_siz
         Facets of the capability polygons.
     sensitivity_update : "every-step", "fixed" or int
         See :class:`~feedbackopt.grid.PowerFlowSensitivity`.
+    transformer_loading : {"engine", "current"}
+        On power-grid-model: its own transformer loading or a current-based one.
 
     Returns
     -------
@@ -113,7 +119,8 @@ def run_network(network: Any, *, algorithm: str = "projected-gradient", step_siz
     net = load_network(network)
     if engine == "auto":
         engine = "pandapower" if type(net).__name__ == "pandapowerNet" else "power-grid-model"
-    plant = GridPlant(net, engine=engine)  # type: ignore[arg-type]
+    options = {"transformer_loading": transformer_loading} if engine == "power-grid-model" else {}
+    plant = GridPlant(net, engine=engine, **options)  # type: ignore[arg-type]
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", UserWarning)
         problem = grid_problem(plant, v_min=v_min, v_max=v_max, max_loading=max_loading,
@@ -256,7 +263,8 @@ def run(args: argparse.Namespace) -> int:
             args.network, algorithm=args.algorithm, step_size=args.step_size,
             dual_step_size=args.dual_step_size, v_min=args.v_min, v_max=args.v_max,
             max_loading=args.max_loading, engine=args.engine, max_iter=args.max_iter,
-            tol=args.tol, facets=args.facets, sensitivity_update=_update(args.sensitivity_update))
+            tol=args.tol, facets=args.facets, sensitivity_update=_update(args.sensitivity_update),
+            transformer_loading=args.transformer_loading)
     except (FeedbackOptError, ValueError, TypeError, RuntimeError) as exc:
         # RuntimeError: a QP solver that fails outside the library's own error handling
         message = f"{type(exc).__name__}: {exc}"

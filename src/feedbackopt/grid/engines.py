@@ -67,18 +67,27 @@ class PowerGridModelEngine:
         Newton-Raphson tolerance on the voltage (pu).
     max_iterations : int
         Newton-Raphson iteration limit.
+    transformer_loading : {"engine", "current"}
+        "engine": power-grid-model's own transformer loading ``max(s_from, s_to) / sn``;
+        "current": ``max(i_from / i_rated,from, i_to / i_rated,to)`` with
+        ``i_rated = sn / (sqrt(3) u)`` on each side (pandapower's definition).
 
     Notes
     -----
     power-grid-model reports a line's loading as ``max(i_from, i_to) / i_n`` and a
     transformer's as ``max(s_from, s_to) / sn``; the sensitivities differentiate
-    exactly these.
+    exactly what is reported.
     """
 
     name = "power-grid-model"
 
     def __init__(self, network: GridNetwork, *, tolerance: float = 1e-10,
-                 max_iterations: int = 30) -> None:
+                 max_iterations: int = 30, transformer_loading: str = "engine") -> None:
+        if transformer_loading not in ("engine", "current"):
+            raise InvalidArgumentError(
+                f"transformer_loading must be 'engine' or 'current', got {transformer_loading!r}"
+            )
+        self.transformer_loading = transformer_loading
         pgm = require_module("power_grid_model", "grid")
         self._pgm = pgm
         self.network = network
@@ -108,8 +117,16 @@ class PowerGridModelEngine:
         self._lines = BranchLoading(
             np.arange(nl), network.lines["i_n"].to_numpy() / ib[adm.from_bus[:nl]],
             network.lines["i_n"].to_numpy() / ib[adm.to_bus[:nl]], "current")
-        sn = network.transformers["sn"].to_numpy() / adm.s_base
-        self._trafos = BranchLoading(nl + np.arange(network.n_transformers), sn, sn, "power")
+        t = network.transformers
+        sn = t["sn"].to_numpy()
+        rows_t = nl + np.arange(network.n_transformers)
+        if transformer_loading == "engine":
+            self._trafos = BranchLoading(rows_t, sn / adm.s_base, sn / adm.s_base, "power")
+        else:
+            self._i_rated = (sn / (np.sqrt(3.0) * t["u1"].to_numpy()),
+                             sn / (np.sqrt(3.0) * t["u2"].to_numpy()))
+            self._trafos = BranchLoading(rows_t, self._i_rated[0] / ib[adm.from_bus[rows_t]],
+                                         self._i_rated[1] / ib[adm.to_bus[rows_t]], "current")
         self._v: np.ndarray | None = None
         self.n_power_flows = 0
 
@@ -221,7 +238,11 @@ class PowerGridModelEngine:
         losses = float(np.sum(line["p_from"] + line["p_to"]))
         if ct.transformer in out:
             tr = out[ct.transformer]
-            t_loading = tr["loading"].astype(float)
+            if self.transformer_loading == "engine":
+                t_loading = tr["loading"].astype(float)
+            else:
+                t_loading = np.maximum(tr["i_from"] / self._i_rated[0],
+                                       tr["i_to"] / self._i_rated[1]).astype(float)
             losses += float(np.sum(tr["p_from"] + tr["p_to"]))
         else:
             t_loading = np.zeros(0)
