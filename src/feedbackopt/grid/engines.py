@@ -181,24 +181,15 @@ class PowerGridModelEngine:
         src["rx_ratio"] = s["rx_ratio"].to_numpy()
         data[ct.source] = src
         lt = pgm.LoadGenType.const_power  # type: ignore[attr-defined]
-        ld = net.loads
-        load = init(inp, ct.sym_load, len(ld))
-        load["id"] = ids(len(ld))
-        load["node"] = ld["bus"].to_numpy()
-        load["status"] = 1
-        load["type"] = lt
-        load["p_specified"] = ld["p_norm"].to_numpy()
-        load["q_specified"] = ld["q_norm"].to_numpy()
-        data[ct.sym_load] = load
-        g = net.generators
-        gen = init(inp, ct.sym_gen, len(g))
-        gen["id"] = ids(len(g))
-        gen["node"] = g["bus"].to_numpy()
-        gen["status"] = 1
-        gen["type"] = lt
-        gen["p_specified"] = g["p_norm"].to_numpy()
-        gen["q_specified"] = g["q_norm"].to_numpy()
-        data[ct.sym_gen] = gen
+        for component, table in ((ct.sym_load, net.loads), (ct.sym_gen, net.generators)):
+            arr = init(inp, component, len(table))  # constant-power injections
+            arr["id"] = ids(len(table))
+            arr["node"] = table["bus"].to_numpy()
+            arr["status"] = 1
+            arr["type"] = lt
+            arr["p_specified"] = table["p_norm"].to_numpy()
+            arr["q_specified"] = table["q_norm"].to_numpy()
+            data[component] = arr
         return data
 
     def set_loads(self, p: FloatArray, q: FloatArray) -> None:
