@@ -251,3 +251,20 @@ def test_alpha_star_over_feasible_set_certifies_small_steps(example: haberle2021
     whole = analysis.step_size_bound(example.problem, haberle2021.h, haberle2021.jacobian,
                                      step_size=0.01, n_samples=300)
     assert not whole.certifies
+
+
+def test_first_step_infeasible_through_a_zero_sensitivity_row() -> None:
+    """An output the inputs cannot move (a zero row of dh/du) outside Y: DAQP's setup itself fails."""
+    cost = fo.Cost(lambda u, y: float(u @ u), lambda u, y: 2 * u, lambda u, y: np.zeros(2))
+    pb = fo.Problem(cost, fo.Box([-1.0, -1.0], [1.0, 1.0]), fo.Box([-np.inf, -np.inf], [0.99, 5.0]))
+    jac = np.array([[0.0, 0.0], [1.0, 1.0]])
+    plant = fo.StaticPlant(lambda u: np.array([1.0, u[0] + u[1]]), lambda u: jac, n_inputs=2)
+    for solver in ("daqp", "clarabel"):
+        res = fo.simulate(plant, fo.ProjectedGradient(pb, 0.1, solver=solver), [0.5, 0.5], 10)
+        assert res.status == "infeasible", (solver, res.message)
+        assert "row 0 (1*y[0] <= 0.99; needs relaxing by 0.01)" in res.message
+        relaxed = fo.simulate(plant, fo.ProjectedGradient(pb, 0.1, solver=solver,
+                                                          on_infeasible="relax"), [0.5, 0.5], 200)
+        assert relaxed.relaxed.all()
+        np.testing.assert_allclose(relaxed.slack[:, 0], 0.01, atol=1e-8)
+        np.testing.assert_allclose(relaxed.u_final, [0.0, 0.0], atol=1e-6)  # the rest is optimized

@@ -134,25 +134,31 @@ class StepQP:
                 lower[:nb] if nb else None, upper[:nb] if nb else None, lower[nb:], upper[nb:],
             )
         model = self._model
+        nb = self.n_vars if self.has_var_bounds else 0
         if not self._ready:
             rows = R if self.n_rows else np.zeros((0, self.n_vars))
-            model.setup(H, f, rows, upper, lower)
+            flag, _ = model.setup(H, f, rows, upper, lower)
+            if flag < 0:  # setup already proves infeasibility (e.g. a zero row out of bounds)
+                return self._failed(flag, nb)
             model.settings = _DAQP_SETTINGS
             self._ready = True
         else:
-            model.update(
+            flag = model.update(
                 H=H if update_H else None,
                 f=f,
                 A=R if (update_R and self.n_rows) else None,
                 bupper=upper,
                 blower=lower,
             )
+            if flag is not None and flag < 0:
+                return self._failed(flag, nb)
         x, _, flag, info = model.solve()
-        lam = info["lam"]
-        nb = self.n_vars if self.has_var_bounds else 0
         if flag >= 1:
-            return QPSolution(x.copy(), lam, nb, "optimal")
-        # rebuild the workspace from scratch next time: after a failure it is not reusable
+            return QPSolution(x.copy(), info["lam"], nb, "optimal")
+        return self._failed(flag, nb)
+
+    def _failed(self, flag: int, nb: int) -> QPSolution:
+        """Report a failed solve; rebuild the workspace from scratch on the next call."""
         self._ready = False
         self._model = self._daqp.Model()
         status = "infeasible" if flag == -1 else "failed"
@@ -180,7 +186,8 @@ def _solve_qpsolvers(solver, H, f, R, vlo, vhi, rlo, rhi) -> QPSolution:  # noqa
     )
     try:
         with warnings.catch_warnings():
-            warnings.filterwarnings("ignore", message="Converted matrix")
+            # conversions and "terminated with status ..." notes: the status is reported instead
+            warnings.filterwarnings("ignore", module=r"qpsolvers(\..*)?$")
             sol = qpsolvers.solve_problem(problem, solver=solver)
     except Exception as exc:  # noqa: BLE001 - re-raised as the library's own
         raise SolverError(f"QP solver {solver!r} failed: {exc}") from exc
