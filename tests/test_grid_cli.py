@@ -59,8 +59,6 @@ def test_errors_are_reported_not_raised(capsys: pytest.CaptureFixture[str]) -> N
     assert code == 2 and out["status"] == "error" and "does not exist" in out["message"]
 
 
-@pytest.mark.xfail(strict=True, reason="core: StepQP ignores the exit flag of daqp.Model.setup, "
-                   "so an infeasible first step QP raises RuntimeError instead of a status")
 def test_impossible_limits_are_an_infeasible_status(capsys: pytest.CaptureFixture[str]) -> None:
     # the source holds bus 0 at 1.0 pu: no set-point can bring it below 0.99
     code, out = _run(capsys, "simple_example", "--v-max", "0.99")
