@@ -135,7 +135,7 @@ def run_peer(python: Path, side: str, network: Path = NETWORK) -> dict:
 
 
 def run_ours(*, update: str | int = "every-step", algorithm: str = "projected-gradient",
-             facets: int = 32, network: Path = NETWORK, solver: str = "daqp") -> dict:
+             facets: int = 32, network: Path = NETWORK) -> dict:
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         net = grid.load_network(network)
@@ -143,8 +143,7 @@ def run_ours(*, update: str | int = "every-step", algorithm: str = "projected-gr
     problem = grid.grid_problem(plant, facets=facets)
     sens = grid.PowerFlowSensitivity(plant, update)
     if algorithm == "projected-gradient":
-        ctrl: fo.Controller = fo.ProjectedGradient(problem, 0.5, sensitivity=sens,
-                                                    solver=solver)
+        ctrl: fo.Controller = fo.ProjectedGradient(problem, 0.5, sensitivity=sens)
     else:
         ctrl = fo.PrimalDual(problem, 0.5, 2000.0, sensitivity=sens)
     u0 = plant.initial_input()
@@ -218,10 +217,7 @@ def main() -> int:
         bad = Path(tmp) / "impossible.json"
         bad.write_text(json.dumps(data))
         peer_bad = run_peer(python, "to", bad)
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")  # the QP solver's own "infeasible" warning
-            # clarabel: the core's DAQP path raises on an infeasible *first* QP (see notes)
-            ours_bad = run_ours(network=bad, solver="clarabel")
+        ours_bad = run_ours(network=bad)
     print("\nsimple_example with bus 0 limited to 0.99 pu while its source holds 1.0 pu "
           "(the step QP is infeasible):\n")
     print("| implementation | status reported | message |")

@@ -265,9 +265,8 @@ def run(args: argparse.Namespace) -> int:
             max_loading=args.max_loading, engine=args.engine, max_iter=args.max_iter,
             tol=args.tol, facets=args.facets, sensitivity_update=_update(args.sensitivity_update),
             transformer_loading=args.transformer_loading)
-    except (FeedbackOptError, ValueError, TypeError, RuntimeError) as exc:
-        # RuntimeError: a QP solver that fails outside the library's own error handling
-        message = f"{type(exc).__name__}: {exc}"
+    except (FeedbackOptError, ValueError, TypeError) as exc:
+        message = str(exc)
         if args.json:
             print(json.dumps({"status": "error", "message": message}))
         else:
