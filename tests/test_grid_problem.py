@@ -132,3 +132,15 @@ def test_closed_loop_on_the_peers_97_bus_network(lv97_plant: grid.GridPlant) -> 
     assert cost_w2 == pytest.approx(PEER_FINAL_COST, rel=1e-3)
     assert cost_w2 < PEER_FINAL_COST  # and we are not worse
     assert problem.input_set.contains(res.u_final, tol=1e-9)
+
+
+def test_unbounded_reactive_power_is_warned(small_plant: grid.GridPlant) -> None:
+    saved = small_plant.units.copy()
+    try:
+        small_plant.units["s_inv"] = np.nan
+        with pytest.warns(UserWarning, match="unbounded reactive power"):
+            problem = grid.grid_problem(small_plant)
+        lo, hi = problem.input_set.bounding_box()
+        assert np.isinf(lo[1]) and np.isinf(hi[1]) and hi[0] == 60.0
+    finally:
+        small_plant.units = saved
