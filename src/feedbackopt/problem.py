@@ -129,8 +129,7 @@ class Problem:
             raise InvalidArgumentError("n_outputs is required when output_set is None")
         if int(n_outputs) < 1:
             raise InvalidArgumentError(f"n_outputs must be >= 1, got {n_outputs}")
-        lo, hi = input_set.bounding_box()
-        if not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi))):
+        if not input_set.is_bounded():
             warnings.warn(
                 "input_set is unbounded: the convergence guarantee of the paper "
                 "(Assumption 3, compact U) does not apply",

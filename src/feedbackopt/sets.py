@@ -40,15 +40,16 @@ class ConstraintSet:
     upper_rows: FloatArray
     _upper_idx: NDArray[np.intp] = field(init=False, repr=False)
     _lower_idx: NDArray[np.intp] = field(init=False, repr=False)
-    _row_map: FloatArray = field(init=False, repr=False)
+    _row_gather: NDArray[np.intp] = field(init=False, repr=False)
+    _row_sign: FloatArray = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "_upper_idx", np.flatnonzero(np.isfinite(self.upper_rows)))
         object.__setattr__(self, "_lower_idx", np.flatnonzero(np.isfinite(self.lower_rows)))
-        m = self.upper_rows.size
-        # row_multipliers as one product: rows of as_inequalities() from the signed two-sided ones
-        eye = np.eye(m)
-        object.__setattr__(self, "_row_map", np.vstack([eye[self._upper_idx], -eye[self._lower_idx]]))
+        # row_multipliers as one gather: rows of as_inequalities() from the signed two-sided ones
+        object.__setattr__(self, "_row_gather", np.concatenate([self._upper_idx, self._lower_idx]))
+        object.__setattr__(self, "_row_sign", np.concatenate(
+            [np.ones(self._upper_idx.size), -np.ones(self._lower_idx.size)]))
 
     @property
     def dim(self) -> int:
@@ -81,7 +82,7 @@ class ConstraintSet:
 
         ``signed[j] > 0`` means the upper bound of row j is active, ``< 0`` the lower one.
         """
-        return np.maximum(self._row_map @ signed, 0.0)
+        return np.maximum(signed[self._row_gather] * self._row_sign, 0.0)
 
     def row_values(self, x: FloatArray) -> FloatArray:
         """Return ``A x - b`` for the rows of :meth:`as_inequalities` (``<= 0`` inside)."""
@@ -122,6 +123,22 @@ class ConstraintSet:
                               method="highs")
                 out[i] = sign * res.fun if res.status == 0 else -sign * np.inf
         return lo, hi
+
+    def is_bounded(self) -> bool:
+        """True if the set is bounded.
+
+        For ``{x : A x <= b}`` (non-empty) this holds iff only ``d = 0`` solves
+        ``A d <= 0``, i.e. iff the rows of A span the space and some strictly positive
+        ``lambda`` has ``A^T lambda = 0`` (Stiemke's lemma): one rank test and one LP.
+        """
+        a, _ = self.as_inequalities()
+        if a.shape[0] == 0 or np.linalg.matrix_rank(a) < self.dim:
+            return False
+        from scipy.optimize import linprog
+
+        res = linprog(np.zeros(a.shape[0]), A_eq=a.T, b_eq=np.zeros(self.dim),
+                      bounds=[(1.0, None)] * a.shape[0], method="highs")
+        return bool(res.status == 0)
 
     def sample(self, n: int, rng: np.random.Generator | int | None = None) -> FloatArray:
         """Draw ``n`` points uniformly from the set (requires a bounded set).
@@ -205,6 +222,10 @@ class Box(ConstraintSet):
     def bounding_box(self) -> tuple[FloatArray, FloatArray]:
         """The box itself."""
         return self.lower_rows.copy(), self.upper_rows.copy()
+
+    def is_bounded(self) -> bool:
+        """True if every bound is finite."""
+        return bool(np.all(np.isfinite(self.lower_rows)) and np.all(np.isfinite(self.upper_rows)))
 
     def __repr__(self) -> str:
         return f"Box(lower={self.lower_rows.tolist()}, upper={self.upper_rows.tolist()})"

@@ -120,13 +120,14 @@ class ProjectedGradient(Controller):
         self._all_upper = np.concatenate((inp.upper_rows, self._out_upper))
         self._rows = np.zeros((n_in_rows + n_out_rows, p))
         # signed QP multipliers (bounds, then rows) -> [nu; mu] in as_inequalities() row order
-        q, l_rows = problem.n_input_constraints, problem.n_output_constraints
-        n_signed = (p if self._input_is_box else n_in_rows) + n_out_rows
-        self._mult_map = np.zeros((q + l_rows, n_signed))
-        n_in_signed = n_signed - n_out_rows
-        self._mult_map[:q, :n_in_signed] = inp._row_map
+        q = problem.n_input_constraints
+        n_in_signed = p if self._input_is_box else n_in_rows
+        gathers, signs = [inp._row_gather], [inp._row_sign]
         if problem.output_set is not None:
-            self._mult_map[q:, n_in_signed:] = problem.output_set._row_map
+            gathers.append(n_in_signed + problem.output_set._row_gather)
+            signs.append(problem.output_set._row_sign)
+        self._mult_gather = np.concatenate(gathers)
+        self._mult_sign = np.concatenate(signs)
         self._q = q
         self._zero_slack = np.zeros(problem.n_output_constraints)
         self._zero_slack.flags.writeable = False
@@ -196,7 +197,7 @@ class ProjectedGradient(Controller):
         if sol.status == "optimal":
             w = sol.x
             assert w is not None
-            mult = np.maximum(self._mult_map @ sol.multipliers, 0.0)
+            mult = np.maximum(sol.multipliers[self._mult_gather] * self._mult_sign, 0.0)
             nu, mu = mult[: self._q], mult[self._q:]
             slack = self._zero_slack
         else:
