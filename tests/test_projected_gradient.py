@@ -268,3 +268,21 @@ def test_first_step_infeasible_through_a_zero_sensitivity_row() -> None:
         assert relaxed.relaxed.all()
         np.testing.assert_allclose(relaxed.slack[:, 0], 0.01, atol=1e-8)
         np.testing.assert_allclose(relaxed.u_final, [0.0, 0.0], atol=1e-6)  # the rest is optimized
+
+
+@pytest.mark.parametrize("scale", [1e-9, 1e-7, 1e-4, 1e4, 1e7])
+def test_output_units_do_not_change_the_trajectory(example: haberle2021.Example, scale: float) -> None:
+    """Outputs in badly scaled units (W with tiny sensitivities, ...): the QP rows are scaled."""
+    cost = fo.Cost(lambda u, y: haberle2021._phi(u, y / scale),
+                   lambda u, y: haberle2021._grad_u(u, y / scale),
+                   lambda u, y: haberle2021._grad_y(u, y) / scale)
+    pb = fo.Problem(cost, fo.Box([-1, -1], [1, 1]), fo.Box([0.0], [scale]))
+    plant = fo.StaticPlant(lambda u: scale * haberle2021.h(u),
+                           lambda u: scale * haberle2021.jacobian(u), n_inputs=2)
+    ref = fo.simulate(example.plant, fo.ProjectedGradient(example.problem, 0.05), (0.5, -0.5), 100)
+    res = fo.simulate(plant, fo.ProjectedGradient(pb, 0.05), (0.5, -0.5), 100,
+                      tol=1e-8 * min(scale, 1.0))
+    assert res.status == "converged"
+    np.testing.assert_allclose(res.u, ref.u, atol=1e-9)
+    # multipliers are reported for the rows as given (in the scaled output units)
+    np.testing.assert_allclose(res.output_multipliers[-1] * scale, [0.0, 0.5], atol=1e-8)

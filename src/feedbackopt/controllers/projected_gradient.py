@@ -131,8 +131,27 @@ class ProjectedGradient(Controller):
         self._q = q
         self._zero_slack = np.zeros(problem.n_output_constraints)
         self._zero_slack.flags.writeable = False
-        if n_in_rows:
-            self._rows[:n_in_rows] = inp.matrix
+        self._n_var_bounds = p if self._input_is_box else 0
+        self._row_scale: FloatArray | None = None  # fixed at the first step, see _init_scaling
+
+    def _init_scaling(self, out_rows: FloatArray) -> None:
+        """Scale every QP row to unit largest entry, once, from the first step's rows.
+
+        DAQP's tolerances are absolute: with outputs in badly scaled units (say W with
+        sensitivities of 1e-7) an unscaled row can make a feasible QP look infeasible.
+        The scaling is a fixed diagonal change of the rows, so the step is unchanged;
+        the multipliers are scaled back before they are reported.
+        """
+        rows = np.vstack((self._in_matrix, out_rows)) if self._n_in_rows else out_rows
+        norm = np.max(np.abs(rows), axis=1, initial=0.0)
+        scale = np.where(norm > 0.0, 1.0 / np.where(norm > 0.0, norm, 1.0), 1.0)
+        self._row_scale = scale
+        self._out_scale = scale[self._n_in_rows:, None]
+        if self._n_in_rows:
+            self._rows[: self._n_in_rows] = self._in_matrix * scale[: self._n_in_rows, None]
+        full = np.concatenate((np.ones(self._n_var_bounds), scale))
+        self._bound_scale = full / self.step_size
+        self._mult_scale = self._mult_sign * full[self._mult_gather]
 
     def metric(self, u: FloatArray) -> FloatArray:
         """The metric G(u) of eq. (sigma_hat)."""
@@ -149,26 +168,28 @@ class ProjectedGradient(Controller):
         self._qp = StepQP(self.problem.n_inputs, self._rows.shape[0],
                           has_var_bounds=self._input_is_box, solver=self.solver)
         self._first_solve = True
+        self._row_scale = None
 
     def _qp_data(self, u: FloatArray, y: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
         """Linear term and bounds of the step QP at (u, y), eq. (rewritten_linearized_QP).
 
-        Updates the output rows ``C dh/du`` in place; returns ``f, lower, upper`` with the
-        input bounds (simple bounds for a box, rows ``A w`` otherwise) before the output rows.
+        Updates the (scaled) output rows ``C dh/du`` in place; returns ``f, lower, upper``
+        with the input bounds (simple bounds for a box, rows ``A w`` otherwise) before the
+        output rows.
         """
         jac = self.sensitivity(u)
         f = self.problem.cost.total_gradient(u, y, jac)  # H(u)^T grad Phi(u, y)^T
         if self._out_is_identity:
-            self._rows[self._n_in_rows:] = jac
-            my = y
+            out_rows, my = jac, y
         else:
-            self._rows[self._n_in_rows:] = self._out_matrix @ jac
-            my = self._out_matrix @ y
+            out_rows, my = self._out_matrix @ jac, self._out_matrix @ y
+        if self._row_scale is None:
+            self._init_scaling(out_rows)
+        self._rows[self._n_in_rows:] = out_rows * self._out_scale
         # the current values of the constrained quantities: u (or A u), then C y
         current = np.concatenate((u if self._input_is_box else self._in_matrix @ u, my))
-        inv_alpha = 1.0 / self.step_size
-        lower = (self._all_lower - current) * inv_alpha
-        upper = (self._all_upper - current) * inv_alpha
+        lower = (self._all_lower - current) * self._bound_scale
+        upper = (self._all_upper - current) * self._bound_scale
         return f, lower, upper
 
     def step(self, u: ArrayLike, y: ArrayLike) -> StepInfo:
@@ -197,7 +218,7 @@ class ProjectedGradient(Controller):
         if sol.status == "optimal":
             w = sol.x
             assert w is not None
-            mult = np.maximum(sol.multipliers[self._mult_gather] * self._mult_sign, 0.0)
+            mult = np.maximum(sol.multipliers[self._mult_gather] * self._mult_scale, 0.0)
             nu, mu = mult[: self._q], mult[self._q:]
             slack = self._zero_slack
         else:
