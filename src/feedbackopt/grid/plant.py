@@ -31,9 +31,9 @@ class GridPlant:
         The power-flow engine. A pandapower net on power-grid-model is converted
         first (:func:`~feedbackopt.grid.pandapower_convert.from_pandapower`).
     power_unit : {"kW", "W", "MW"}
-        Unit of the set-points (and of the losses output): kW and kvar by default.
-        Sensitivities per W are of order 1e-7 pu, which is badly scaled for a QP
-        solver; per kW they are of order 1e-4.
+        Unit of the set-points (and of the losses output): kW and kvar by default,
+        the natural unit of distribution-grid set-points. Any unit works (the step QP
+        scales its rows), but tolerances such as ``simulate(tol=...)`` are in it.
     losses : bool
         Append the total branch losses (in ``power_unit``) to the outputs.
     source_power : bool
