@@ -227,19 +227,25 @@ class ProjectedGradient(Controller):
                 raise SolverError(f"the step QP solver {self.solver!r} failed at u={u.tolist()}")
             w, nu, mu, slack = self._relaxed_step(u, y, metric, f)
             conflicting = np.flatnonzero(slack > 1e-9)
-            if self.on_infeasible == "raise":
+            if conflicting.size == 0:
+                # the solver's "infeasible" was numerical: the relaxed QP needs no relaxation
+                logger.warning("step QP reported infeasible at u=%s, but it is feasible within "
+                               "1e-9: using the solution of the relaxed QP", u.tolist())
+                slack = self._zero_slack
+            elif self.on_infeasible == "raise":
                 raise InfeasibleStepError(self._infeasible_message(u, conflicting, slack),
                                           conflicting.tolist(), slack[conflicting].tolist())
-            relaxed = True
-            logger.warning("step QP infeasible at u=%s: relaxed output rows %s by %s",
-                           u.tolist(), conflicting.tolist(), slack[conflicting].tolist())
+            else:
+                relaxed = True
+                logger.warning("step QP infeasible at u=%s: relaxed output rows %s by %s",
+                               u.tolist(), conflicting.tolist(), slack[conflicting].tolist())
         u_next = u + self.step_size * w
         if self._input_is_box:  # exact invariance of U (Lemma 2) despite round-off
             np.maximum(u_next, inp.lower_rows, out=u_next)
             np.minimum(u_next, inp.upper_rows, out=u_next)
         delta = u_next - u
         residual = math.sqrt(float(delta @ delta)) / self.step_size
-        active = (nu > 0.0, mu > 0.0) if relaxed else _split(mult > 0.0, self._q)
+        active = _split(mult > 0.0, self._q) if sol.status == "optimal" else (nu > 0.0, mu > 0.0)
         return StepInfo(u_next, w, residual, nu, mu, active[0], active[1], relaxed, slack)
 
     def _infeasible_message(self, u: FloatArray, rows: NDArray[np.intp], slack: FloatArray) -> str:
