@@ -36,8 +36,8 @@ if TYPE_CHECKING:
 
 FloatArray = NDArray[np.float64]
 
-__all__ = ["STRATEGIES", "synthetic_day", "volt_var_curve", "DayResult", "simulate_day",
-           "plot_day"]
+__all__ = ["STRATEGIES", "synthetic_day", "simbench_day", "volt_var_curve", "DayResult",
+           "simulate_day", "plot_day"]
 
 STRATEGIES = ("no-control", "volt-var", "primal-dual", "projected-gradient")
 
@@ -72,6 +72,52 @@ def synthetic_day(n_intervals: int = 96) -> pd.DataFrame:
     load = (0.35 + 0.30 * np.exp(-(((mid - 7.5) / 1.2) ** 2))
             + 0.65 * np.exp(-(((mid - 19.0) / 2.0) ** 2)))
     return pd.DataFrame({"hour": hour, "pv": sun * cloud, "load": load})
+
+
+def simbench_day(grid_code: str = "1-LV-rural1--0-sw", day_of_year: int = 172) -> pd.DataFrame:
+    """One day of SimBench's measured-based profiles, as fractions of nominal.
+
+    The PV fraction is the summed PV feed-in of the SimBench grid's generators over
+    their summed installed power; the load fraction the summed load over its summed
+    nominal power, in SimBench's 15-minute resolution (96 intervals).
+
+    Parameters
+    ----------
+    grid_code : str
+        A SimBench grid code (its profiles are those of that grid's elements).
+    day_of_year : int
+        0-based day of SimBench's year (172: a day in late June).
+
+    Returns
+    -------
+    pandas.DataFrame
+        Columns ``hour``, ``pv``, ``load`` as for :func:`synthetic_day`.
+
+    Raises
+    ------
+    MissingDependencyError
+        If simbench is not installed (``pip install 'feedbackopt[simbench]'``).
+    """
+    from ..errors import require_module
+
+    sb: Any = require_module("simbench", "simbench")
+    if isinstance(day_of_year, bool) or not isinstance(day_of_year, (int, np.integer)) \
+            or not 0 <= day_of_year < 366:
+        raise InvalidArgumentError(f"day_of_year must be an int in 0..365, got {day_of_year!r}")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        net = sb.get_simbench_net(grid_code)
+        prof = sb.get_absolute_values(net, profiles_instead_of_study_cases=True)
+    window = slice(96 * day_of_year, 96 * (day_of_year + 1))
+    pv = prof[("sgen", "p_mw")].iloc[window].sum(axis=1).to_numpy()
+    load = prof[("load", "p_mw")].iloc[window].sum(axis=1).to_numpy()
+    if pv.size != 96:
+        raise InvalidArgumentError(f"SimBench's profiles have no day {day_of_year}")
+    installed = float(net.sgen.p_mw.sum())
+    nominal = float(net.load.p_mw.sum())
+    if installed <= 0 or nominal <= 0:
+        raise InvalidArgumentError(f"SimBench grid {grid_code!r} has no PV or no load to scale by")
+    return pd.DataFrame({"hour": np.arange(96) * 0.25, "pv": pv / installed, "load": load / nominal})
 
 
 def volt_var_curve(v: FloatArray, curve: tuple[tuple[float, float], ...] = IEEE1547_B

@@ -1,0 +1,43 @@
+"""SimBench: its nets run on the pandapower engine, its profiles drive a day of operation."""
+
+from __future__ import annotations
+
+import warnings
+
+import numpy as np
+import pytest
+
+import feedbackopt as fo
+from feedbackopt import grid
+from feedbackopt.grid.day import simbench_day, simulate_day
+
+sb = pytest.importorskip("simbench")
+
+
+def test_simbench_net_on_pandapower_engine() -> None:
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        net = sb.get_simbench_net("1-LV-rural1--0-sw")
+    net.sgen[["p_mw", "sn_mva"]] *= 3.0  # enough PV to overvolt the feeder and overload the trafo
+    plant = grid.GridPlant(net, engine="pandapower")
+    problem = grid.grid_problem(plant, v_max=1.03, max_loading=1.0, facets=16)
+    res = fo.simulate(plant, fo.ProjectedGradient(problem, step_size=0.5), plant.initial_input(),
+                      n_steps=500, tol=1e-6)
+    assert res.violation[0] > 1e-3  # the start overvolts ...
+    assert res.status == "converged", res.message
+    assert res.violation[-1] <= 1e-6  # ... the controller brings every bus into the band
+    assert res.y_final[plant.voltage_slice].max() <= 1.03 + 1e-6
+
+
+def test_simbench_day_profile_drives_a_day() -> None:
+    prof = simbench_day("1-LV-rural1--0-sw", day_of_year=172)
+    assert list(prof.columns) == ["hour", "pv", "load"] and len(prof) == 96
+    assert prof["pv"].iloc[:16].max() == 0.0  # no sun before 04:00
+    assert 0.3 < prof["pv"].max() <= 1.0 and 0.0 < prof["load"].min() < prof["load"].max() <= 1.5
+    plant = grid.GridPlant(grid.example_network("lv_97bus"))
+    none = simulate_day(plant, "no-control", profile=prof, steps_per_interval=3)
+    ours = simulate_day(plant, "projected-gradient", profile=prof, steps_per_interval=3)
+    m_none, m_ours = none.metrics(), ours.metrics()
+    assert m_ours["voltage_violation_h"] <= m_none["voltage_violation_h"]
+    assert m_ours["loading_violation_h"] == 0.0 and m_ours["voltage_violation_h"] == 0.0
+    assert np.isfinite(m_ours["curtailed_kwh"])
