@@ -145,11 +145,12 @@ def run(
     -------
     feedbackopt.Result
     """
-    from ..controllers import Penalty, PrimalDual, ProjectedGradient
+    from ..controllers import Controller, Penalty, PrimalDual, ProjectedGradient
     from ..errors import InvalidArgumentError
     from ..simulate import simulate
 
     ex = make(measurement_noise, seed)
+    ctrl: Controller
     if method == "projected-gradient":
         ctrl = ProjectedGradient(ex.problem, step_size)
     elif method == "primal-dual":
