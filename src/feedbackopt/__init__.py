@@ -9,7 +9,7 @@ import logging as _logging
 
 from . import analysis, errors, flow, sensitivity
 from .controllers import Controller, Penalty, PrimalDual, ProjectedGradient, StepInfo
-from .plants import LTIPlant, ODEPlant, Plant, StaticPlant
+from .plants import LTIPlant, NoisyPlant, ODEPlant, Plant, StaticPlant
 from .problem import Cost, Problem
 from .sets import Box, ConstraintSet, Polyhedron
 from .simulate import Result, simulate
@@ -30,6 +30,7 @@ __all__ = [
     "StaticPlant",
     "LTIPlant",
     "ODEPlant",
+    "NoisyPlant",
     "Controller",
     "StepInfo",
     "ProjectedGradient",

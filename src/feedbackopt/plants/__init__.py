@@ -2,6 +2,7 @@
 
 from .base import Plant
 from .dynamic import LTIPlant, ODEPlant
+from .noisy import NoisyPlant
 from .static import StaticPlant
 
-__all__ = ["Plant", "StaticPlant", "LTIPlant", "ODEPlant"]
+__all__ = ["Plant", "StaticPlant", "LTIPlant", "ODEPlant", "NoisyPlant"]
