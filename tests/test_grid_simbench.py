@@ -41,3 +41,17 @@ def test_simbench_day_profile_drives_a_day() -> None:
     assert m_ours["voltage_violation_h"] <= m_none["voltage_violation_h"]
     assert m_ours["loading_violation_h"] == 0.0 and m_ours["voltage_violation_h"] == 0.0
     assert np.isfinite(m_ours["curtailed_kwh"])
+
+
+def test_cli_day_with_simbench_profile(capsys: pytest.CaptureFixture[str]) -> None:
+    import json
+
+    from feedbackopt.cli import main
+
+    assert main(["grid", "simple_example_with_transformer", "--day", "--profile",
+                 "simbench::172", "--steps-per-interval", "2", "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["intervals"] == 96 and out["profile"] == "simbench::172"
+    assert set(out["strategies"]) == {"no-control", "volt-var", "primal-dual", "projected-gradient"}
+    assert main(["grid", "lv_97bus", "--day", "--profile", "simbench:x:notaday"]) == 2
+    assert "DAY must be an int" in capsys.readouterr().out

@@ -57,6 +57,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "primal-dual and projected gradient")
     parser.add_argument("--intervals", type=int, default=96,
                         help="intervals of the day (default 96: 15 minutes)")
+    parser.add_argument("--profile", default="synthetic", metavar="SOURCE",
+                        help="profiles of the day: 'synthetic' (default, shipped) or "
+                             "'simbench[:GRID_CODE[:DAY]]' (needs simbench; default "
+                             "1-LV-rural1--0-sw, day 172; always 96 intervals)")
     parser.add_argument("--steps-per-interval", type=int, default=5, metavar="K",
                         help="controller steps per interval of the day (default 5)")
     parser.add_argument("--json", action="store_true", help="print one JSON object")
@@ -178,7 +182,7 @@ def run_network(network: Any, *, algorithm: str = "projected-gradient", step_siz
 def run_day(network: Any, *, intervals: int = 96, steps_per_interval: int = 5,
             step_size: float = 0.5, dual_step_size: float = 2000.0, facets: int = 16,
             v_min: float | None = None, v_max: float | None = None,
-            max_loading: float | None = None) -> dict[str, Any]:
+            max_loading: float | None = None, profile: str = "synthetic") -> dict[str, Any]:
     """A day of operation with the four strategies (what ``feedbackopt grid --day`` prints).
 
     Parameters
@@ -195,6 +199,9 @@ def run_day(network: Any, *, intervals: int = 96, steps_per_interval: int = 5,
         Facets of the capability polygons.
     v_min, v_max, max_loading : float, optional
         Limits overriding the network's.
+    profile : str
+        "synthetic" (:func:`~feedbackopt.grid.day.synthetic_day`) or
+        "simbench[:GRID_CODE[:DAY]]" (:func:`~feedbackopt.grid.day.simbench_day`).
 
     Returns
     -------
@@ -202,18 +209,32 @@ def run_day(network: Any, *, intervals: int = 96, steps_per_interval: int = 5,
         ``strategies``: metrics per strategy; ``"_results"``: the
         :class:`~feedbackopt.grid.day.DayResult` list; ``"_plant"``.
     """
-    from .day import STRATEGIES, simulate_day, synthetic_day
+    from ..errors import InvalidArgumentError
+    from .day import STRATEGIES, simbench_day, simulate_day, synthetic_day
     from .io import load_network
     from .plant import GridPlant
 
     plant = GridPlant(load_network(network))
-    prof = synthetic_day(intervals)
+    source, *rest = profile.split(":")
+    if source == "synthetic" and not rest:
+        prof = synthetic_day(intervals)
+    elif source == "simbench" and len(rest) <= 2:
+        code = rest[0] if rest and rest[0] else "1-LV-rural1--0-sw"
+        try:
+            day_of_year = int(rest[1]) if len(rest) == 2 else 172
+        except ValueError as exc:
+            raise InvalidArgumentError(f"--profile: DAY must be an int, got {rest[1]!r}") from exc
+        prof = simbench_day(code, day_of_year)
+        intervals = len(prof)
+    else:
+        raise InvalidArgumentError(
+            f"--profile must be 'synthetic' or 'simbench[:GRID_CODE[:DAY]]', got {profile!r}")
     results = [simulate_day(plant, s, profile=prof, steps_per_interval=steps_per_interval,
                             step_size=step_size, dual_step_size=dual_step_size, facets=facets,
                             v_min=v_min, v_max=v_max, max_loading=max_loading)
                for s in STRATEGIES]
     return {"network": str(getattr(network, "name", network)), "intervals": intervals,
-            "steps_per_interval": steps_per_interval,
+            "profile": profile, "steps_per_interval": steps_per_interval,
             "strategies": {r.strategy: r.metrics() for r in results},
             "_results": results, "_plant": plant}
 
@@ -239,8 +260,9 @@ def run(args: argparse.Namespace) -> int:
             out = run_day(args.network, intervals=args.intervals,
                           steps_per_interval=args.steps_per_interval, step_size=args.step_size,
                           dual_step_size=args.dual_step_size, facets=args.facets,
-                          v_min=args.v_min, v_max=args.v_max, max_loading=args.max_loading)
-        except (FeedbackOptError, ValueError, TypeError) as exc:
+                          v_min=args.v_min, v_max=args.v_max, max_loading=args.max_loading,
+                          profile=args.profile)
+        except (FeedbackOptError, ValueError, TypeError, ImportError) as exc:
             print(json.dumps({"status": "error", "message": str(exc)}) if args.json
                   else f"error: {exc}")
             return 2
