@@ -62,3 +62,10 @@ def test_projected_gradient_has_no_oscillation(example: haberle2021.Example) -> 
     res = fo.simulate(example.plant, fo.ProjectedGradient(example.problem, 0.01), (0.0, 0.0), 5000)
     reduced = np.array([haberle2021.reduced_cost(u) for u in res.u])
     assert np.all(np.diff(reduced) <= 1e-12)
+
+
+def test_penalty_fixed_point_outside_y_is_reported(example: haberle2021.Example) -> None:
+    res = fo.simulate(example.plant, fo.Penalty(example.problem, 1e-2, 10.0), (0.0, 0.0), 3000,
+                      tol=1e-8)
+    assert res.status == "max_steps"
+    assert "the input is stationary" in res.message and "remains" in res.message

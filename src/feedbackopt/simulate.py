@@ -363,6 +363,11 @@ def simulate(
         slack=slack[:k], violation_bound=bound[: k + 1], status=status, message=message,
         step_size=alpha, controller=controller.name, output_rows=row_rec, error=error,
     )
+    if status == "max_steps" and k and residual[k - 1] <= tol and violation[-1] > tol:
+        result.message += (
+            f"; the input is stationary (residual {residual[k - 1]:.3g}) but an output violation "
+            f"of {violation[-1]:.3g} remains: a fixed point outside Y (e.g. an inexact penalty's)"
+        )
     if np.any(result.relaxed):
         result.message += f" ({int(result.relaxed.sum())} steps used relaxed output rows)"
     return result
