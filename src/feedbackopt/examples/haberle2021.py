@@ -16,6 +16,8 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from ..plants.base import Plant
+from ..plants.noisy import NoisyPlant
 from ..plants.static import StaticPlant
 from ..problem import Cost, Problem
 from ..sets import Box
@@ -78,14 +80,14 @@ class Example:
     Attributes
     ----------
     problem : Problem
-    plant : StaticPlant
-        ``y = h(u)`` with its exact jacobian.
+    plant : StaticPlant or NoisyPlant
+        ``y = h(u)`` with its exact jacobian (plus noise when asked for).
     sensitivity : callable
         ``u -> dh/du`` (the same as the plant's jacobian).
     """
 
     problem: Problem
-    plant: StaticPlant
+    plant: Plant
     sensitivity: object
 
 
@@ -101,7 +103,9 @@ def make(measurement_noise: float = 0.0, seed: int | None = None) -> Example:
     """
     cost = Cost(_phi, _grad_u, _grad_y)
     problem = Problem(cost, Box([-1.0, -1.0], [1.0, 1.0]), Box([0.0], [1.0]))
-    plant = StaticPlant(h, jacobian, n_inputs=2, measurement_noise=measurement_noise, seed=seed)
+    plant: Plant = StaticPlant(h, jacobian, n_inputs=2)
+    if measurement_noise:
+        plant = NoisyPlant(plant, measurement_noise, seed=seed)
     return Example(problem, plant, jacobian)
 
 

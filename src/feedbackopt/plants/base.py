@@ -23,15 +23,23 @@ class Plant(Protocol):
 
     Attributes
     ----------
-    n_inputs, n_outputs : int
-        Dimensions p of u and n of y.
+    n_inputs, n_outputs : int or None
+        Dimensions p of u and n of y (None where a plant learns them from its first
+        measurement; :func:`feedbackopt.simulate` takes them from the problem).
     jacobian : callable or None
         ``jacobian(u) -> (n, p)``: the plant's own exact steady-state sensitivity
         dh/du, or None if the plant does not know it.
     """
 
-    n_inputs: int
-    n_outputs: int
+    @property
+    def n_inputs(self) -> int | None:
+        """Dimension p of u."""
+        ...
+
+    @property
+    def n_outputs(self) -> int | None:
+        """Dimension n of y."""
+        ...
 
     @property
     def jacobian(self):  # type: ignore[no-untyped-def]  # noqa: ANN201

@@ -1,4 +1,4 @@
-"""A static plant y = h(u), optionally with measurement noise."""
+"""A static plant y = h(u)."""
 
 from __future__ import annotations
 
@@ -7,8 +7,8 @@ from collections.abc import Callable
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from .._validation import as_vector, check_callable, check_positive
-from ..errors import InvalidArgumentError, InvalidTypeError, ShapeError
+from .._validation import check_callable
+from ..errors import InvalidTypeError, ShapeError
 
 FloatArray = NDArray[np.float64]
 
@@ -16,7 +16,9 @@ __all__ = ["StaticPlant"]
 
 
 class StaticPlant:
-    """A plant whose measurement is its steady-state map: ``y = h(u) (+ noise)``.
+    """A plant whose measurement is its steady-state map: ``y = h(u)``.
+
+    For noisy measurements wrap it: ``NoisyPlant(StaticPlant(h), noise_std)``.
 
     Parameters
     ----------
@@ -31,10 +33,6 @@ class StaticPlant:
     n_outputs : int, optional
         Dimension n of the output (skips the evaluation at ``u = 0`` when given
         together with ``n_inputs``).
-    measurement_noise : float or array_like, optional
-        Standard deviation of additive Gaussian noise on each measurement (0: exact).
-    seed : int or numpy.random.Generator, optional
-        Seed of the noise.
 
     Examples
     --------
@@ -52,8 +50,6 @@ class StaticPlant:
         *,
         n_inputs: int | None = None,
         n_outputs: int | None = None,
-        measurement_noise: float | ArrayLike = 0.0,
-        seed: int | np.random.Generator | None = None,
     ) -> None:
         self._h = check_callable(h, "h")
         if jacobian is not None:
@@ -77,16 +73,6 @@ class StaticPlant:
                         f"got shape {j0.shape}"
                     )
         self._jacobian = jacobian
-        if np.ndim(measurement_noise) == 0:
-            self._noise: float | FloatArray = check_positive(
-                measurement_noise, "measurement_noise", allow_zero=True)
-        else:
-            self._noise = as_vector(measurement_noise, "measurement_noise", size=self.n_outputs)
-            if np.any(self._noise < 0):
-                raise InvalidArgumentError("measurement_noise must be >= 0")
-        self._seed = seed
-        self._rng = np.random.default_rng(seed)
-        self._noisy = bool(np.any(self._noise > 0))
 
     @property
     def jacobian(self) -> Callable[[FloatArray], FloatArray] | None:
@@ -101,14 +87,11 @@ class StaticPlant:
         return np.asarray(self._h(u), dtype=np.float64)
 
     def apply(self, u: FloatArray) -> FloatArray:
-        """Return the measurement ``h(u)`` plus noise, if any."""
+        """Return the measurement ``h(u)``."""
         y = np.asarray(self._h(u), dtype=np.float64)
         if self.n_outputs is None:  # dimensions learned from the first call
             self.n_inputs, self.n_outputs = int(np.size(u)), int(y.size)
-        if self._noisy:
-            y = y + self._noise * self._rng.standard_normal(y.size)
         return y
 
     def reset(self) -> None:
-        """Restart the noise sequence from its seed."""
-        self._rng = np.random.default_rng(self._seed)
+        """Nothing to reset: a static map has no state."""
