@@ -65,10 +65,6 @@ class KKTResidual:
                    self.dual_feasibility, self.complementarity)
 
 
-def _output_rows(problem: Problem) -> tuple[FloatArray, FloatArray]:
-    return problem.output_inequalities()
-
-
 def kkt_residual(
     problem: Problem,
     u: ArrayLike,
@@ -107,7 +103,7 @@ def kkt_residual(
     yy = as_vector(y, "y", size=problem.n_outputs)
     jac = np.asarray(jacobian(uu) if callable(jacobian) else jacobian, dtype=np.float64)
     a, b = problem.input_set.as_inequalities()
-    c, d = _output_rows(problem)
+    c, d = problem.output_inequalities()
     grad = problem.cost.total_gradient(uu, yy, jac)
     g_in = a @ uu - b
     g_out = c @ yy - d
@@ -243,7 +239,7 @@ def step_size_bound(
             pts = np.vstack([pts, corners])
     else:
         pts = np.atleast_2d(np.asarray(points, dtype=np.float64))
-    c, _ = _output_rows(problem)
+    c, _ = problem.output_inequalities()
     l_rows = c.shape[0]
 
     def jac_at(v: FloatArray) -> FloatArray:
@@ -324,7 +320,7 @@ def lyapunov(problem: Problem, h: MapLike, u: ArrayLike, xi: float) -> float | F
     uu = np.asarray(u, dtype=np.float64)
     single = uu.ndim == 1
     pts = np.atleast_2d(uu)
-    c, d = _output_rows(problem)
+    c, d = problem.output_inequalities()
     vals = np.empty(pts.shape[0])
     for k, v in enumerate(pts):
         yv = np.asarray(h(v), dtype=np.float64)

@@ -28,7 +28,6 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from ._validation import as_matrix, as_vector, check_positive, check_spd
-from .analysis import _output_rows  # (Problem.output_inequalities)
 from .controllers._qp import solve_qp_once
 from .errors import InvalidArgumentError, SolverError
 from .problem import Problem
@@ -85,7 +84,7 @@ def active_constraints(
     """
     uu = as_vector(u, "u", size=problem.n_inputs)
     a, b = problem.input_set.as_inequalities()
-    c, d = _output_rows(problem)
+    c, d = problem.output_inequalities()
     y = np.asarray(h(uu), dtype=np.float64)
     return a @ uu - b >= -active_tol, c @ y - d >= -active_tol
 
@@ -143,7 +142,7 @@ def tangent_cone_projection(
     if not (act_in.any() or act_out.any()):
         return f.copy()
     a, _ = problem.input_set.as_inequalities()
-    c, _ = _output_rows(problem)
+    c, _ = problem.output_inequalities()
     jac = np.asarray(jacobian(uu), dtype=np.float64)
     rows = np.vstack([a[act_in], (c @ jac)[act_out]])
     g = _metric_at(metric, uu)
@@ -243,7 +242,7 @@ class FlowResult:
 
 def _violation(problem: Problem, u: FloatArray, h: MapLike) -> float:
     a, b = problem.input_set.as_inequalities()
-    c, d = _output_rows(problem)
+    c, d = problem.output_inequalities()
     y = np.asarray(h(u), dtype=np.float64)
     vals = np.concatenate([a @ u - b, c @ y - d])
     return float(max(0.0, vals.max(initial=0.0)))
@@ -265,7 +264,7 @@ def _restore(
     ``tol / 2`` must exceed the QP solver's primal tolerance (1e-10 for DAQP).
     """
     a, b = problem.input_set.as_inequalities()
-    c, d = _output_rows(problem)
+    c, d = problem.output_inequalities()
     x = point.copy()
     margin = 0.5 * tol  # aim inside U~: the QP solver meets its rows only to ~1e-10
     for _ in range(max_iter):
