@@ -190,22 +190,171 @@ def test_isolated_buses_are_left_out_and_said() -> None:
     pp.create_load(net, far, p_mw=0.1)
     plant = grid.GridPlant(net)
     assert str(far) not in plant.description.bus_labels
-    assert plant.n_buses == len(net.bus) - 1
+    assert plant.n_buses == len(net.bus) - 2  # the isolated bus and bus 5, fused into bus 4
+    assert "5" not in plant.description.bus_labels
     assert any("not connected to any source" in n for n in plant.description.notes)
     y = plant.apply(plant.initial_input())
     assert np.all(np.isfinite(y)) and np.all(y[plant.voltage_slice] > 0.9)
-    # power-grid-model agrees on what is energized
+    # power-grid-model agrees on what is energized (the outputs and the fused bus 5)
     out = plant.engine._last[plant.engine._ct.node]
-    assert set(np.flatnonzero(out["energized"] == 1)) == set(plant.engine._out_node)
-    # a unit there is an error that says so
+    assert set(np.flatnonzero(out["energized"] == 1)) == set(plant.engine._out_node) | {5}
+    # a unit there: by default left out and said, as on pandapower; given by hand, an error
     pp.create_sgen(net, far, p_mw=0.1, sn_mva=0.2)
-    with pytest.raises(InvalidArgumentError, match="not connected to any source"):
-        grid.GridPlant(net)
+    for engine in ("power-grid-model", "pandapower"):
+        with pytest.warns(UserWarning, match=f"sgen 2 is on the isolated bus {far}: not controlled"):
+            plant = grid.GridPlant(net, engine=engine)
+        assert plant.n_units == 2 and list(plant.units["index"]) == [0, 1]
+    with pytest.raises(InvalidArgumentError, match="unit 2 sits on bus 6, which is not connected"):
+        grid.GridPlant(net, units=[("sgen", 0), ("sgen", 1), ("sgen", 2)])
+    with pytest.raises(InvalidArgumentError, match=r"units\[2\] = \('sgen', 2\) is on bus 6"):
+        grid.GridPlant(net, engine="pandapower", units=[("sgen", 0), ("sgen", 1), ("sgen", 2)])
 
 
 def test_gens_are_refused_by_name_with_the_engine_that_can() -> None:
+    from importlib.metadata import version
+
     net = _small_net()
     pp.create_gen(net, 4, p_mw=1.0, vm_pu=1.01)
-    with pytest.raises(InvalidArgumentError, match=r"'gen'.*no voltage-controlled.*engine='pandapower'"):
+    installed = version("power-grid-model").replace(".", r"\.")
+    with pytest.raises(InvalidArgumentError, match=(
+            rf"in-service 'gen' elements \(index \[0\]\): a gen holds its bus voltage at vm_pu "
+            rf"\(a PV bus\).*power-grid-model {installed} .*voltage_regulator.*"
+            r"run this net with engine='pandapower'")):
         grid.GridPlant(net)
-    assert grid.GridPlant(net, engine="pandapower").n_units == 2
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)
+        b = grid.GridPlant(net, engine="pandapower")
+    # the engine the message names runs the gen as a PV bus: its voltage is held at vm_pu
+    # whatever the units inject, and its row of dy/du is zero
+    u = b.initial_input()
+    k = b.bus_labels.index("4")
+    assert b.apply(u)[k] == pytest.approx(1.01, abs=1e-9)
+    assert b.apply(0.5 * u)[k] == pytest.approx(1.01, abs=1e-9)
+    assert np.all(b.output_jacobian(u)[k] == 0.0)
+    # out of service, the gen is no reason to refuse: the net runs on power-grid-model
+    net.gen["in_service"] = False
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)
+        assert grid.GridPlant(net).n_units == 2
+
+
+# -- nets of pandapower.networks with fused buses and a three-winding transformer -------------
+
+def _quiet_plant(net: object, engine: str, **options: object) -> grid.GridPlant:
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        return grid.GridPlant(net, engine=engine, **options)
+
+
+def _multivoltage(worst: str | None = None) -> object:
+    """pandapower.networks.example_multivoltage without what power-grid-model cannot model.
+
+    Its gen, xward and impedance are taken out of service; ``worst``: that winding's
+    ``sn_*_mva`` is cut to a quarter, so that it carries the trafo3w's loading.
+    """
+    import pandapower.networks as pn
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        net = pn.example_multivoltage()
+    for table in ("gen", "xward", "impedance"):
+        net[table]["in_service"] = False
+    if worst is not None:
+        net.trafo3w[f"sn_{worst}_mva"] *= 0.25
+    return net
+
+
+def _independent_trafo3w(net: object, plant: grid.GridPlant, u: np.ndarray) -> object:
+    """``res_trafo3w`` of a fresh pandapower power flow at set-points ``u`` (by hand)."""
+    import copy
+
+    net = copy.deepcopy(net)
+    m = plant.n_units
+    for k, idx in enumerate(plant.units["index"]):
+        net.sgen.at[idx, "p_mw"] = u[k] * plant.unit_scale / 1e6
+        net.sgen.at[idx, "q_mvar"] = u[m + k] * plant.unit_scale / 1e6
+        net.sgen.at[idx, "scaling"] = 1.0
+    pp.runpp(net, tolerance_mva=1e-11, numba=False)
+    return net.res_trafo3w
+
+
+@pytest.mark.parametrize("worst", ["hv", "mv", "lv"])
+def test_trafo3w_loading_is_an_output_on_both_engines(worst: str) -> None:
+    net = _multivoltage(worst)
+    plants = {e: _quiet_plant(net, e, **o) for e, o in (
+        ("pandapower", {"tolerance_mva": 1e-11}), ("power-grid-model", {}))}
+    a, b = plants["power-grid-model"], plants["pandapower"]
+    assert a.transformer_labels == b.transformer_labels == ["0", "1", "3w0"]
+    assert not any("trafo3w" in n and "not an output" in n for n in b.description.notes)
+    u = 0.9 * b.initial_input()
+    u[b.n_units:] = 0.3 * b.initial_input()[:b.n_units]  # reactive power too
+    res = _independent_trafo3w(net, b, u)
+    # the winding the set-up makes the worst is the one pandapower says carries the loading
+    t3 = net.trafo3w.iloc[0]
+    per = {w: float(res[f"i_{w}_ka"].iloc[0]) * np.sqrt(3) * t3[f"vn_{w}_kv"] / t3[f"sn_{w}_mva"]
+           for w in ("hv", "mv", "lv")}
+    assert max(per, key=per.get) == worst
+    ref = float(res["loading_percent"].iloc[0]) / 100.0
+    assert ref == pytest.approx(per[worst], rel=1e-9)
+    k = b.transformer_slice.start + 2
+    assert b.apply(u)[k] == pytest.approx(ref, rel=1e-8)
+    assert a.apply(u)[k] == pytest.approx(ref, abs=1e-3)
+    for plant in (a, b):
+        jac = plant.output_jacobian(u)[k]
+        h = 0.3  # kW, kvar: the LV units have 5 kW; the error of the quotient goes as h^2
+        fd = np.array([(plant.apply(u + h * e)[k] - plant.apply(u - h * e)[k]) / (2 * h)
+                       for e in np.eye(u.size)])
+        assert np.abs(fd).max() > 1e-6  # the units move it
+        assert np.abs(jac - fd).max() < 1e-4 * np.abs(fd).max(), plant.engine_name
+        # the factorized path (feeder scale) gives the same row and product
+        fl = plant.factorized_linearization(u)
+        np.testing.assert_allclose(fl.rows([k])[0], jac, rtol=1e-9, atol=1e-12 * np.abs(jac).max())
+        w = np.linspace(-1.0, 1.0, u.size)
+        assert fl.matvec(w)[k] == pytest.approx(jac @ w, rel=1e-9)
+
+
+def test_trafo3w_limit_and_out_of_service_on_both_engines() -> None:
+    net = _multivoltage()
+    net.trafo3w["max_loading_percent"] = 80.0
+    for engine in ("pandapower", "power-grid-model"):
+        plant = _quiet_plant(net, engine)
+        assert plant.transformer_max_loading[plant.transformer_labels.index("3w0")] == 0.8
+    net.trafo3w["in_service"] = False  # its mv and lv sides (and trafo 1) are then fed by nothing
+    a, b = _quiet_plant(net, "power-grid-model"), _quiet_plant(net, "pandapower")
+    assert a.transformer_labels == b.transformer_labels == ["0"]
+    assert a.bus_labels == b.bus_labels and "36" not in b.bus_labels
+    # the ten sgens behind it are left out on both engines, and said so
+    assert a.n_units == b.n_units == 1
+    for plant in (a, b):
+        assert sum("not controlled" in n for n in plant.description.notes) == 10
+
+
+def test_fused_buses_are_one_output_with_the_tighter_band_on_both_engines() -> None:
+    """CIGRE LV: buses 1, 20, 23 hang on bus 0 by closed bus-bus switches."""
+    import pandapower.networks as pn
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        net = pn.create_cigre_network_lv()
+    for b in (5, 10, 15, 20 + 18, 30, 40):
+        pp.create_sgen(net, b, p_mw=0.03, q_mvar=0.0, sn_mva=0.036)
+    net.bus["max_vm_pu"] = 1.05
+    net.bus.loc[20, "max_vm_pu"] = 1.03  # a fused-away bus with its own, tighter band
+    net.bus.loc[23, "min_vm_pu"] = 0.97
+    a, b = _quiet_plant(net, "power-grid-model"), _quiet_plant(net, "pandapower")
+    assert a.bus_labels == b.bus_labels
+    assert len(a.bus_labels) == len(net.bus) - 3
+    assert not {"1", "20", "23"} & set(a.bus_labels)
+    for plant in (a, b):
+        assert any("3 buses fused" in n for n in plant.description.notes)
+        k = plant.bus_labels.index("0")
+        assert plant.v_max[k] == 1.03 and plant.v_min[k] == 0.97
+    np.testing.assert_array_equal(a.v_max, b.v_max)
+    np.testing.assert_array_equal(a.v_min, b.v_min)
+    u = a.initial_input()
+    ya, yb = a.apply(u), b.apply(u)
+    assert np.abs(ya[a.voltage_slice] - yb[b.voltage_slice]).max() < 1e-6
+    # the same sensitivity, row by row (power-grid-model's source is 1e12 VA, not ideal)
+    ja, jb = a.output_jacobian(u), b.output_jacobian(u)
+    vs = a.voltage_slice
+    assert np.abs(ja[vs] - jb[vs]).max() < 1e-5 * np.abs(jb[vs]).max()

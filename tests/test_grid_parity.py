@@ -111,8 +111,11 @@ def _plant(net: Any, engine: str) -> grid.GridPlant:
         return grid.GridPlant(net, engine=engine)
 
 
-def _by_label(labels: list[str], values: np.ndarray) -> dict[str, float]:
-    return dict(zip(labels, values.tolist(), strict=True))
+def _first_difference(a: list[str], b: list[str]) -> str:
+    only_a = [k for k in a if k not in set(b)]
+    only_b = [k for k in b if k not in set(a)]
+    return (f"power-grid-model: {len(a)} outputs, pandapower: {len(b)}; only on "
+            f"power-grid-model: {only_a[:5]}, only on pandapower: {only_b[:5]}")
 
 
 @pytest.mark.parametrize("name", _params(NAMES))
@@ -131,24 +134,23 @@ def test_engines_agree(name: str) -> None:
     u = _setpoints(a)
     ya, yb = a.apply(u), b.apply(u)
     da, db = a.description, b.description
-    # outputs by label: power-grid-model leaves out de-energized buses and branches,
-    # pandapower also the buses it fuses through closed bus-bus switches; each says so
-    for part, sa, sb_, la_, lb_ in (
-            ("bus", a.voltage_slice, b.voltage_slice, da.bus_labels, db.bus_labels),
-            ("line", a.line_slice, b.line_slice, da.line_labels, db.line_labels),
-            ("transformer", a.transformer_slice, b.transformer_slice, da.transformer_labels,
-             db.transformer_labels)):
-        va, vb = _by_label(la_, ya[sa]), _by_label(lb_, yb[sb_])
-        common = [k for k in va if k in vb]
-        assert len(common) >= 0.5 * max(len(va), len(vb)), (part, len(common), len(va), len(vb))
-        if common:
-            diff = max(abs(va[k] - vb[k]) for k in common)
-            tol = 1e-4 if part == "bus" else 1e-3
-            assert diff < tol, f"{name}: {part} outputs differ by {diff:.2e}"
-        only_b = [k for k in vb if k not in va]
-        only_a = [k for k in va if k not in vb and not k.startswith("3w")]
-        assert not only_b or da.notes, (part, only_b[:5])
-        assert not only_a or db.notes, (part, only_a[:5])
+    # the same outputs in the same order: buses fused by closed bus-bus switches are one
+    # output on both engines (pandapower fuses them, power-grid-model joins them by links),
+    # de-energized buses and branches are left out on both, three-winding transformers
+    # come after the two-winding ones on both
+    assert da.bus_labels == db.bus_labels, _first_difference(da.bus_labels, db.bus_labels)
+    assert da.line_labels == db.line_labels, _first_difference(da.line_labels, db.line_labels)
+    assert da.transformer_labels == db.transformer_labels, _first_difference(
+        da.transformer_labels, db.transformer_labels)
+    # the same limits (a fused bus: the tighter band of its group, on both)
+    for field in ("v_min", "v_max", "line_max_loading", "transformer_max_loading"):
+        np.testing.assert_allclose(getattr(da, field), getattr(db, field), err_msg=field)
+    for part, sl, tol in (("bus", a.voltage_slice, 1e-4), ("line", a.line_slice, 1e-3),
+                          ("transformer", a.transformer_slice, 1e-3)):
+        if ya[sl].size:
+            k = int(np.argmax(np.abs(ya[sl] - yb[sl])))
+            diff = abs(ya[sl][k] - yb[sl][k])
+            assert diff < tol, f"{name}: {part} output {k} differs by {diff:.2e}"
     assert np.all(np.isfinite(ya))
 
 

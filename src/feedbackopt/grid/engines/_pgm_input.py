@@ -13,9 +13,11 @@ sgens, shunts, wards and motors. What the converter lacks is done here:
 * ``ext_grid``: pandapower's is an ideal voltage source in a power flow; the
   converter's source gets ``s_sc_max_mva`` (a voltage drop pandapower does not
   have), so its ``sk`` is set to :data:`IDEAL_SOURCE_SK`;
-* ``gen`` (voltage-controlled buses): power-grid-model has no PV bus and the
-  converter refuses gens; such nets are refused with a message naming the gens
-  (run them with ``engine="pandapower"``);
+* ``gen`` (voltage-controlled buses): power-grid-model 1.12 has no PV bus (no
+  ``voltage_regulator`` component; later releases add one, which power-grid-model-io
+  does not convert yet) and the converter refuses gens; a net with in-service gens is
+  refused with a message naming them, the installed power-grid-model version and
+  ``engine="pandapower"``, which runs them as PV buses;
 * ``impedance``, ``xward``, ``dcline`` and the DC/FACTS tables, which neither
   converts: refused, naming the table.
 """
@@ -277,13 +279,39 @@ def _neutral_untyped_taps(tables: dict[str, pd.DataFrame]) -> bool:
     return changed
 
 
+def _gen_refusal() -> str:
+    """Why in-service pandapower ``gen`` elements cannot run on power-grid-model here.
+
+    A gen holds its bus at ``vm_pu`` (a PV bus). power-grid-model 1.12 has no component
+    that does; later releases add ``voltage_regulator``, which power-grid-model-io's
+    converter does not produce yet and this module does not either.
+
+    Returns
+    -------
+    str
+        The reason, naming the installed power-grid-model version.
+    """
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        installed = version("power-grid-model")
+    except PackageNotFoundError:  # pragma: no cover - the engine needs it installed
+        installed = "(not installed)"
+    pgm: Any = require_module("power_grid_model", "grid")
+    if hasattr(pgm.ComponentType, "voltage_regulator"):
+        return (f"a gen holds its bus voltage at vm_pu (a PV bus); power-grid-model "
+                f"{installed} has a voltage_regulator component, but neither "
+                "power-grid-model-io nor feedbackopt converts gens to it yet")
+    return (f"a gen holds its bus voltage at vm_pu (a PV bus), and power-grid-model "
+            f"{installed} has no voltage-controlled (PV) buses (no voltage_regulator component)")
+
+
 def _refuse_unsupported(net: Any) -> None:
     for table in _REFUSED + ("gen",):
         if table in net and len(net[table]) and "in_service" in net[table] \
                 and net[table]["in_service"].astype(bool).any():
             idx = list(net[table].index[net[table]["in_service"].astype(bool)])[:5]
-            why = ("power-grid-model has no voltage-controlled (PV) buses" if table == "gen"
-                   else "power-grid-model cannot model it")
+            why = _gen_refusal() if table == "gen" else "power-grid-model cannot model it"
             raise InvalidArgumentError(
                 f"the pandapower net has in-service {table!r} elements (index {idx}): {why}; "
                 "run this net with engine='pandapower'"

@@ -27,7 +27,7 @@ from numpy.typing import NDArray
 from ..._validation import check_int, check_positive
 from ...errors import InvalidArgumentError, PlantError, require_module
 from ..io import check_pandapower_net
-from ..linearization import BranchLoading, Linearization
+from ..linearization import Branch3Loading, BranchLoading, Linearization
 from ..network import GridNetwork
 from .base import EngineDescription, PowerFlowResult, register_engine
 
@@ -197,9 +197,7 @@ class PandapowerEngine:
         loss_rows = np.concatenate(
             [np.arange(*br[e]) for e in _LOSS_ELEMENTS if e in br] or [np.zeros(0, np.int64)])
         self._loss_rows = loss_rows[ok[loss_rows]].astype(np.int64)
-        if "trafo3w" in net and len(net.trafo3w) and net.trafo3w["in_service"].any():
-            self.notes.append(f"{int(net.trafo3w['in_service'].sum())} trafo3w: in the power "
-                              "flow and the Jacobian, but their loading is not an output")
+        self._trafo3w(ok, br)
         # units on isolated buses
         keep_units = []
         for k, (element, idx) in enumerate(chosen):
@@ -224,6 +222,31 @@ class PandapowerEngine:
                 pos = index.get_indexer([i for e, i in keep_units if e == element])
                 self._groups[element] = (ks, pos.astype(np.int64))
         self.n_power_flows = 0
+
+    def _trafo3w(self, ok: NDArray[np.bool_], br: dict[str, Any]) -> None:
+        """The three-winding transformers that are outputs, and their winding branches.
+
+        pandapower's ppc holds each trafo3w as three branches to an auxiliary star bus:
+        the hv branches first (hv bus at the *from* end), then the mv and the lv branches
+        (winding bus at the *to* end). A trafo3w is an output when it is in service and
+        one of its windings is in the power flow; a winding that is not gets row -1.
+        """
+        net = self.net
+        self._t3_pos = np.zeros(0, np.int64)
+        self._t3_rows = np.zeros((0, 3), np.int64)
+        if "trafo3w" not in net or len(net.trafo3w) == 0 or "trafo3w" not in br:
+            return
+        t3 = net.trafo3w
+        a, b = br["trafo3w"]
+        rows = np.arange(a, b).reshape(3, len(t3)).T  # (n3, 3): hv, mv, lv windings
+        live = ok[rows]
+        keep = live.any(axis=1) & t3["in_service"].to_numpy(dtype=bool)
+        self._t3_pos = np.flatnonzero(keep)
+        self._t3_rows = np.where(live[keep], rows[keep], -1)
+        dropped = [int(i) for i in t3.index[~keep]]
+        if dropped:
+            self.notes.append(f"{len(dropped)} trafo3ws out of service or isolated, left out "
+                              f"of the outputs: {_short(dropped)}")
 
     @classmethod
     def from_network(cls, network: Any, **options: Any) -> PandapowerEngine:
@@ -264,16 +287,24 @@ class PandapowerEngine:
 
         net = self.net
         lim = pandapower_limits(net, self.units)
-        lp, tp = self._branch_pos["line"], self._branch_pos["trafo"]
+        lp, tp, t3 = self._branch_pos["line"], self._branch_pos["trafo"], self._t3_pos
+        t3_limit, t3_labels = np.zeros(0), []
+        if t3.size:
+            tab = net.trafo3w
+            t3_limit = _column(tab, "max_loading_percent", 100.0)
+            t3_limit = np.nan_to_num(t3_limit, nan=100.0)[t3] / 100.0
+            t3_labels = [f"3w{i}" for i in np.asarray(tab.index)[t3]]
         return EngineDescription(
             network=net, n_buses=self._bus_pos.size, n_lines=lp.size,
-            n_transformers=tp.size, units=lim["units"], v_min=self._v_lo[self._bus_pos],
-            v_max=self._v_hi[self._bus_pos], line_max_loading=lim["line_max_loading"][lp],
-            transformer_max_loading=lim["transformer_max_loading"][tp],
+            n_transformers=tp.size + t3.size, units=lim["units"],
+            v_min=self._v_lo[self._bus_pos], v_max=self._v_hi[self._bus_pos],
+            line_max_loading=lim["line_max_loading"][lp],
+            transformer_max_loading=np.concatenate([lim["transformer_max_loading"][tp],
+                                                    t3_limit]),
             bus_labels=[str(i) for i in np.asarray(net.bus.index)[self._bus_pos]],
             notes=tuple(self.notes),
             line_labels=[str(i) for i in np.asarray(net.line.index)[lp]],
-            transformer_labels=[str(i) for i in np.asarray(net.trafo.index)[tp]])
+            transformer_labels=[str(i) for i in np.asarray(net.trafo.index)[tp]] + t3_labels)
 
     def set_loads(self, p: FloatArray, q: FloatArray) -> None:
         """Change the loads of ``net.load`` (W, var) in the order of its index."""
@@ -333,6 +364,9 @@ class PandapowerEngine:
         ll = net.res_line["loading_percent"].to_numpy(dtype=float)[self._branch_pos["line"]]
         tl = (net.res_trafo["loading_percent"].to_numpy(dtype=float)[self._branch_pos["trafo"]]
               if len(net.trafo) else np.zeros(0))
+        if self._t3_pos.size:
+            t3l = net.res_trafo3w["loading_percent"].to_numpy(dtype=float)[self._t3_pos]
+            tl = np.concatenate([tl, t3l])
         losses = 0.0
         for element in _LOSS_ELEMENTS:
             if element in net and len(net[element]):
@@ -420,12 +454,41 @@ class PandapowerEngine:
         branch_y = np.column_stack([
             np.asarray(yf[k, fb]).ravel(), np.asarray(yf[k, tb]).ravel(),
             np.asarray(yt[k, fb]).ravel(), np.asarray(yt[k, tb]).ravel()])
+        fb, tb, branch_y, trafos3 = self._trafo3w_loading(where, fb, tb, branch_y, i_base_ka)
         self._lin = Linearization(
             sp.csr_matrix(ybus), branch_y, fb, tb, v,
             np.zeros(nb, dtype=complex), btype == REF, btype == PV, unit_bus,
             1.0 / (base * 1e6), self._bus_ppc, lines, trafos,
-            inactive=inactive, load_dvm=load_dvm, unit_gain=gain)
+            inactive=inactive, load_dvm=load_dvm, unit_gain=gain, transformers3=trafos3)
         return self._lin
+
+    def _trafo3w_loading(self, where: NDArray[np.int64], fb: NDArray[np.int64],
+                         tb: NDArray[np.int64], branch_y: NDArray[np.complex128],
+                         i_base_ka: FloatArray) -> tuple[NDArray[np.int64], NDArray[np.int64],
+                                                         NDArray[np.complex128],
+                                                         Branch3Loading | None]:
+        """The trafo3w loadings, pandapower's ``max_k i_k / (sn_k / (sqrt(3) vn_k))``.
+
+        The mv and lv winding branches (winding bus at the to end in the ppc) are turned
+        round, so that every winding branch starts at its winding bus, where
+        :class:`~feedbackopt.grid.linearization.Branch3Loading` reads the current; the
+        losses and the other loadings do not depend on a branch's direction.
+        """
+        t3r = self._t3_rows
+        if t3r.size == 0:
+            return fb, tb, branch_y, None
+        turned = t3r[:, 1:][t3r[:, 1:] >= 0]
+        flip = np.zeros(fb.size, dtype=bool)
+        flip[where[turned]] = True
+        fb, tb = np.where(flip, tb, fb), np.where(flip, fb, tb)
+        branch_y = np.where(flip[:, None], branch_y[:, ::-1], branch_y)  # [y_tt, y_tf, y_ft, y_ff]
+        on = t3r >= 0
+        safe = np.where(on, where[np.maximum(t3r, 0)], 0)
+        t3 = self.net.trafo3w
+        sn = t3[["sn_hv_mva", "sn_mv_mva", "sn_lv_mva"]].to_numpy(dtype=float)[self._t3_pos]
+        vn = t3[["vn_hv_kv", "vn_mv_kv", "vn_lv_kv"]].to_numpy(dtype=float)[self._t3_pos]
+        rating = np.where(on, sn / (np.sqrt(3.0) * vn) / i_base_ka[fb[safe]], np.inf)
+        return fb, tb, branch_y, Branch3Loading(safe, rating, "current")
 
     @property
     def s_base(self) -> float:

@@ -37,6 +37,51 @@ def _index(ids: np.ndarray, wanted: np.ndarray) -> NDArray[np.int64]:
     return order[np.searchsorted(ids[order], wanted)].astype(np.int64)
 
 
+def _fuse_linked(data: dict[Any, np.ndarray], ct: Any, live: NDArray[np.bool_],
+                 v_min: FloatArray, v_max: FloatArray
+                 ) -> tuple[NDArray[np.int64], tuple[FloatArray, FloatArray], NDArray[np.int64]]:
+    """The output nodes when nodes joined by closed links count as one bus, as in pandapower.
+
+    pandapower fuses the buses of a closed bus-bus switch into one bus of its power flow;
+    power-grid-model-io converts such a switch into a ``link`` (a very small impedance:
+    the two nodes' voltages differ by 1.6e-9 pu on CIGRE LV, 3.3e-8 pu on SimBench
+    1-MV-rural). Of each group of energized
+    nodes joined by links closed at both ends, the first in input order is the output
+    (pandapower's choice), with the tightest band of the group.
+
+    Returns
+    -------
+    out_node : ndarray of int
+        Output node positions, in input order.
+    band : tuple of ndarray
+        ``(v_min, v_max)`` of each output node.
+    fused : ndarray of int
+        The energized nodes left out because they are fused into an output node.
+    """
+    from scipy.sparse.csgraph import connected_components
+
+    n = live.size
+    node = data[ct.node]
+    link = data.get(ct.link)
+    rep = np.arange(n)
+    if link is not None and len(link):
+        closed = (link["from_status"] == 1) & (link["to_status"] == 1)
+        f = _index(node["id"], link["from_node"][closed])
+        t = _index(node["id"], link["to_node"][closed])
+        graph = sp.csr_matrix((np.ones(f.size), (f, t)), shape=(n, n))
+        _, label = connected_components(graph, directed=False)
+        first = np.full(label.max() + 1, n, dtype=np.int64)
+        np.minimum.at(first, label, np.arange(n))
+        rep = first[label]
+    out = np.flatnonzero(live & (rep == np.arange(n)))
+    lo = np.asarray(v_min, dtype=float).copy()
+    hi = np.asarray(v_max, dtype=float).copy()
+    np.maximum.at(lo, rep, lo.copy())
+    np.minimum.at(hi, rep, hi.copy())
+    fused = np.flatnonzero(live & (rep != np.arange(n)))
+    return out.astype(np.int64), (lo[out], hi[out]), fused.astype(np.int64)
+
+
 @register_engine("power-grid-model")
 class PowerGridModelEngine:
     """A network on power-grid-model, built once and updated per power flow.
@@ -100,7 +145,8 @@ class PowerGridModelEngine:
         self.tolerance = check_positive(tolerance, "tolerance")
         self.max_iterations = check_int(max_iterations, "max_iterations")
         self.network = spec.network
-        self._setup(spec)
+        # a GridNetwork's generators and units given by hand must all be live
+        self._setup(spec, explicit=units is not None or not is_pp)
 
     @classmethod
     def from_network(cls, network: Any, **options: Any) -> PowerGridModelEngine:
@@ -120,7 +166,7 @@ class PowerGridModelEngine:
         return cls(network, **options)
 
     # -- construction ------------------------------------------------------------------------
-    def _setup(self, spec: PgmSpec) -> None:
+    def _setup(self, spec: PgmSpec, *, explicit: bool = True) -> None:
         pgm: Any = require_module("power_grid_model", "grid")
         self._pgm = pgm
         ct = pgm.ComponentType
@@ -140,19 +186,32 @@ class PowerGridModelEngine:
         bus_new[adm.bus[real]] = np.flatnonzero(real)
         unit_node = _index(node["id"], gens["node"][unit_pos])
         dead = ~live[unit_node]
-        if dead.any():
+        if dead.any() and explicit:
             k = int(np.flatnonzero(dead)[0])
             raise InvalidArgumentError(
                 f"unit {k} sits on bus {spec.node_labels[unit_node[k]]}, which is not connected "
                 "to any source (isolated by open switches or out-of-service elements)"
             )
+        if dead.any():  # default units of a pandapower net: left out, as on pandapower
+            for j in np.flatnonzero(dead):
+                spec.notes.append(f"{spec.units['element'].iloc[j]} {spec.units['index'].iloc[j]} "
+                                  f"is on the isolated bus {spec.node_labels[unit_node[j]]}: "
+                                  "not controlled")
+            if dead.all():
+                raise InvalidArgumentError(
+                    "the pandapower net has no controllable unit (" + "; ".join(spec.notes)
+                    + "); add an sgen or pass units=[('sgen', i), ...]")
+            spec.unit_ids = spec.unit_ids[~dead]
+            spec.units = spec.units[~dead].reset_index(drop=True)
+            unit_pos, unit_node = unit_pos[~dead], unit_node[~dead]
         self.n_units = int(unit_pos.size)
         self._unit_bus = bus_new[unit_node]
         self._update = pgm.initialize_array(pgm.DatasetType.update, ct.sym_gen, self.n_units)
         self._update["id"] = spec.unit_ids
         self._model = pgm.PowerGridModel(data)
-        # outputs: energized nodes and branches only
-        self._out_node = np.flatnonzero(live)
+        # outputs: energized nodes (one per group fused by links) and branches only
+        self._out_node, self._v_band, fused = _fuse_linked(data, ct, live, spec.v_min, spec.v_max)
+        self._out_bus = bus_new[self._out_node]
         self._out_line = np.flatnonzero(adm.line_rows >= 0)
         self._out_trafo = np.flatnonzero(adm.transformer_rows >= 0)
         self._out_t3 = np.flatnonzero((adm.three_winding_rows >= 0).any(axis=1)) \
@@ -162,6 +221,14 @@ class PowerGridModelEngine:
         self._output_types = {t for t in types if t in data and len(data[t])}
         self._notes = list(spec.notes)
         self._note_dead(spec, live)
+        if fused.size:
+            labels = [spec.node_labels[i] for i in fused[:8]]
+            more = f", ... ({fused.size} in all)" if fused.size > 8 else ""
+            self._notes.append(
+                f"{fused.size} buses fused into another by closed bus-bus switches (links, "
+                f"whose tiny impedance is all that sets their voltages apart; the tighter "
+                f"band), not repeated in the outputs: "
+                f"{', '.join(labels)}{more}")
         self._build_loadings(spec)
         n = adm.model.ybus.shape[0]
         self._ybus = sp.csr_matrix(adm.model.ybus)
@@ -259,7 +326,7 @@ class PowerGridModelEngine:
         return EngineDescription(
             network=s.network, n_buses=int(nodes.size), n_lines=int(lines.size),
             n_transformers=int(trafos.size + t3.size), units=s.units.copy(),
-            v_min=s.v_min[nodes], v_max=s.v_max[nodes],
+            v_min=self._v_band[0], v_max=self._v_band[1],
             line_max_loading=s.line_max_loading[lines],
             transformer_max_loading=np.concatenate([s.transformer_max_loading[trafos],
                                                     s.three_winding_max_loading[t3]]),
@@ -428,11 +495,10 @@ class PowerGridModelEngine:
             raise PlantError("no solved power flow to linearize")
         adm = self._adm.model
         n = self._v.size
-        out_bus = np.flatnonzero(self._adm.bus >= 0)
         return Linearization(
             self._ybus, adm.branch_y, adm.from_bus, adm.to_bus, self._v, adm.source_current,
             np.zeros(n, dtype=bool), np.zeros(n, dtype=bool), self._unit_bus, 1.0 / adm.s_base,
-            out_bus, self._lines, self._trafos, self._pattern, adm.source_bus,
+            self._out_bus, self._lines, self._trafos, self._pattern, adm.source_bus,
             adm.source_admittance, load_dvm=self._load_dvm(self._v),
             transformers3=self._trafos3)
 
