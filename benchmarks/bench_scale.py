@@ -6,11 +6,18 @@ p inputs, p outputs and 2p output rows, and for each QP backend, this measures
 * ``ms/step``: ``ProjectedGradient.step`` (solver=..., screening on) over a few steps of the
   closed loop, and the same with screening off;
 * ``floor``: the bare solver call on the *full* step QP of the same states (DAQP: a warm
-  ``daqp.Model`` updated in place; the others: ``qpsolvers.solve_problem`` with the settings
-  feedbackopt passes) -- what a hand-written loop would pay;
+  ``daqp.Model`` with its default settings, updated in place; the others:
+  ``qpsolvers.solve_problem`` with the settings feedbackopt passes) -- only the solver call is
+  timed, the QP's data are formed outside the timer;
 * the ratios ``step / floor`` (screened and unscreened), the rows the screening kept,
   the peak memory of the controller (``tracemalloc``, over its construction and two steps),
   and the growth exponent of ms/step in p (least squares on log-log, p >= 100).
+
+Same states, same warm start: the closed loop's states are recorded first; then the screened
+step, the unscreened step and the floor each start afresh, set up on the first state (untimed)
+and run through the others in order, each warm-starting from its own last QP; this is repeated
+3 times (the order rotating) and a state's time is the least over the repeats, for all three
+alike. The figures are medians over the states.
 
 Targets (issue 8): step <= 1.5x the floor for p >= 100; the feeder-like p = 3000 under 50 ms
 per step; memory linear in the nonzeros on the sparse path.
@@ -54,67 +61,115 @@ MAX_P = {("dense", "daqp"): 1000, ("dense", "piqp"): 300, ("dense", "osqp"): 300
          ("feeder", "daqp"): 1000, ("feeder", "highs"): 1000, ("feeder", "proxqp"): 1000}
 
 
-def _states(pr: scale_problems.ScaleProblem, solver: str, n_steps: int, screening: bool
-            ) -> tuple[list[float], list[tuple[np.ndarray, np.ndarray]], list[int], str]:
-    ctrl = fo.ProjectedGradient(pr.problem, ALPHA, sensitivity=pr.jacobian, solver=solver,
-                                screening=screening)
-    u = pr.u0.copy()
-    times, states, kept = [], [], []
-    for _ in range(n_steps + 1):
-        y = pr.h(u)
-        t0 = time.perf_counter()
-        info = ctrl.step(u, y)
-        times.append(time.perf_counter() - t0)
-        states.append((u, y))
-        kept.append(info.n_kept_rows)
-        u = info.u_next
-    return times[1:], states[1:], kept[1:], str(ctrl._backend)  # the first step sets up
+class _Floor:
+    """The bare solver on the full step QP (eq. (11)) of a state: what a hand-written loop pays.
 
+    DAQP: one ``daqp.Model`` (its default settings), set up on the first state (untimed, like
+    the controllers' first step) and then updated in place (``f`` and the bounds; H and the
+    rows are constant) and solved, warm-started from its own last active set. The others:
+    ``qpsolvers.solve_problem`` with the settings feedbackopt passes. Only the solver call is
+    timed; the QP's data are formed outside the timer.
+    """
 
-def _floor(pr: scale_problems.ScaleProblem, solver: str, states: list) -> list[float]:
-    """The bare solver on the full step QP (eq. (11)) of each state."""
-    p = pr.u0.size
-    jac = pr.jacobian
-    out = pr.problem.output_set
-    inp = pr.problem.input_set
-    times = []
-    if solver == "daqp":
-        import daqp
+    def __init__(self, pr: scale_problems.ScaleProblem, solver: str) -> None:
+        self.pr, self.solver = pr, solver
+        p = pr.u0.size
+        self.inp, self.out = pr.problem.input_set, pr.problem.output_set
+        jac = pr.jacobian
+        self.model: Any = None
+        self.ready = False
+        if solver == "daqp":
+            import daqp
 
-        model = daqp.Model()
-        a = jac.toarray() if sp.issparse(jac) else jac
-        ready = False
-        h_mat = np.eye(p)
-        for u, y in states:
-            f = u - _u_ref(pr, u, y)
+            self.model = daqp.Model()
+            self.a = jac.toarray() if sp.issparse(jac) else jac
+            self.h_mat = np.eye(p)
+        else:
+            sparse = sp.issparse(jac)
+            self.P = sp.identity(p, format="csc") if sparse else np.eye(p)  # noqa: N806
+            self.G = sp.vstack([jac, -jac], format="csc") if sparse else np.vstack([jac, -jac])  # noqa: N806
+            self.settings = _qp._BACKEND_SETTINGS.get(solver, {})
+
+    def solve(self, u: np.ndarray, y: np.ndarray) -> tuple[float, np.ndarray | None]:
+        """Seconds of the solver call at state (u, y), and its primal answer."""
+        f = u - _u_ref(self.pr, u, y)
+        inp, out = self.inp, self.out
+        if self.solver == "daqp":
             bu = np.concatenate(((inp.upper_rows - u) / ALPHA, (out.upper_rows - y) / ALPHA))
             bl = np.concatenate(((inp.lower_rows - u) / ALPHA, (out.lower_rows - y) / ALPHA))
             t0 = time.perf_counter()
-            if not ready:
-                model.setup(h_mat, f, a, bu, bl)
-                ready = True
+            if self.ready:
+                self.model.update(f=f, bupper=bu, blower=bl)
             else:
-                model.update(f=f, bupper=bu, blower=bl)
-            model.solve()
-            times.append(time.perf_counter() - t0)
-        return times[1:] if len(times) > 1 else times
-    import qpsolvers
+                self.model.setup(self.h_mat, f, self.a, bu, bl)
+                self.ready = True
+            x = self.model.solve()[0]
+            return time.perf_counter() - t0, np.array(x)
+        import qpsolvers
 
-    settings = _qp._BACKEND_SETTINGS.get(solver, {})
-    sparse = sp.issparse(jac)
-    P = sp.identity(p, format="csc") if sparse else np.eye(p)  # noqa: N806
-    G = sp.vstack([jac, -jac], format="csc") if sparse else np.vstack([jac, -jac])  # noqa: N806
-    for u, y in states:
-        f = u - _u_ref(pr, u, y)
         h = np.concatenate(((out.upper_rows - y) / ALPHA, -(out.lower_rows - y) / ALPHA))
-        prob = qpsolvers.Problem(P, f, G, h, None, None, (inp.lower_rows - u) / ALPHA,
+        prob = qpsolvers.Problem(self.P, f, self.G, h, None, None, (inp.lower_rows - u) / ALPHA,
                                  (inp.upper_rows - u) / ALPHA)
         t0 = time.perf_counter()
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
-            qpsolvers.solve_problem(prob, solver=solver, **settings)
-        times.append(time.perf_counter() - t0)
-    return times
+            sol = qpsolvers.solve_problem(prob, solver=self.solver, **self.settings)
+        return time.perf_counter() - t0, sol.x
+
+
+def _side_by_side(pr: scale_problems.ScaleProblem, solver: str, n_steps: int, repeats: int = 3
+                  ) -> tuple[list[float], list[float], list[float], list[int], float, float]:
+    """Time the screened step, the unscreened step and the floor on the same closed-loop states.
+
+    The states are those of the screened controller's closed loop (recorded first, untimed).
+    Then, ``repeats`` times (the order of the three rotating), each of the three starts afresh,
+    is set up on the first state (untimed, as every controller's first step sets up its QP)
+    and is timed on the others in order, each warm-starting from its own last QP, as in a
+    loop; a state's time is the least over the repeats (the same for all three). Returns the
+    three lists of seconds, the kept rows, the largest difference between the screened and
+    unscreened inputs and the largest |w - the floor's answer|.
+    """
+    def make(screening: bool) -> fo.ProjectedGradient:
+        return fo.ProjectedGradient(pr.problem, ALPHA, sensitivity=pr.jacobian, solver=solver,
+                                    screening=screening)
+
+    ctrl = make(True)
+    u = pr.u0.copy()
+    states = []
+    for _ in range(n_steps + 1):
+        y = pr.h(u)
+        states.append((u, y))
+        u = ctrl.step(u, y).u_next
+    best = {who: [math.inf] * n_steps for who in ("s", "u", "f")}
+    answers: dict[str, list[Any]] = {}
+    for rep in range(repeats):
+        order = ("s", "u", "f")[rep % 3:] + ("s", "u", "f")[: rep % 3]
+        for who in order:
+            got = []
+            if who == "f":
+                floor = _Floor(pr, solver)
+                for k, (u, y) in enumerate(states):
+                    t, x = floor.solve(u, y)
+                    if k:
+                        best["f"][k - 1] = min(best["f"][k - 1], t)
+                        got.append(x)
+            else:
+                c = make(who == "s")
+                step = c.step
+                for k, (u, y) in enumerate(states):
+                    t0 = time.perf_counter()
+                    info = step(u, y)
+                    t = time.perf_counter() - t0
+                    if k:
+                        best[who][k - 1] = min(best[who][k - 1], t)
+                        got.append(info)
+            answers[who] = got
+    kept = [info.n_kept_rows for info in answers["s"]]
+    same = max(float(np.abs(a.u_next - b.u_next).max()) for a, b in zip(answers["s"], answers["u"],
+                                                                         strict=True))
+    dw = max((float(np.abs(b.direction - x).max()) for b, x in zip(answers["u"], answers["f"], strict=True)
+              if x is not None), default=math.nan)
+    return best["s"], best["u"], best["f"], kept, same, dw
 
 
 def _u_ref(pr: scale_problems.ScaleProblem, u: np.ndarray, y: np.ndarray) -> np.ndarray:
@@ -157,15 +212,14 @@ def run(sizes: list[int], n_steps: int) -> list[dict[str, Any]]:
                     rows.append({"kind": kind, "p": p, "solver": solver, "skipped": True})
                     continue
                 steps = n_steps if p < 1000 else max(2, n_steps // 2)
-                t_s, states, kept, backend = _states(pr, solver, steps, True)
-                t_u, _, _, _ = _states(pr, solver, steps, False)
-                t_f = _floor(pr, solver, states)
+                t_s, t_u, t_f, kept, same, dw = _side_by_side(pr, solver, steps)
                 ms, ms_u, ms_f = (1e3 * statistics.median(t) for t in (t_s, t_u, t_f))
                 rows.append({
                     "kind": kind, "p": p, "rows": 2 * p, "nnz": nnz, "solver": solver,
                     "auto": solver == auto, "ms_step": ms, "ms_step_unscreened": ms_u,
                     "ms_floor": ms_f, "ratio": ms / ms_f, "ratio_unscreened": ms_u / ms_f,
                     "kept_rows": float(np.mean(kept)), "peak_mb": _memory(pr, solver),
+                    "screened_vs_unscreened": same, "step_vs_floor_answer": dw,
                     "skipped": False,
                 })
                 print(f"{kind:6s} p={p:5d} {solver:8s} {ms:9.3f} ms/step (unscreened {ms_u:9.3f}), "

@@ -164,3 +164,130 @@ def test_lemma2_exact_on_a_polyhedral_input_set(solver: str, caplog: pytest.LogC
         back = ctrl._stay_in_input_set(outside.copy())
     assert float(np.max(a @ back - b)) <= 1e-10 and np.linalg.norm(back - outside) < 1e-6
     assert "projected the input onto U (Lemma 2)" in caplog.text
+
+
+def _reference_residuals(H, f, R, lower, upper, x, lam, nb):  # noqa: ANN001, ANN202, N803
+    """The residuals of verify_solution's docstring, written out directly (dense, no shortcuts)."""
+    n = x.size
+    rd = R.toarray() if sp.issparse(R) else R
+    e = np.vstack(([np.eye(n)] if nb else []) + [rd])
+    v = e @ x
+    et = e.T @ lam
+    hx = H @ x
+    dual = np.abs(hx + f + et).max() / (1.0 + max(np.abs(hx).max(), np.abs(f).max(), np.abs(et).max()))
+    vscale = 1.0 + np.abs(v).max()
+    primal = max(0.0, (lower - v).max(), (v - upper).max()) / vscale
+    cap = 1e6 * vscale
+    comp = 0.0
+    for i, li in enumerate(lam):
+        if li > 0:
+            comp = max(comp, li * min(upper[i] - v[i], cap))
+        elif li < 0:
+            comp = max(comp, -li * min(v[i] - lower[i], cap))
+    return primal, dual, comp / ((1.0 + np.abs(lam).max()) * vscale)
+
+
+def _large_qp(seed: int, n: int = 60, m: int = 400):  # noqa: ANN202
+    """A random box- and row-constrained QP (R has >= 20 000 entries), solved by DAQP, verified."""
+    rng = np.random.default_rng(seed)
+    a = rng.normal(size=(n, n))
+    H = a @ a.T / n + np.eye(n)
+    f = rng.normal(size=n) * 3.0
+    R = rng.normal(size=(m, n))
+    lo = np.concatenate((np.full(n, -1.0), np.where(rng.uniform(size=m) < 0.5, -np.inf, -2.0)))
+    hi = np.concatenate((np.where(rng.uniform(size=n) < 0.2, np.inf, 1.0), np.full(m, 2.0)))
+    sol = _qp.solve_qp_once(H, f, R, lo[:n], hi[:n], lo[n:], hi[n:])
+    assert sol.status == "optimal"
+    return H, f, R, lo, hi, sol
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_verification_matches_its_definition_on_large_qps(seed: int) -> None:
+    """The fast residuals (one R x, E^T lam over the nonzero multipliers) equal the definition."""
+    H, f, R, lo, hi, sol = _large_qp(seed)
+    n = f.size
+    rng = np.random.default_rng(100 + seed)
+    act = np.flatnonzero(sol.multipliers)
+    assert 0 < act.size < 0.25 * sol.multipliers.size  # the gathered product is the one used
+    for lam in (sol.multipliers, rng.normal(size=sol.multipliers.size)):  # few and all nonzero
+        for x in (sol.x, sol.x + rng.normal(size=n) * 1e-3):
+            for rows in (R, sp.csr_matrix(R)):
+                got = _qp.verify_solution(H, f, rows, lo, hi, x, lam, n)
+                np.testing.assert_allclose(got, _reference_residuals(H, f, R, lo, hi, x, lam, n),
+                                           rtol=1e-9, atol=1e-13)
+    assert max(_qp.verify_solution(H, f, R, lo, hi, sol.x, sol.multipliers, n)) < 1e-12
+
+
+def test_verification_at_scale_catches_each_kind_of_wrong_answer() -> None:
+    H, f, R, lo, hi, sol = _large_qp(0)
+    n = f.size
+    x, lam = sol.x, sol.multipliers
+    v = np.concatenate((x, R @ x))
+    free = np.flatnonzero((lam == 0.0) & (np.minimum(hi - v, v - lo) > 0.1))
+    act_row = n + np.flatnonzero(lam[n:])[0]
+    ok = max(_qp.verify_solution(H, f, R, lo, hi, x, lam, n)) < 1e-12
+    assert ok
+    on_inactive = lam.copy()
+    on_inactive[free[-1]] = 1e-3  # a multiplier on a row far from its bounds
+    assert _qp.verify_solution(H, f, R, lo, hi, x, on_inactive, n)[2] > _qp.DUAL_TOL
+    flipped = lam.copy()
+    flipped[act_row] = -flipped[act_row]  # the wrong side of an active row
+    res = _qp.verify_solution(H, f, R, lo, hi, x, flipped, n)
+    assert res[1] > _qp.DUAL_TOL and res[2] > _qp.DUAL_TOL
+    nan = lam.copy()
+    nan[free[0]] = np.nan  # NaN on an inactive row: counted, not skipped
+    assert not all(r <= 1.0 for r in _qp.verify_solution(H, f, R, lo, hi, x, nan, n))
+    out = x.copy()
+    out[np.flatnonzero(np.isfinite(hi[:n]))[0]] = 1.0 + 1e-5  # just outside a bound
+    assert _qp.verify_solution(H, f, R, lo, hi, out, lam, n)[0] > _qp.PRIMAL_TOL
+    bad_bound = lo.copy()
+    bad_bound[n + 3] = np.nan
+    assert not all(r <= 1.0 for r in _qp.verify_solution(H, f, R, bad_bound, hi, x, lam, n))
+
+
+class _Lying:
+    """A daqp.Model whose answers are moved by ``shift`` (to check that StepQP refuses them)."""
+
+    def __init__(self, model, shift: float) -> None:  # noqa: ANN001
+        self.model, self.shift = model, shift
+
+    def update(self, **kw):  # noqa: ANN003, ANN202
+        return self.model.update(**kw)
+
+    def solve(self):  # noqa: ANN202
+        x, fval, flag, info = self.model.solve()
+        return np.asarray(x) + self.shift, fval, flag, info
+
+
+@pytest.mark.parametrize("diag", [1.0, 2.0])
+def test_persistent_workspace_verifies_with_a_constant_metric(diag: float) -> None:
+    """H passed again with update_H=False (identity found out once, or not the identity)."""
+    rng = np.random.default_rng(3)
+    n, m = 100, 50
+    H = np.eye(n) * diag
+    R = rng.normal(size=(m, n))
+    qp = _qp.StepQP(n, m, has_var_bounds=True, solver="daqp")
+    rows_lo, rows_hi = np.full(m, -np.inf), np.full(m, np.inf)  # rows without bounds: x* is a clip
+    for k in range(4):
+        f = rng.normal(size=n) * 2.0
+        lo, hi = np.full(n, -1.0 + 0.1 * k), np.full(n, 1.0)
+        sol = qp.solve(H, f, R, np.concatenate((lo, rows_lo)), np.concatenate((hi, rows_hi)),
+                       update_H=k == 0, update_R=k == 0)
+        np.testing.assert_allclose(sol.x, np.clip(-f / diag, lo, hi), atol=1e-12)
+    assert qp._h_ident is (diag == 1.0)
+    qp._model = _Lying(qp._model, 1e-4)
+    with pytest.raises(errors.SolverError, match="does not verify"):
+        qp.solve(H, f, R, np.concatenate((lo, rows_lo)), np.concatenate((hi, rows_hi)),
+                 update_H=False, update_R=False)
+
+
+def test_persistent_workspace_multiplies_a_changing_metric() -> None:
+    rng = np.random.default_rng(4)
+    n = 80
+    qp = _qp.StepQP(n, 0, has_var_bounds=True, solver="daqp")
+    lo, hi = np.full(n, -1.0), np.full(n, 1.0)
+    for d in (1.0, 3.0, 0.5, 1.0):
+        f = rng.normal(size=n)
+        sol = qp.solve(np.eye(n) * d, f, None, lo, hi, update_H=True)
+        np.testing.assert_allclose(sol.x, np.clip(-f / d, lo, hi), atol=1e-12)
+    assert qp._h_ident is None  # never taken for the identity: multiplied every time

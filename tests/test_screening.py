@@ -141,3 +141,74 @@ def test_screened_steps_equal_unscreened_on_the_97_bus_grid() -> None:
         u = sb.u_next
     assert max(kept) < problem.n_output_constraints  # rows were left out
     assert min(kept) >= 1  # the binding transformer row stays in
+
+
+def _rule_kept(problem: fo.Problem, jac: np.ndarray, u: np.ndarray, y: np.ndarray) -> int:
+    """The screening rule on every row, written out: rows of C y <= d kept at (u, y)."""
+    out = problem.output_set
+    lo_u, hi_u = problem.input_set.bounding_box()
+    m = np.eye(y.size) if out.is_box else out.matrix
+    du = np.maximum(hi_u - u, u - lo_u)
+    reach = np.abs(m @ jac) @ du
+    my = m @ y
+    margin = np.minimum(out.upper_rows - my, my - out.lower_rows)
+    keep = margin <= reach + 1e-9 * (np.abs(my) + reach) + 1e-12
+    sides = np.isfinite(out.lower_rows).astype(int) + np.isfinite(out.upper_rows)
+    return int(sides[keep].sum())
+
+
+def _narrow_and_wide(seed: int, p: int = 30):  # noqa: ANN202
+    """Box U and Y: rows of narrow bands (never droppable), borderline and wide bands.
+
+    With U = [-1, 1]^p each input can move by at least 1, so a row's reach is at least
+    ``sum_j |J_ij|``: a half band of 0.9 times that is kept at every step; 1.1 times that,
+    centred on y with u near the centre of U, is left out (reach about 1.05 times); a wide
+    band is left out unless y is near its limit.
+    """
+    rng = np.random.default_rng(seed)
+    n = 3 * p
+    jac = rng.normal(size=(n, p)) / np.sqrt(p)
+    u = rng.uniform(-0.04, 0.04, size=p)
+    y = jac @ u
+    reach_min = np.abs(jac).sum(axis=1)
+    kind = rng.choice(3, size=n)  # 0 narrow, 1 borderline, 2 wide
+    half = np.choose(kind, [0.9, 1.1, 50.0]) * reach_min
+    centre = y + np.where((kind == 2) & (rng.uniform(size=n) < 0.3), 49.5, 0.0) * reach_min
+    problem = fo.Problem(_quadratic(p, n, rng), fo.Box(-np.ones(p), np.ones(p)),
+                         fo.Box(centre - half, centre + half))
+    return problem, jac, u, y, kind == 0
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_constant_sensitivity_screening_keeps_exactly_the_rules_rows(seed: int) -> None:
+    """Rows that can never be dropped are not tested again; the kept set is still the rule's."""
+    problem, jac, u, y0, narrow = _narrow_and_wide(seed)
+    a = fo.ProjectedGradient(problem, 0.3, sensitivity=jac, screening=True)
+    b = fo.ProjectedGradient(problem, 0.3, sensitivity=jac, screening=False)
+    v = u.copy()
+    kept = []
+    for _ in range(8):  # the rule re-evaluated every step, y moving along the loop
+        y = y0 + jac @ (v - u)
+        sa, sb = a.step(v, y), b.step(v, y)
+        np.testing.assert_allclose(sa.u_next, sb.u_next, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(sa.output_multipliers, sb.output_multipliers, rtol=1e-9, atol=1e-12)
+        assert sa.n_kept_rows == _rule_kept(problem, jac, v, y)
+        kept.append(sa.n_kept_rows)
+        v = sb.u_next
+    np.testing.assert_array_equal(a._screen_cand, np.flatnonzero(~narrow))  # only these are tested
+    assert 2 * narrow.sum() <= min(kept) and kept[0] < problem.n_output_constraints
+
+
+def test_no_candidate_rows_means_no_screening_work() -> None:
+    """Narrow bands only (as on dense problems): no row can ever be left out, none is tested."""
+    problem, jac, u, _, narrow = _narrow_and_wide(0)
+    out = problem.output_set
+    sub = jac[narrow]
+    pb = fo.Problem(_quadratic(sub.shape[1], sub.shape[0], np.random.default_rng(0)),
+                    problem.input_set, fo.Box(out.lower_rows[narrow], out.upper_rows[narrow]))
+    a = fo.ProjectedGradient(pb, 0.3, sensitivity=sub, screening=True)
+    b = fo.ProjectedGradient(pb, 0.3, sensitivity=sub, screening=False)
+    sa, sb = a.step(u, sub @ u), b.step(u, sub @ u)
+    assert a._screen_cand.size == 0 and a._const_abs.size == 0  # nothing kept for screening
+    assert sa.n_kept_rows == pb.n_output_constraints == _rule_kept(pb, sub, u, sub @ u)
+    np.testing.assert_array_equal(sa.u_next, sb.u_next)

@@ -282,40 +282,100 @@ def verify_solution(
     n = x.size
     if n * (n + m) <= 64 and isinstance(H, np.ndarray) and (R is None or isinstance(R, np.ndarray)):
         return _verify_small(H, f, R if m else None, lower, upper, x, multipliers, n_var_bounds)
-    if R is not None and m:
-        rx = np.asarray(R @ x, dtype=np.float64)
-        v = np.concatenate((x, rx)) if n_var_bounds else rx
-        et_lam = np.asarray(R.T @ multipliers[n_var_bounds:], dtype=np.float64)
+    return _kkt_residuals(np.asarray(H @ x, dtype=np.float64), f, R if m else None, lower, upper, x,
+                          multipliers, n_var_bounds)
+
+
+#: above this many entries of a dense R, E^T lam is formed from the rows with a nonzero
+#: multiplier only (the others contribute exact zeros)
+_GATHER_MIN_ENTRIES = 20000
+
+
+def _kkt_residuals(
+    hx: FloatArray, f: FloatArray, R: Matrix | None, lower: FloatArray, upper: FloatArray,  # noqa: N803
+    x: FloatArray, lam: FloatArray, nb: int, bufs: _Buffers | None = None,
+) -> tuple[float, float, float]:
+    """:func:`verify_solution` given ``hx = H x`` (numpy / scipy.sparse, any size).
+
+    The fewest array passes that still check every entry: one product ``R x`` (every
+    row's value, for primal feasibility), ``E^T lam`` over the rows with a nonzero
+    multiplier only (a large dense R; the other rows contribute exact zeros, a NaN
+    multiplier is nonzero and counted), the four stationarity norms in one reduction,
+    the two gaps of every bound in one array, and the complementarity/sign products over
+    all bounds and rows. ``bufs``: preallocated work arrays (a persistent workspace).
+    """
+    n = x.size
+    m = 0 if R is None else R.shape[0]
+    nv = nb + m
+    if bufs is None or bufs.shape != (n, nv):
+        bufs = _Buffers(n, nv)
+    # w's rows, each reduced by one max (entries past a row's length stay 0):
+    # 0-3: |H x|, |f|, |E^T lam|, |H x + f + E^T lam| (n); 4: |v|, 5: v - upper, 6: lower - v,
+    # 7: |lam| (nv), with v = [x (if bounded); R x]
+    w = bufs.w
+    v = bufs.v
+    if nb:
+        v[:nb] = x
+    st = w[:4, :n]
+    st[0] = hx
+    st[1] = f
+    et = st[2]
+    if R is not None:
+        lr = lam[nb:]
+        if isinstance(R, np.ndarray):
+            np.matmul(R, x, out=v[nb:])
+            act = lr.nonzero()[0] if R.size >= _GATHER_MIN_ENTRIES else None
+            if act is not None and 4 * act.size < m:
+                np.matmul(lr[act], R[act], out=et)
+            else:
+                np.matmul(lr, R, out=et)
+        else:
+            v[nb:] = R @ x
+            et[:] = R.T @ lr
+        if nb:
+            et += lam[:nb]
+    elif nb:
+        et[:] = lam[:nb]
     else:
-        v = x if n_var_bounds else np.zeros(0)
-        et_lam = np.zeros_like(x)
-    if n_var_bounds:
-        et_lam = et_lam + multipliers[:n_var_bounds]
-    # rows: H x, f, E^T lam, stationarity H x + f + E^T lam; their max norms in one reduction
-    buf = np.empty((4, x.size))
-    buf[0] = H @ x
-    buf[1] = f
-    buf[2] = et_lam
-    np.add(buf[0], buf[1], out=buf[3])
-    buf[3] += buf[2]
-    np.abs(buf, out=buf)
-    norms = _max(buf, axis=1).tolist() if x.size else [0.0] * 4
-    dual = norms[3] / (1.0 + max(norms[0], norms[1], norms[2]))
-    if v.size == 0:
+        et[:] = 0.0
+    np.add(st[0], st[1], out=st[3])
+    st[3] += et
+    np.abs(st, out=st)
+    if nv:
+        np.abs(v, out=w[4, :nv])
+        np.subtract(v, upper, out=w[5, :nv])
+        np.subtract(lower, v, out=w[6, :nv])
+        np.abs(lam, out=w[7, :nv])
+    # NaN anywhere in x, lam or the products propagates through the max (and fails the check)
+    r = _max(w, axis=1).tolist()
+    dual = r[3] / (1.0 + max(r[0], r[1], r[2]))
+    if nv == 0:
         return 0.0, dual, 0.0
-    vscale = 1.0 + _amax(v)
-    gap_up = upper - v
-    gap_lo = v - lower
-    primal = max(-float(_min(np.minimum(gap_lo, gap_up))), 0.0) / vscale
-    cap = 1e6 * vscale
-    lam = multipliers
-    # lam > 0 pairs with the upper gap, lam < 0 with the lower one (lam = 0 contributes 0)
-    gap = np.where(lam > 0.0, gap_up, gap_lo)
-    np.minimum(gap, cap, out=gap)
-    alam = np.abs(lam)
-    gap *= alam
-    comp = max(float(_max(gap)), 0.0)
-    return primal, dual, comp / ((1.0 + float(_max(alam))) * vscale)
+    if not (r[5] == r[5] and r[6] == r[6]):  # NaN in a bound (Python's max would skip it)
+        return math.nan, dual, math.nan
+    vscale = 1.0 + r[4]
+    primal = max(r[5], r[6], 0.0) / vscale
+    # complementarity and signs: lam > 0 pairs with the upper gap upper - v = -w[5], lam < 0
+    # with the lower one v - lower = -w[6] (lam = 0 contributes 0); gaps capped at 1e6 vscale
+    ngap = bufs.gap
+    np.copyto(ngap, w[6, :nv])
+    np.copyto(ngap, w[5, :nv], where=lam > 0.0)
+    np.maximum(ngap, -1e6 * vscale, out=ngap)
+    ngap *= w[7, :nv]
+    comp = -float(_min(ngap))  # NaN stays NaN and fails the check
+    return primal, dual, (comp if comp > 0.0 or comp != comp else 0.0) / ((1.0 + r[7]) * vscale)
+
+
+class _Buffers:
+    """Work arrays of :func:`_kkt_residuals` for n variables and nv bounds and rows."""
+
+    __slots__ = ("gap", "shape", "v", "w")
+
+    def __init__(self, n: int, nv: int) -> None:
+        self.shape = (n, nv)
+        self.v = np.empty(nv)
+        self.w = np.zeros((8, max(n, nv)))
+        self.gap = np.empty(nv)
 
 
 def _verify_small(H, f, R, lower, upper, x, lam, nb, h_rows=None):  # noqa: ANN001, ANN202, N803, C901
@@ -436,9 +496,13 @@ class StepQP:
         self._small = n_vars * (n_vars + n_rows) <= 64
         self._h_seen: Any = None
         self._h_rows: Any = None
+        self._h_ident: bool | None = None
+        self._bufs: _Buffers | None = None
         if self.solver == "daqp":
             self._daqp = _import_daqp()
             self._model = self._daqp.Model()
+            if not self._small:
+                self._bufs = _Buffers(n_vars, (n_vars if has_var_bounds else 0) + n_rows)
 
     def solve(
         self,
@@ -507,11 +571,28 @@ class StepQP:
                     self._h_seen, self._h_rows = H, H.tolist()
                 res = _verify_small(H, f, rows, lower, upper, x, lam, nb, self._h_rows)
             else:
-                res = verify_solution(H, f, rows, lower, upper, x, lam, nb)
+                res = _kkt_residuals(self._h_times(H, x, update_H), f, rows, lower, upper, x, lam, nb,
+                                     self._bufs)
             if not (res[0] <= PRIMAL_TOL and res[1] <= DUAL_TOL and res[2] <= DUAL_TOL):
                 _raise_unverified("daqp", res)
             return QPSolution(x, lam, nb, "optimal", "daqp")
         return self._failed(flag, nb)
+
+    def _h_times(self, H: FloatArray, x: FloatArray, update_H: bool) -> FloatArray:  # noqa: N803
+        """``H x`` for the verification; ``x`` itself when H is the identity.
+
+        Whether H is the identity is found out once, the second time the same H comes
+        with ``update_H=False`` (the caller's promise that it did not change, which the
+        solver's workspace relies on too); a changing H (a metric callable) is multiplied.
+        """
+        if update_H or H is not self._h_seen:
+            self._h_seen, self._h_ident = (None if update_H else H), None
+            return np.asarray(H @ x, dtype=np.float64)
+        if self._h_ident is None:
+            n = self.n_vars
+            self._h_ident = bool(H.shape == (n, n) and np.count_nonzero(H) == n
+                                 and (H.diagonal() == 1.0).all())
+        return x if self._h_ident else np.asarray(H @ x, dtype=np.float64)
 
     def _failed(self, flag: int, nb: int) -> QPSolution:
         """Report a failed solve; rebuild the workspace from scratch on the next call."""

@@ -275,7 +275,8 @@ class Controller(ABC):
         cost = self.problem.cost
         gu = _call_model(cost.grad_u, u, y, "cost.grad_u", self._grad_u_shape, self._where)
         gy = _call_model(cost.grad_y, u, y, "cost.grad_y", self._grad_y_shape, self._where)
-        f = gu + jac.T @ gy
+        # a cost without an output term (grad_y = 0, common): J^T 0 = 0 exactly, no product
+        f = gu + jac.T @ gy if gy.any() else gu
         if not _all_finite(f):
             for name, g in (("cost.grad_u", gu), ("cost.grad_y", gy)):
                 if not np.isfinite(g).all():

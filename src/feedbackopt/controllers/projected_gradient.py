@@ -180,7 +180,8 @@ class ProjectedGradient(Controller):
         self._backend: str | None = None
         self._row_scale: FloatArray | None = None  # fixed at the first step, see _init_scaling
         self._const_rows: Any = None  # C J (unscaled) when the sensitivity is constant
-        self._const_abs: Any = None
+        self._const_abs: Any = None  # |M J| (of the candidate rows) for a constant sensitivity
+        self._screen_cand: NDArray[np.intp] | None = None
         self._rows_cache: Any = None
         self._last_step: tuple[FloatArray, NDArray[np.intp]] | None = None
         self._n_projected = 0
@@ -305,22 +306,65 @@ class ProjectedGradient(Controller):
         if self._input_box is None:
             return self._working_set(u, rows, my)
         lo, hi = self._input_box
+        if self.has_constant_sensitivity:
+            if self._const_abs is None:
+                self._init_constant_screen(rows, lo, hi)
+            cand = self._screen_cand
+            if cand is not None and cand.size == 0:
+                return None  # no row can ever be left out (see _init_constant_screen)
+        else:
+            cand = None
         du = np.maximum(hi - u, u - lo)  # the largest |change| of each input within U
         if not np.isfinite(du).all():
             return None
-        if self._const_abs is not None:
-            absrows = self._const_abs
+        absrows = abs(rows) if cand is None else self._const_abs
+        if cand is not None and cand.size < self._n_out_rows:
+            my_c = my[cand]
+            up_c, lo_c = self._out_upper[cand], self._out_lower[cand]
         else:
-            absrows = abs(rows)
-            if self.has_constant_sensitivity:
-                self._const_abs = absrows
+            cand, my_c, up_c, lo_c = None, my, self._out_upper, self._out_lower
         reach = np.asarray(absrows @ du, dtype=np.float64)  # >= alpha |M_i J w| for every w
-        margin = np.minimum(self._out_upper - my, my - self._out_lower)
+        margin = np.minimum(up_c - my_c, my_c - lo_c)
         # exact, with room for round-off: a row is dropped only if it cannot reach its bound
-        slack = 1e-9 * (np.abs(my) + reach) + 1e-12
-        keep = np.flatnonzero(margin <= reach + slack)
+        slack = 1e-9 * (np.abs(my_c) + reach) + 1e-12
+        ok = margin <= reach + slack
+        if cand is None:
+            keep = np.flatnonzero(ok)
+        else:  # the rows that can never be left out, and the candidates that reach their bound
+            mask = self._screen_always.copy()
+            mask[cand[ok]] = True
+            keep = np.flatnonzero(mask)
         # every row kept: the full QP as it is (the same QP; no gather, no generation check)
         return None if keep.size == self._n_out_rows else keep
+
+    def _init_constant_screen(self, rows: Any, lo: FloatArray, hi: FloatArray) -> None:
+        """Which rows screening could ever leave out, for a constant sensitivity (once).
+
+        Whatever u in U, each input can change by ``|du_j| >= (hi_j - lo_j) / 2``, so the
+        reach of row i is at least ``r_i = sum_j |(M J)_ij| (hi_j - lo_j) / 2``, while its
+        margin ``min(upper_i - M_i y, M_i y - lower_i)`` is at most half its band
+        ``(upper_i - lower_i) / 2``, whatever y. A row whose half band is at most ``r_i``
+        is therefore kept by the rule at every step: only the other rows (the candidates)
+        are tested, with ``|M J|`` kept for those rows only. On dense problems with narrow
+        bands no row is a candidate and screening costs nothing.
+        """
+        absrows = abs(rows)
+        width = hi - lo
+        n = self._n_out_rows
+        if not np.isfinite(width).all():
+            self._screen_cand, self._const_abs = None, absrows
+            return
+        reach_min = np.asarray(absrows @ (0.5 * width), dtype=np.float64)
+        half_band = 0.5 * (self._out_upper - self._out_lower)  # inf for one-sided rows
+        # (1 - 1e-10): round-off in either bound never classifies a droppable row as kept
+        cand = np.flatnonzero(~(half_band <= reach_min * (1.0 - 1e-10)))
+        self._screen_cand = cand
+        if cand.size == n:
+            self._const_abs = absrows
+            return
+        self._screen_always = np.ones(n, dtype=bool)
+        self._screen_always[cand] = False
+        self._const_abs = absrows[cand] if cand.size else np.zeros((0, rows.shape[1]))
 
     def _working_set(self, u: FloatArray, rows: Any, my: FloatArray) -> NDArray[np.intp] | None:
         """A first working set for constraint generation when U gives no finite box.
