@@ -42,6 +42,18 @@ def test_factorized_rows_and_products_equal_the_dense_jacobian(engine: str) -> N
     w = np.random.default_rng(1).normal(size=plant.n_inputs)
     pred = fl.matvec(w)
     np.testing.assert_allclose(pred, dense @ w, rtol=1e-9, atol=1e-12 * np.abs(dense @ w).max())
+    v = np.random.default_rng(2).normal(size=plant.n_outputs)
+    np.testing.assert_allclose(fl.rmatvec(v), dense.T @ v, rtol=1e-9,
+                               atol=1e-12 * np.abs(dense.T @ v).max())
+    assert fl.shape == dense.shape
+    # the compiled adjoint solves (many rows at once) equal SuperLU's own solve
+    from feedbackopt.grid import _adjoint
+
+    c = fl._adjoint_rhs(np.arange(plant.n_outputs))
+    ref = fl._lu.solve(c, trans="T")
+    np.testing.assert_allclose(fl._adjoint().solve_transposed(c), ref, rtol=1e-10,
+                               atol=1e-12 * np.abs(ref).max())
+    assert fl._adjoint().is_fast(50) == (_adjoint._KERNELS is not None)
     # the prediction is the engine's own first-order change: a small step through the engine
     h = 1e-3
     fd = (plant.apply(u + h * w) - plant.apply(u - h * w)) / (2 * h)

@@ -48,6 +48,7 @@ __all__ = [
     "check_solver_name",
     "project_onto",
     "resolve_solver",
+    "solve_dense_warm",
     "solve_qp_once",
     "verify_solution",
 ]
@@ -833,3 +834,63 @@ def project_onto(
     if sol.x is None:
         raise SolverError(f"projection onto the set failed ({sol.status})")
     return sol.x
+
+
+def solve_dense_warm(
+    H: FloatArray,  # noqa: N803
+    f: FloatArray,
+    R: FloatArray,  # noqa: N803
+    lower: FloatArray,
+    upper: FloatArray,
+    n_var_bounds: int,
+    *,
+    dual_start: FloatArray | None = None,
+) -> QPSolution:
+    """One dense DAQP solve warm-started from a guess of the multipliers, verified.
+
+    For QPs whose rows change from call to call (a working set of rows that grows and
+    shrinks), where a persistent workspace of fixed size does not fit. The rows whose
+    ``dual_start`` entry is nonzero start in DAQP's active set (positive: the upper
+    bound, negative: the lower one); a good guess (last step's active set) makes the
+    solve a few iterations.
+
+    Parameters
+    ----------
+    H, f, R, lower, upper
+        The QP (module docstring): ``lower``/``upper`` hold ``n_var_bounds`` simple
+        bounds first, then the rows of ``R`` (dense).
+    n_var_bounds : int
+        0 or ``f.size``.
+    dual_start : ndarray, optional
+        Signed multipliers guess, one per bound and row.
+
+    Returns
+    -------
+    QPSolution
+        "optimal" (verified), "infeasible" or "failed".
+
+    Raises
+    ------
+    SolverError
+        If DAQP reports success on an answer that fails :func:`verify_solution`.
+    """
+    daqp = _import_daqp()
+    n = f.size
+    rows = R if R.shape[0] else np.zeros((0, n))
+    sense = np.zeros(lower.size, dtype=np.intc)
+    kwargs: dict[str, Any] = dict(_DAQP_SETTINGS)
+    if dual_start is not None and np.any(dual_start):
+        kwargs["dual_start"] = np.ascontiguousarray(dual_start, dtype=np.float64)
+    x, _, flag, info = daqp.solve(np.ascontiguousarray(H), np.ascontiguousarray(f),
+                                  np.ascontiguousarray(rows), np.ascontiguousarray(upper),
+                                  np.ascontiguousarray(lower), sense, **kwargs)
+    if flag >= 1:
+        x = np.array(x, dtype=np.float64)
+        lam = np.array(info["lam"], dtype=np.float64)
+        res = verify_solution(H, f, rows if rows.shape[0] else None, lower, upper, x, lam,
+                              n_var_bounds)
+        if not (res[0] <= PRIMAL_TOL and res[1] <= DUAL_TOL and res[2] <= DUAL_TOL):
+            _raise_unverified("daqp", res)
+        return QPSolution(x, lam, n_var_bounds, "optimal", "daqp")
+    status = "infeasible" if flag == -1 else "failed"
+    return QPSolution(None, np.zeros(lower.size), n_var_bounds, status, "daqp")

@@ -5,9 +5,17 @@ estimators here are such callables that also *observe* the loop: a controller
 forwards each new (input, measurement) pair to ``observe`` (see
 :meth:`feedbackopt.Controller.observe`), so the model improves while the plant
 is being steered.
+
+At feeder scale the callable may instead return a :class:`SensitivityOperator`: an
+object that gives chosen *rows* of dh/du and products with it, without the dense
+matrix (e.g. :class:`feedbackopt.grid.FactorizedLinearization`, one sparse LU of the
+power-flow Jacobian). :class:`feedbackopt.ProjectedGradient` then solves its step QP on
+a working set of rows (see docs/scale.md).
 """
 
 from __future__ import annotations
+
+from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -17,7 +25,49 @@ from .errors import InvalidArgumentError, ShapeError
 
 FloatArray = NDArray[np.float64]
 
-__all__ = ["BroydenSensitivity"]
+__all__ = ["BroydenSensitivity", "SensitivityOperator", "is_sensitivity_operator"]
+
+
+@runtime_checkable
+class SensitivityOperator(Protocol):
+    """dh/du at one point, given by rows and products instead of as a matrix.
+
+    Attributes
+    ----------
+    shape : tuple of int
+        ``(n, p)``: outputs, inputs.
+    """
+
+    shape: tuple[int, int]
+
+    def rows(self, index: NDArray[np.int64]) -> FloatArray:
+        """Rows ``index`` of dh/du, shape ``(len(index), p)``."""
+        ...
+
+    def matvec(self, w: FloatArray) -> FloatArray:
+        """``dh/du @ w``, shape ``(n,)``."""
+        ...
+
+    def rmatvec(self, v: FloatArray) -> FloatArray:
+        """``(dh/du)^T @ v``, shape ``(p,)``."""
+        ...
+
+
+def is_sensitivity_operator(obj: Any) -> bool:
+    """Whether ``obj`` is a :class:`SensitivityOperator` (rows and products, no matrix).
+
+    Parameters
+    ----------
+    obj : object
+        What a sensitivity callable returned.
+
+    Returns
+    -------
+    bool
+    """
+    return (not isinstance(obj, np.ndarray) and callable(getattr(obj, "rows", None))
+            and callable(getattr(obj, "matvec", None))
+            and callable(getattr(obj, "rmatvec", None)))
 
 
 class BroydenSensitivity:

@@ -22,6 +22,7 @@ from ..errors import (
     ShapeError,
 )
 from ..problem import Problem
+from ..sensitivity import is_sensitivity_operator
 
 FloatArray = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
@@ -250,7 +251,15 @@ class Controller(ABC):
             )
         try:
             raw: Any = self._jacobian(u)
+            if is_sensitivity_operator(raw):  # rows and products; checked where they are used
+                if tuple(raw.shape) != self._jac_shape:
+                    raise ModelError(f"sensitivity(u) must stand for shape {self._jac_shape}, "
+                                     f"got {tuple(raw.shape)} ({self._where(u)})",
+                                     culprit="sensitivity")
+                return raw
             jac: Any = raw if _is_sparse(raw) else np.asarray(raw, dtype=np.float64)
+        except ModelError:
+            raise
         except Exception as exc:  # noqa: BLE001 - every failure of the model is the model's
             raise ModelError(f"sensitivity(u) raised {type(exc).__name__}: {exc} "
                              f"({self._where(u)})", culprit="sensitivity") from exc
@@ -276,7 +285,13 @@ class Controller(ABC):
         gu = _call_model(cost.grad_u, u, y, "cost.grad_u", self._grad_u_shape, self._where)
         gy = _call_model(cost.grad_y, u, y, "cost.grad_y", self._grad_y_shape, self._where)
         # a cost without an output term (grad_y = 0, common): J^T 0 = 0 exactly, no product
-        f = gu + jac.T @ gy if gy.any() else gu
+        if not gy.any():
+            f = gu
+        elif is_sensitivity_operator(jac):
+            f = gu + _checked_product(jac.rmatvec, gy, self._grad_u_shape, "rmatvec", self._where,
+                                      u)
+        else:
+            f = gu + jac.T @ gy
         if not _all_finite(f):
             for name, g in (("cost.grad_u", gu), ("cost.grad_y", gy)):
                 if not np.isfinite(g).all():
@@ -299,18 +314,29 @@ class Controller(ABC):
             if self._jacobian is None:
                 self.sensitivity(u)  # raises MissingSensitivityError
             raw: Any = self._jacobian(u)  # type: ignore[misc]
+            if is_sensitivity_operator(raw):
+                if tuple(raw.shape) != (n, p):
+                    raise ShapeError(f"sensitivity(u) must stand for shape ({n}, {p}), got "
+                                     f"{tuple(raw.shape)}")
+                self.problem.cost.check(u, y)
+                self._check_start(u)
+                self._checked = True
+                return
             jac: Any = raw if _is_sparse(raw) else np.asarray(raw, dtype=np.float64)
             if jac.shape != (n, p):
                 raise ShapeError(f"sensitivity(u) must return shape ({n}, {p}), got {jac.shape}")
             if not np.all(np.isfinite(jac.data if _is_sparse(jac) else jac)):
                 raise InvalidArgumentError("sensitivity(u) returned non-finite entries")
         self.problem.cost.check(u, y)
+        self._check_start(u)
+        self._checked = True
+
+    def _check_start(self, u: FloatArray) -> None:
         if not self.problem.input_set.contains(u, tol=1e-7):
             raise InvalidArgumentError(
-                f"u = {u.tolist()} is not in the input set (violation "
+                f"u = {_short(u)} is not in the input set (violation "
                 f"{self.problem.input_set.violation(u):.3g}); start from a point of U"
             )
-        self._checked = True
 
     # -- interface ----------------------------------------------------------------------------
     @abstractmethod
@@ -380,3 +406,20 @@ def _call_model(fun: Callable[..., Any], u: FloatArray, y: FloatArray, name: str
         raise ModelError(f"{name}(u, y) must return shape {shape}, got shape {g.shape} "
                          f"({where(u)})", culprit=name)
     return g
+
+
+def _checked_product(fun: Callable[[FloatArray], Any], v: FloatArray, shape: tuple[int, ...],
+                     name: str, where: Callable[[FloatArray], str], u: FloatArray) -> FloatArray:
+    """A product of a :class:`~feedbackopt.sensitivity.SensitivityOperator`, checked."""
+    try:
+        out = np.asarray(fun(v), dtype=np.float64)
+    except Exception as exc:  # noqa: BLE001 - every failure of the model is the model's
+        raise ModelError(f"sensitivity(u).{name} raised {type(exc).__name__}: {exc} "
+                         f"({where(u)})", culprit="sensitivity") from exc
+    if out.shape != shape:
+        raise ModelError(f"sensitivity(u).{name} must return shape {shape}, got {out.shape} "
+                         f"({where(u)})", culprit="sensitivity")
+    if not _all_finite(out):
+        raise ModelError(f"sensitivity(u).{name} returned non-finite entries ({where(u)})",
+                         culprit="sensitivity")
+    return out

@@ -11,7 +11,14 @@ from .._qp import project_onto
 from .._validation import as_vector, check_positive
 from ..errors import InvalidArgumentError, InvalidTypeError, SolverError
 from ..problem import Problem
-from .base import Controller, SensitivityLike, StepInfo, take_deprecated_positional
+from ..sensitivity import is_sensitivity_operator
+from .base import (
+    Controller,
+    SensitivityLike,
+    StepInfo,
+    _checked_product,
+    take_deprecated_positional,
+)
 from .registry import register_controller
 
 FloatArray = NDArray[np.float64]
@@ -53,7 +60,12 @@ def penalized_primal_step(ctrl: Controller, u: FloatArray, y: FloatArray,
     g_rows = rows @ y - rhs
     omega = weight_of(g_rows)
     if omega is not None and rows.shape[0]:
-        grad = grad + jac.T @ (rows.T @ omega)
+        back = np.asarray(rows.T @ omega, dtype=np.float64)
+        if is_sensitivity_operator(jac):  # rows and products (feeder scale): one J^T v
+            grad = grad + _checked_product(jac.rmatvec, back, grad.shape, "rmatvec",
+                                           ctrl._where, u)
+        else:
+            grad = grad + jac.T @ back
     inp = ctrl.problem.input_set
     target = u - ctrl.step_size * grad
     if inp.is_box:

@@ -19,6 +19,8 @@ from ..errors import (
     SolverError,
 )
 from ..problem import Problem
+from ..sensitivity import is_sensitivity_operator
+from ._working_set import WorkingSetQP
 from .base import (
     Controller,
     OnInfeasible,
@@ -185,6 +187,8 @@ class ProjectedGradient(Controller):
         self._rows_cache: Any = None
         self._last_step: tuple[FloatArray, NDArray[np.intp]] | None = None
         self._n_projected = 0
+        self._ws: WorkingSetQP | None = None  # the working-set QP of operator sensitivities
+        self._eye: FloatArray | None = None
 
     def reset(self) -> None:
         """Forget the warm start and the row scaling."""
@@ -402,6 +406,8 @@ class ProjectedGradient(Controller):
         self._step_index += 1
         jac = self.sensitivity(u)
         f = self.cost_gradient(u, y, jac)
+        if is_sensitivity_operator(jac):
+            return self._working_set_step(u, y, jac, f)
         if self._backend is None:
             self._choose_backend(jac)
         metric = self._metric if self._metric_fun is None else self.metric(u)
@@ -443,6 +449,60 @@ class ProjectedGradient(Controller):
             np.maximum(u_next, lo_u, out=u_next)
             np.minimum(u_next, hi_u, out=u_next)
         else:
+            u_next = self._stay_in_input_set(u_next)
+        delta = u_next - u
+        residual = math.sqrt(float(delta @ delta)) / self.step_size
+        if not math.isfinite(residual):
+            raise SolverError(f"the step is not finite ({self._where(u)})")
+        return StepInfo(u_next=u_next, direction=w, residual=residual, input_multipliers=nu,
+                        output_multipliers=mu, active_input=nu > 0.0, active_output=mu > 0.0,
+                        relaxed=relaxed, slack=slack, n_kept_rows=n_kept)
+
+    def _working_set_step(self, u: FloatArray, y: FloatArray, op: Any, f: FloatArray) -> StepInfo:
+        """The step for a sensitivity given by rows and products (feeder scale).
+
+        The QP of eq. (11) solved by constraint generation on working sets of rows
+        (:mod:`feedbackopt.controllers._working_set`): exact, the same step as the QP
+        over all rows, without the dense ``dy/du``.
+        """
+        p = self.problem.n_inputs
+        if self._metric_fun is not None:
+            metric = self.metric(u)
+        elif self._metric is not None:
+            metric = self._metric.toarray() if _is_sparse(self._metric) else self._metric
+        else:
+            if self._eye is None:
+                self._eye = np.eye(p)
+            metric = self._eye
+        if self._ws is None:
+            self._ws = WorkingSetQP(self.problem, self.step_size,
+                                    relaxation_weight=self.relaxation_weight)
+        res = self._ws.solve(u, y, op, f, metric, self._where(u))
+        w = res["w"]
+        inp, out = self.problem.input_set, self.problem.output_set
+        nu = inp.row_multipliers(res["in_signed"])
+        mu = out.row_multipliers(res["out_signed"]) if out is not None else np.zeros(0)
+        slack = self._zero_slack
+        relaxed = False
+        if res["slack"] is not None and out is not None:
+            slack_rows = out.row_multipliers(res["slack"])
+            conflicting = np.flatnonzero(slack_rows > 1e-9)
+            if conflicting.size and self.on_infeasible == "raise":
+                raise InfeasibleStepError(self._infeasible_message(u, conflicting, slack_rows),
+                                          conflicting.tolist(), slack_rows[conflicting].tolist())
+            if conflicting.size:
+                relaxed, slack = True, slack_rows
+                logger.warning("step QP infeasible at u=%s: relaxed %d output rows (largest "
+                               "relaxation %.3g)", _brief(u), conflicting.size,
+                               float(slack_rows.max()))
+        n_kept = int(self._out_sides[res["kept"]].sum())
+        u_next = self._ws.clip_to_bounds(u + self.step_size * w)
+        if not self._input_is_box and self._ws.input_violation(u_next) > PRIMAL_TOL * 1e-2:
+            if not hasattr(self, "_in_matrix"):
+                import scipy.sparse as sp
+
+                self._in_matrix = sp.csr_matrix(inp.matrix)
+                self._sparse = True
             u_next = self._stay_in_input_set(u_next)
         delta = u_next - u
         residual = math.sqrt(float(delta @ delta)) / self.step_size

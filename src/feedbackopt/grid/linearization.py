@@ -440,6 +440,7 @@ class FactorizedLinearization:
 
     def __init__(self, lin: Linearization, *, input_scale: float = 1.0) -> None:
         pat, self._lu = _factorize(lin, "COLAMD")
+        self._adjoint_solver: Any = None
         self.lin = lin
         self.pattern = pat
         v = lin.v
@@ -449,6 +450,11 @@ class FactorizedLinearization:
         self._rq = pat.q_pos[lin.unit_bus]
         gain = np.ones(2 * m) if lin.unit_gain is None else np.asarray(lin.unit_gain, float)
         self._scale = lin.power_scale * input_scale * gain  # per input: P inputs, then Q
+        # the unknowns an input enters (its bus's P or Q equation), and its column
+        okp, okq = self._rp >= 0, self._rq >= 0
+        self._gather = np.concatenate((self._rp[okp], self._rq[okq])).astype(np.int64)
+        self._gather_cols = np.concatenate((np.flatnonzero(okp), m + np.flatnonzero(okq)))
+        self._gather_scale = self._scale[self._gather_cols]
         self._i_f, self._i_t = _branch_currents(lin, v)
         specs = [lin.lines, lin.transformers]
         self.n_voltage = lin.output_bus.size
@@ -526,25 +532,70 @@ class FactorizedLinearization:
                 val.append(mag)
         return np.asarray(idx, np.int64), np.asarray(val) / self._rating[k]
 
+    @property
+    def shape(self) -> tuple[int, int]:
+        """``(n_outputs, n_inputs)``: the shape of the ``dy/du`` this stands for."""
+        return (self.n_outputs, self.n_inputs)
+
+    def _adjoint_rhs(self, index: NDArray[np.int64], weights: FloatArray | None = None,
+                     perm: NDArray[np.int64] | None = None) -> FloatArray:
+        """Right-hand sides ``c_i`` (one column per row; or one column ``sum w_i c_i``),
+        with entry ``j`` at ``perm[j]`` if ``perm`` is given."""
+        k = index.size if weights is None else 1
+        c = np.zeros((self.pattern.size, k))
+        volt = index < self.n_voltage
+        cols = np.arange(index.size) if weights is None else np.zeros(index.size, np.int64)
+        wts = np.ones(index.size) if weights is None else weights
+        pos_v = self.pattern.q_pos[self.lin.output_bus[index[volt]]]
+        ok = pos_v >= 0  # a fixed magnitude (slack, PV bus): the row is zero
+        pos_v = pos_v[ok] if perm is None else perm[pos_v[ok]]
+        np.add.at(c, (pos_v, cols[volt][ok]), wts[volt][ok])
+        for r in np.flatnonzero(~volt):
+            pos, val = self._dx_coefficients(int(index[r]))
+            if perm is not None:
+                pos = perm[pos]
+            np.add.at(c[:, cols[r]], pos, wts[r] * val)  # a power row names its end bus twice
+        return c
+
+    def _adjoint_rows(self, index: NDArray[np.int64], weights: FloatArray | None = None
+                      ) -> FloatArray:
+        """``B^T J^{-T} c`` for the right-hand sides of :meth:`_adjoint_rhs`: (k, n_inputs)."""
+        solver = self._adjoint()
+        k = index.size if weights is None else 1
+        if solver.is_fast(k):  # the permuted right-hand sides, only the unit rows gathered
+            lam_g = solver.solve_permuted(self._adjoint_rhs(index, weights, solver.perm_c),
+                                          self._gather)
+        else:
+            lam_g = self._lu.solve(self._adjoint_rhs(index, weights), trans="T")[self._gather]
+        out = np.zeros((k, self.n_inputs))
+        out[:, self._gather_cols] = (lam_g * self._gather_scale[:, None]).T
+        return out
+
+    def _adjoint(self) -> Any:
+        if self._adjoint_solver is None:
+            from ._adjoint import AdjointSolver
+
+            self._adjoint_solver = AdjointSolver(self._lu)
+        return self._adjoint_solver
+
     def rows(self, index: NDArray[np.int64] | list[int]) -> FloatArray:
-        """Rows ``index`` of ``dy/du`` (k, n_inputs), one adjoint solve each."""
-        index = np.asarray(index, dtype=np.int64)
-        out = np.zeros((index.size, self.n_inputs))
+        """Rows ``index`` of ``dy/du`` (k, n_inputs): one adjoint solve ``J^{-T} c_i`` each."""
+        index = np.asarray(index, dtype=np.int64).ravel()
         if index.size and (index.min() < 0 or index.max() >= self.n_outputs):
             raise IndexError(f"output rows must lie in 0..{self.n_outputs - 1}")
-        m = self.n_inputs // 2
-        okp, okq = self._rp >= 0, self._rq >= 0
-        c = np.zeros(self.pattern.size)
-        for r, i in enumerate(index):
-            pos, val = self._dx_coefficients(int(i))
-            if pos.size == 0:
-                continue
-            np.add.at(c, pos, val)  # a power row names its end bus twice
-            lam = self._lu.solve(c, trans="T")
-            c[pos] = 0.0
-            out[r, :m][okp] = lam[self._rp[okp]] * self._scale[:m][okp]
-            out[r, m:][okq] = lam[self._rq[okq]] * self._scale[m:][okq]
-        return out
+        if index.size == 0:
+            return np.zeros((0, self.n_inputs))
+        return self._adjoint_rows(index)
+
+    def rmatvec(self, v: FloatArray) -> FloatArray:
+        """``(dy/du)^T v`` (n_inputs,): one adjoint solve for the weighted sum of rows."""
+        v = np.asarray(v, dtype=np.float64)
+        if v.shape != (self.n_outputs,):
+            raise ValueError(f"v must have shape ({self.n_outputs},), got {v.shape}")
+        nz = np.flatnonzero(v)
+        if nz.size == 0:
+            return np.zeros(self.n_inputs)
+        return self._adjoint_rows(nz, v[nz])[0]
 
     def matvec(self, w: FloatArray) -> FloatArray:
         """``dy/du @ w`` for every output (one forward solve)."""

@@ -287,6 +287,12 @@ class GridPlant:
         return int(self.engine.n_power_flows)
 
 
+#: PowerFlowSensitivity(factorized="auto") factorizes from this many entries of dy/du on
+#: (2e6: 16 MB dense; benchmarks/bench_grid_scale.py: 1-MV-urban has 0.2e6, 1-MVLV-rural-all
+#: with PV x 3 12.7e6, where the dense dy/du costs seconds per step)
+FACTORIZED_MIN_ENTRIES = 2_000_000
+
+
 class PowerFlowSensitivity:
     """The controller's sensitivity model ``u -> dy/du``, refreshed on a schedule.
 
@@ -297,6 +303,14 @@ class PowerFlowSensitivity:
     update : "every-step", "fixed" or int
         Recompute the analytic sensitivity at every call (each controller step), only
         once at the first call (like the peer, which never updates it), or every N calls.
+    factorized : bool or "auto"
+        Keyword-only. True: return the :class:`FactorizedLinearization` (one sparse LU;
+        rows and products of ``dy/du``, no dense matrix), with which
+        :class:`feedbackopt.ProjectedGradient` solves its step QP on working sets of rows
+        (feeder scale, docs/grid.md). False: the dense ``dy/du``. "auto" (default):
+        factorized when the dense matrix would have at least
+        :data:`FACTORIZED_MIN_ENTRIES` entries and the plant has neither the losses nor
+        the source-power outputs.
 
     Examples
     --------
@@ -304,7 +318,8 @@ class PowerFlowSensitivity:
     >>> ctrl = fo.ProjectedGradient(problem, 0.5, sensitivity=sens)  # doctest: +SKIP
     """
 
-    def __init__(self, plant: GridPlant, update: str | int = "every-step") -> None:
+    def __init__(self, plant: GridPlant, update: str | int = "every-step", *,
+                 factorized: bool | str = "auto") -> None:
         if update == "every-step":
             every = 1
         elif update == "fixed":
@@ -315,22 +330,40 @@ class PowerFlowSensitivity:
             raise InvalidArgumentError(
                 f"update must be 'every-step', 'fixed' or a positive int, got {update!r}"
             )
+        if factorized not in (True, False, "auto"):
+            raise InvalidArgumentError(
+                f"factorized must be True, False or 'auto', got {factorized!r}")
+        plain = not (plant.with_losses or plant.with_source_power)
+        if factorized is True and not plain:
+            raise InvalidArgumentError(
+                "factorized=True covers voltages and loadings only: build the plant with "
+                "losses=False and source_power=False, or pass factorized=False")
+        if factorized == "auto":
+            factorized = plain and plant.n_outputs * plant.n_inputs >= FACTORIZED_MIN_ENTRIES
         self.plant = plant
         self.every = every
+        self.factorized = bool(factorized)
         self.n_calls = 0
         self.n_updates = 0
-        self._jac: FloatArray | None = None
+        self._jac: Any = None
         self._u: FloatArray | None = None
 
-    def __call__(self, u: FloatArray) -> FloatArray:
-        """The sensitivity to use at ``u`` (a repeated call at the same ``u`` is free)."""
+    def __call__(self, u: FloatArray) -> Any:
+        """The sensitivity to use at ``u`` (a repeated call at the same ``u`` is free).
+
+        Returns
+        -------
+        ndarray (n_outputs, n_inputs) or FactorizedLinearization
+            The dense ``dy/du``, or its factorized form (``factorized``).
+        """
         if self._jac is not None and self._u is not None and np.array_equal(u, self._u):
             return self._jac
         due = self._jac is None or (self.every and self.n_calls % self.every == 0)
         self.n_calls += 1
         self._u = np.array(u, dtype=np.float64)
         if due:
-            self._jac = self.plant.output_jacobian(u)
+            self._jac = (self.plant.factorized_linearization(u) if self.factorized
+                         else self.plant.output_jacobian(u))
             self.n_updates += 1
         assert self._jac is not None
         return self._jac

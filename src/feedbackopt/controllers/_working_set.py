@@ -1,0 +1,355 @@
+"""The step QP of eq. (11) on working sets of rows, for sensitivities given by rows.
+
+At feeder scale (a thousand inputs, ten thousand output rows) neither the dense
+``dy/du`` nor a QP with every row fits in the time of a step. When the sensitivity is a
+:class:`~feedbackopt.sensitivity.SensitivityOperator` (rows and products, e.g. one sparse
+LU of the power-flow Jacobian), :class:`feedbackopt.ProjectedGradient` solves its step
+QP here, by constraint generation:
+
+1. the working sets: the output rows and the general input rows (capability facets)
+   active in the last steps, and the output rows violated now; single-variable input
+   rows are simple bounds, always in;
+2. solve the QP on them (dense DAQP, warm-started from the last active set), with the
+   rows of ``M dy/du`` computed only for the working set (``op.rows``);
+3. predict every output row at ``y + alpha dy/du w`` (one ``op.matvec``) and every input
+   row at ``u + alpha w``; add the violated rows and go back to 2.
+
+The QP on a subset of the rows is a relaxation of the full one; its (unique, the cost
+being strictly convex) solution is the full QP's as soon as it satisfies the rows left
+out. So the step is exact, not an approximation: the same ``w`` as the QP over all rows,
+whatever the working set was (tests/test_working_set.py compares them).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+import scipy.sparse as sp
+from numpy.typing import NDArray
+
+from .._qp import solve_dense_warm
+from ..errors import ModelError, SolverError
+from ..problem import Problem
+
+FloatArray = NDArray[np.float64]
+IntArray = NDArray[np.intp]
+
+#: a row stays in the working set this many steps after it was last active
+KEEP_STEPS = 5
+#: the first working set adds at most this many rows beyond those recently active
+NEAR_EXTRA = 32
+#: most generation rounds in one step (each adds at least one row; never reached in practice)
+MAX_ROUNDS = 200
+
+
+class WorkingSetQP:
+    """Constraint generation for the step QP of eq. (11) (see the module docstring).
+
+    Parameters
+    ----------
+    problem : Problem
+        The problem.
+    step_size : float
+        alpha.
+    relaxation_weight : float
+        Weight of the L1 slack penalty when the QP is infeasible (as
+        :class:`~feedbackopt.ProjectedGradient`'s relaxed step).
+    """
+
+    def __init__(self, problem: Problem, step_size: float, *, relaxation_weight: float) -> None:
+        self.problem = problem
+        self.alpha = step_size
+        self.weight = relaxation_weight
+        p = problem.n_inputs
+        inp = problem.input_set
+        self.n_inputs = p
+        # input rows: single-variable rows become simple bounds, the others general rows
+        self._in_rows = inp.n_rows
+        lb, ub = np.full(p, -np.inf), np.full(p, np.inf)
+        lb_row, ub_row = np.full(p, -1), np.full(p, -1)  # the input row giving each bound
+        lb_coef, ub_coef = np.ones(p), np.ones(p)
+        if inp.is_box:
+            lb[:], ub[:] = inp.lower_rows, inp.upper_rows
+            lb_row[:] = ub_row[:] = np.arange(p)
+            general = np.zeros(0, np.intp)
+            a = sp.csr_matrix((0, p))
+        else:
+            a_all = sp.csr_matrix(inp.matrix, dtype=np.float64)
+            a_all.sum_duplicates()
+            nnz = np.diff(a_all.indptr)
+            lo_r, hi_r = inp.lower_rows, inp.upper_rows
+            for r in np.flatnonzero(nnz == 1):
+                c = int(a_all.indices[a_all.indptr[r]])
+                v = float(a_all.data[a_all.indptr[r]])
+                lo, hi = (lo_r[r] / v, hi_r[r] / v) if v > 0 else (hi_r[r] / v, lo_r[r] / v)
+                if lo > lb[c]:
+                    lb[c], lb_row[c], lb_coef[c] = lo, r, v
+                if hi < ub[c]:
+                    ub[c], ub_row[c], ub_coef[c] = hi, r, v
+            general = np.flatnonzero(nnz > 1)
+            a = a_all[general]
+        self._lb, self._ub = lb, ub
+        self._lb_row, self._ub_row, self._lb_coef, self._ub_coef = lb_row, ub_row, lb_coef, ub_coef
+        self._gen_index = general
+        self._gen = sp.csr_matrix(a)
+        self._gen_lo = inp.lower_rows[general] if general.size else np.zeros(0)
+        self._gen_hi = inp.upper_rows[general] if general.size else np.zeros(0)
+        norms = (np.asarray(abs(self._gen).max(axis=1).toarray()).ravel() if general.size
+                 else np.zeros(0))
+        self._gen_scale = np.where(norms > 0, 1.0 / np.where(norms > 0, norms, 1.0), 1.0)
+        # output rows lower <= M y <= upper (M None: the identity)
+        out = problem.output_set
+        if out is None:
+            self._m = None
+            self._olo = self._ohi = np.zeros(0)
+        else:
+            self._m = None if out.is_box else sp.csr_matrix(out.matrix, dtype=np.float64)
+            self._olo, self._ohi = out.lower_rows, out.upper_rows
+        self._n_out = self._olo.size
+        self._finite_out = np.isfinite(self._olo) | np.isfinite(self._ohi)
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the working sets and the warm start."""
+        self._step = 0
+        self._seen_out: dict[int, int] = {}  # output row -> last step it was active
+        self._seen_in: dict[int, int] = {}   # general input row -> last step it was active
+        self._sign_out: dict[int, float] = {}
+        self._sign_in: dict[int, float] = {}
+        self._sign_bounds = np.zeros(self.n_inputs)
+        self._last_change: FloatArray | None = None
+        self._last_u: FloatArray | None = None
+        self.last_rounds = 0
+
+    def clip_to_bounds(self, u: FloatArray) -> FloatArray:
+        """``u`` clipped to the simple bounds (the single-variable rows of U), in place."""
+        np.maximum(u, self._lb, out=u)
+        np.minimum(u, self._ub, out=u)
+        return u
+
+    def input_violation(self, u: FloatArray) -> float:
+        """Largest violation of U's general rows at ``u`` (the bounds: see clip_to_bounds)."""
+        if not self._gen_index.size:
+            return 0.0
+        v = np.asarray(self._gen @ u, dtype=np.float64)
+        return float(max(np.max(v - self._gen_hi), np.max(self._gen_lo - v), 0.0))
+
+    # -- the rows of the QP ----------------------------------------------------------------------
+    def _output_rows(self, op: Any, index: IntArray, where: str) -> FloatArray:
+        """Rows ``M_i dy/du`` of the output rows ``index`` (unscaled), checked."""
+        p = self.n_inputs
+        if self._m is None:
+            rows = _call(op.rows, index, (index.size, p), "rows", where)
+        else:
+            sub = self._m[index]
+            cols = np.unique(sub.indices)
+            jr = _call(op.rows, cols.astype(np.int64), (cols.size, p), "rows", where)
+            rows = np.asarray(sub[:, cols] @ jr, dtype=np.float64)
+        return rows
+
+    def _predict(self, op: Any, w: FloatArray, where: str) -> FloatArray:
+        """``M dy/du w`` for every output row, checked."""
+        n = self.problem.n_outputs
+        dy = _call(op.matvec, w, (n,), "matvec", where)
+        return dy if self._m is None else np.asarray(self._m @ dy, dtype=np.float64)
+
+    # -- the step --------------------------------------------------------------------------------
+    def solve(self, u: FloatArray, y: FloatArray, op: Any, f: FloatArray, metric: FloatArray,
+              where: str) -> dict[str, Any]:
+        """The step direction ``w`` of eq. (11) and its multipliers.
+
+        Returns
+        -------
+        dict
+            ``w``; signed multipliers per input row (``in_signed``, ``inp.n_rows``) and
+            per output row (``out_signed``); ``slack`` per output row, signed like the
+            multipliers (``None`` unless the QP was infeasible and relaxed); ``kept``, the
+            output rows of the final QP; ``rounds``.
+        """
+        self._step += 1
+        alpha = self.alpha
+        my = y if self._m is None else np.asarray(self._m @ y, dtype=np.float64)
+        recent = self._step - KEEP_STEPS
+        # first guess: rows active in the last steps, and rows that the last step's change,
+        # repeated twice, would take past a bound (only a guess: step 3 makes it exact)
+        seen_out = np.fromiter((i for i, s in self._seen_out.items() if s >= recent), np.intp)
+        reach = 2.0 * self._last_change if self._last_change is not None else 0.0
+        near = _nearest(my, reach, self._olo, self._ohi, NEAR_EXTRA + seen_out.size)
+        w_out = np.union1d(near, seen_out).astype(np.intp)
+        gen_u = np.asarray(self._gen @ u, dtype=np.float64) if self._gen_index.size else np.zeros(0)
+        w_in = np.fromiter((i for i, s in self._seen_in.items() if s >= recent), np.intp)
+        if self._gen_index.size and self._last_u is not None:
+            reach_in = 2.0 * np.asarray(abs(self._gen) @ np.abs(u - self._last_u))
+            near_in = _nearest(gen_u, reach_in, self._gen_lo, self._gen_hi,
+                               NEAR_EXTRA + w_in.size)
+            w_in = np.union1d(w_in, near_in)
+        w_in = np.unique(w_in).astype(np.intp)
+        cache: dict[int, FloatArray] = {}
+        relax = False
+        rounds = 0
+        while True:
+            rounds += 1
+            if rounds > MAX_ROUNDS:  # pragma: no cover - each round adds a row
+                raise SolverError(f"constraint generation did not settle in {MAX_ROUNDS} "
+                                  f"rounds ({where})")
+            new = np.array([i for i in w_out.tolist() if i not in cache], dtype=np.intp)
+            if new.size:
+                for i, r in zip(new.tolist(), self._output_rows(op, new, where), strict=True):
+                    cache[i] = r
+            out_rows = (np.array([cache[i] for i in w_out.tolist()])
+                        if w_out.size else np.zeros((0, self.n_inputs)))
+            sol = self._solve_qp(u, my, gen_u, f, metric, out_rows, w_out, w_in, relax)
+            if sol is None:  # the QP on the working set is infeasible: so is the full one
+                relax = True
+                sol = self._solve_qp(u, my, gen_u, f, metric, out_rows, w_out, w_in, relax)
+                if sol is None:
+                    raise SolverError("the relaxed step QP failed: the input constraints "
+                                      f"alone are infeasible ({where})")
+            w = sol["w"]
+            pred = my + alpha * self._predict(op, w, where)
+            tol = 1e-9 * (1.0 + np.abs(my))
+            bad_out = (pred > self._ohi + tol) | (pred < self._olo - tol)
+            bad_out[w_out] = False
+            if self._gen_index.size:
+                nxt = np.asarray(self._gen @ (u + alpha * w), dtype=np.float64)
+                tol_in = 1e-9 * (1.0 + np.abs(nxt) * self._gen_scale)
+                bad_in = ((nxt - self._gen_hi) * self._gen_scale > tol_in) | (
+                    (self._gen_lo - nxt) * self._gen_scale > tol_in)
+                bad_in[w_in] = False
+            else:
+                bad_in = np.zeros(0, bool)
+            if not bad_out.any() and not bad_in.any():
+                break
+            w_out = np.union1d(w_out, np.flatnonzero(bad_out)).astype(np.intp)
+            w_in = np.union1d(w_in, np.flatnonzero(bad_in)).astype(np.intp)
+        self.last_rounds = rounds
+        self._last_change = np.abs(pred - my)
+        self._last_u = u.copy()
+        return self._record(sol, w_out, w_in, rounds)
+
+    def _solve_qp(self, u: FloatArray, my: FloatArray, gen_u: FloatArray, f: FloatArray,
+                  metric: FloatArray, out_rows: FloatArray, w_out: IntArray, w_in: IntArray,
+                  relax: bool) -> dict[str, Any] | None:
+        """The QP on the working sets (with slacks on its output rows if ``relax``)."""
+        alpha = self.alpha
+        p = self.n_inputs
+        norms = np.max(np.abs(out_rows), axis=1, initial=0.0)
+        s_out = np.where(norms > 0, 1.0 / np.where(norms > 0, norms, 1.0), 1.0)
+        r_out = out_rows * s_out[:, None]
+        lo_out = (self._olo[w_out] - my[w_out]) * (s_out / alpha)
+        hi_out = (self._ohi[w_out] - my[w_out]) * (s_out / alpha)
+        s_in = self._gen_scale[w_in]
+        r_in = self._gen[w_in].toarray() * s_in[:, None] if w_in.size else np.zeros((0, p))
+        lo_in = (self._gen_lo[w_in] - gen_u[w_in]) * (s_in / alpha)
+        hi_in = (self._gen_hi[w_in] - gen_u[w_in]) * (s_in / alpha)
+        vlo, vhi = (self._lb - u) / alpha, (self._ub - u) / alpha
+        k = w_out.size
+        if not relax:
+            rows = np.vstack((r_in, r_out))
+            lower = np.concatenate((vlo, lo_in, lo_out))
+            upper = np.concatenate((vhi, hi_in, hi_out))
+            start = np.concatenate((
+                self._sign_bounds,
+                [self._sign_in.get(i, 0.0) for i in w_in.tolist()],
+                [self._sign_out.get(i, 0.0) for i in w_out.tolist()]))
+            sol = solve_dense_warm(metric, f, rows, lower, upper, p, dual_start=start)
+            if sol.status == "infeasible":
+                return None
+            if sol.x is None:
+                raise SolverError("the step QP solver 'daqp' failed on the working set")
+            lam = sol.multipliers
+            return {"w": sol.x, "bounds": lam[:p], "in": lam[p:p + w_in.size] * s_in,
+                    "out": lam[p + w_in.size:] * s_out, "slack": None}
+        # relaxed: variables [w; s], rows lo - s <= r w, r w - s <= hi (s >= 0, one per row)
+        hess = np.zeros((p + k, p + k))
+        hess[:p, :p] = metric
+        hess[p:, p:] = np.eye(k)
+        lin = np.concatenate((f, np.full(k, self.weight)))
+        eye_k = np.diag(s_out)
+        up = np.hstack((r_out, -eye_k))
+        dn = np.hstack((r_out, eye_k))
+        r_in_x = np.hstack((r_in, np.zeros((w_in.size, k))))
+        rows = np.vstack((r_in_x, up, dn))
+        inf = np.full(k, np.inf)
+        lower = np.concatenate((vlo, np.zeros(k), lo_in, -inf, lo_out))
+        upper = np.concatenate((vhi, inf, hi_in, hi_out, inf))
+        sol = solve_dense_warm(hess, lin, rows, lower, upper, p + k)
+        if sol.x is None:
+            return None
+        lam = sol.multipliers
+        ni = w_in.size
+        mu = lam[p + k + ni:p + k + ni + k] + lam[p + k + ni + k:]
+        slack = np.maximum(sol.x[p:], 0.0)
+        return {"w": sol.x[:p], "bounds": lam[:p], "in": lam[p + k:p + k + ni] * s_in,
+                "out": mu * s_out, "slack": slack,
+                "slack_side": np.where(lam[p + k + ni + k:] < 0, -1.0, 1.0)}
+
+    def _record(self, sol: dict[str, Any], w_out: IntArray, w_in: IntArray,
+                rounds: int) -> dict[str, Any]:
+        """Map the working-set multipliers to the problem's rows; remember the active sets."""
+        p = self.n_inputs
+        lam_b = sol["bounds"]
+        in_signed = np.zeros(self._in_rows)
+        # a bound x_j <= ub_j from row a x (a = coef): the row's side is the bound's side
+        # times sign(a); its multiplier lam / |a|
+        for side, rows_of, coef in ((1.0, self._ub_row, self._ub_coef),
+                                    (-1.0, self._lb_row, self._lb_coef)):
+            act = np.flatnonzero((lam_b * side > 0.0) & (rows_of >= 0))
+            if act.size:
+                np.add.at(in_signed, rows_of[act], lam_b[act] * np.sign(coef[act])
+                          / np.abs(coef[act]))
+        if w_in.size:
+            in_signed[self._gen_index[w_in]] += sol["in"]
+        out_signed = np.zeros(self._n_out)
+        out_signed[w_out] = sol["out"]
+        slack = None
+        if sol["slack"] is not None:
+            slack = np.zeros(self._n_out)
+            slack[w_out] = self.alpha * sol["slack"] * sol["slack_side"]
+        # the active sets, for the next step's working sets and warm start
+        step = self._step
+        self._sign_bounds = np.sign(lam_b)
+        self._sign_out = {}
+        for i, lam in zip(w_out.tolist(), sol["out"].tolist(), strict=True):
+            if lam != 0.0:
+                self._seen_out[i] = step
+                self._sign_out[i] = math.copysign(1.0, lam)
+        self._sign_in = {}
+        for i, lam in zip(w_in.tolist(), sol["in"].tolist(), strict=True):
+            if lam != 0.0:
+                self._seen_in[i] = step
+                self._sign_in[i] = math.copysign(1.0, lam)
+        recent = step - KEEP_STEPS
+        self._seen_out = {i: s for i, s in self._seen_out.items() if s >= recent}
+        self._seen_in = {i: s for i, s in self._seen_in.items() if s >= recent}
+        del p
+        return {"w": sol["w"], "in_signed": in_signed, "out_signed": out_signed,
+                "slack": slack, "kept": w_out, "rounds": rounds}
+
+
+def _nearest(value: FloatArray, reach: Any, lower: FloatArray, upper: FloatArray,
+             most: int) -> IntArray:
+    """Up to ``most`` rows that ``reach`` may take past a bound, closest (relative) first."""
+    gap = np.minimum(upper - value, value - lower) - reach
+    cand = np.flatnonzero(gap < 0.0)
+    if cand.size > most:
+        cand = cand[np.argsort(gap[cand] / (np.abs(value[cand]) + 1e-12))[:most]]
+    return cand
+
+
+def _call(fun: Any, arg: Any, shape: tuple[int, ...], name: str, where: str) -> FloatArray:
+    """Call a sensitivity operator's method; ModelError(culprit="sensitivity") on failure."""
+    try:
+        out = np.asarray(fun(arg), dtype=np.float64)
+    except Exception as exc:  # noqa: BLE001 - every failure of the model is the model's
+        raise ModelError(f"sensitivity(u).{name} raised {type(exc).__name__}: {exc} ({where})",
+                         culprit="sensitivity") from exc
+    if out.shape != shape:
+        raise ModelError(f"sensitivity(u).{name} must return shape {shape}, got {out.shape} "
+                         f"({where})", culprit="sensitivity")
+    if not np.isfinite(out).all():
+        raise ModelError(f"sensitivity(u).{name} returned non-finite entries ({where})",
+                         culprit="sensitivity")
+    return out

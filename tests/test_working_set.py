@@ -1,0 +1,206 @@
+"""The step QP on working sets of rows, for sensitivities given by rows and products.
+
+ProjectedGradient with a SensitivityOperator (rows, matvec, rmatvec instead of the dense
+dy/du) solves eq. (11) by constraint generation. It must give the same step and the same
+multipliers as the QP over all rows (the dense path, screening off), on random problems,
+along closed loops, on grids (FactorizedLinearization), when the QP is infeasible, and
+it must turn a failing operator into a ModelError.
+"""
+
+from __future__ import annotations
+
+import warnings
+
+import numpy as np
+import pytest
+
+import feedbackopt as fo
+from feedbackopt.sensitivity import SensitivityOperator, is_sensitivity_operator
+from test_screening import _random_case
+
+
+class DenseOperator:
+    """A SensitivityOperator over a dense matrix (counts the rows it was asked for)."""
+
+    def __init__(self, jac: np.ndarray) -> None:
+        self.jac = np.asarray(jac, dtype=float)
+        self.shape = self.jac.shape
+        self.rows_asked = 0
+
+    def rows(self, index: np.ndarray) -> np.ndarray:
+        self.rows_asked += len(index)
+        return self.jac[np.asarray(index, dtype=np.intp)]
+
+    def matvec(self, w: np.ndarray) -> np.ndarray:
+        return self.jac @ w
+
+    def rmatvec(self, v: np.ndarray) -> np.ndarray:
+        return self.jac.T @ v
+
+
+def _pair(problem: fo.Problem, jac: np.ndarray, alpha: float, **kw):  # noqa: ANN202
+    op = DenseOperator(jac)
+    a = fo.ProjectedGradient(problem, alpha, sensitivity=lambda u: op, **kw)
+    b = fo.ProjectedGradient(problem, alpha, sensitivity=jac, screening=False, **kw)
+    return a, b, op
+
+
+def _same_step(sa: fo.StepInfo, sb: fo.StepInfo) -> None:
+    np.testing.assert_allclose(sa.u_next, sb.u_next, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(sa.direction, sb.direction, rtol=0, atol=1e-8)
+    np.testing.assert_allclose(sa.output_multipliers, sb.output_multipliers, rtol=1e-7, atol=1e-8)
+    np.testing.assert_allclose(sa.input_multipliers, sb.input_multipliers, rtol=1e-7, atol=1e-8)
+
+
+def test_protocol() -> None:
+    op = DenseOperator(np.ones((3, 2)))
+    assert is_sensitivity_operator(op) and isinstance(op, SensitivityOperator)
+    assert not is_sensitivity_operator(np.ones((3, 2)))
+
+
+@pytest.mark.parametrize("seed", range(30))
+@pytest.mark.parametrize("polyhedral_u", [False, True])
+def test_working_set_step_is_the_full_qp_step(seed: int, polyhedral_u: bool) -> None:
+    problem, jac, u, y, alpha = _random_case(seed, polyhedral_u=polyhedral_u)
+    a, b, _ = _pair(problem, jac, alpha)
+    try:
+        sb = b.step(u, y)
+    except fo.errors.InfeasibleStepError:
+        with pytest.raises(fo.errors.InfeasibleStepError):
+            a.step(u, y)
+        return
+    sa = a.step(u, y)
+    _same_step(sa, sb)
+    assert sa.n_kept_rows <= problem.n_output_constraints
+
+
+@pytest.mark.parametrize("seed", [0, 3, 4, 7])
+def test_closed_loop_equal_and_works_on_few_rows(seed: int) -> None:
+    """Along a loop on a linear plant: the same steps, and far fewer rows than all."""
+    problem, jac, u0, y0, alpha = _random_case(seed, polyhedral_u=True, p=60)
+    y_of = lambda v: y0 + jac @ (v - u0)  # noqa: E731
+    a, b, op = _pair(problem, jac, alpha)
+    u = u0.copy()
+    kept = []
+    for _ in range(15):
+        try:
+            sb = b.step(u, y_of(u))
+        except fo.errors.InfeasibleStepError:
+            break
+        sa = a.step(u, y_of(u))
+        _same_step(sa, sb)
+        kept.append(sa.n_kept_rows)
+        u = sb.u_next
+    assert len(kept) >= 3
+    if problem.output_set.is_box:  # rows are computed for the working set only
+        assert op.rows_asked < 0.5 * len(kept) * problem.output_set.n_rows
+    assert np.mean(kept[1:]) < problem.n_output_constraints
+
+
+def test_infeasible_step_raises_or_relaxes_like_the_dense_path() -> None:
+    rng = np.random.default_rng(5)
+    p, n = 6, 40
+    jac = rng.normal(size=(n, p))
+    u = np.zeros(p)
+    y = jac @ u
+    # rows 0 and 1 demand opposite moves that U (|u| <= 0.1) cannot give both
+    upper = np.full(n, 50.0)
+    lower = np.full(n, -50.0)
+    upper[0] = y[0] - 2.0
+    lower[1] = y[1] + 2.0
+    jac[1] = jac[0]
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        problem = fo.Problem(fo.Cost(lambda u, y: 0.5 * float(u @ u), lambda u, y: u,
+                                     lambda u, y: np.zeros(n)),
+                             fo.Box(-0.1 * np.ones(p), 0.1 * np.ones(p)), fo.Box(lower, upper))
+    a, b, _ = _pair(problem, jac, 0.5)
+    with pytest.raises(fo.errors.InfeasibleStepError):
+        a.step(u, y)
+    a, b, _ = _pair(problem, jac, 0.5, on_infeasible="relax")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        sa, sb = a.step(u, y), b.step(u, y)
+    assert sa.relaxed and sb.relaxed
+    np.testing.assert_allclose(sa.u_next, sb.u_next, atol=1e-7)
+    np.testing.assert_allclose(sa.slack, sb.slack, atol=1e-7)
+    assert sa.slack.max() > 1.0  # a real relaxation, reported in output units
+
+
+@pytest.mark.parametrize("bad", ["nan_rows", "shape_rows", "raises", "nan_matvec"])
+def test_a_failing_operator_is_a_model_error_status(bad: str) -> None:
+    problem, jac, u, y, alpha = _random_case(2)
+
+    class Bad(DenseOperator):
+        def rows(self, index: np.ndarray) -> np.ndarray:
+            r = super().rows(index)
+            if bad == "nan_rows":
+                r = r.copy()
+                r[:, 0] = np.nan
+            elif bad == "shape_rows":
+                r = r[:, :-1]
+            elif bad == "raises":
+                raise RuntimeError("LU gone")
+            return r
+
+        def matvec(self, w: np.ndarray) -> np.ndarray:
+            return np.full(self.shape[0], np.nan) if bad == "nan_matvec" else super().matvec(w)
+
+    op = Bad(jac)
+    plant = fo.StaticPlant(lambda v: y + jac @ (v - u), jacobian=lambda v: jac,
+                           n_inputs=problem.n_inputs, n_outputs=problem.n_outputs)
+    ctrl = fo.ProjectedGradient(problem, alpha, sensitivity=lambda v: op)
+    res = fo.simulate(plant, ctrl, u, n_steps=5)
+    assert res.status == "model_error"
+    assert isinstance(res.error, fo.errors.ModelError) and res.error.culprit == "sensitivity"
+
+
+def test_output_gradient_goes_through_rmatvec() -> None:
+    """A cost on y: f = grad_u + J^T grad_y with one rmatvec, the same step as dense."""
+    rng = np.random.default_rng(3)
+    problem, jac, u, y, alpha = _random_case(4, p=8)
+    a, b, _ = _pair(problem, jac, alpha)
+    _same_step(a.step(u, y), b.step(u, y))
+    assert np.any(problem.cost.grad_y(u, y) != 0)
+    del rng
+
+
+# -- on grids: FactorizedLinearization -----------------------------------------------------------
+
+def test_grid_loop_factorized_equals_dense_lv97() -> None:
+    pytest.importorskip("power_grid_model")
+    from feedbackopt import grid
+
+    plant = grid.GridPlant(grid.example_network("lv_97bus"))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        problem = grid.grid_problem(plant, v_max=1.03, max_loading=0.5, facets=16,
+                                    voltage_weight=10.0)
+    u0 = problem.input_set.project(plant.initial_input())
+    runs = []
+    for factorized in (False, True):
+        sens = grid.PowerFlowSensitivity(plant, factorized=factorized)
+        ctrl = fo.ProjectedGradient(problem, 0.5, sensitivity=sens, on_infeasible="relax")
+        runs.append(fo.simulate(plant, ctrl, u0, n_steps=40, tol=1e-9))
+    dense, fact = runs
+    assert dense.n_steps == fact.n_steps
+    np.testing.assert_allclose(fact.u, dense.u, rtol=0, atol=1e-7 * np.abs(dense.u).max())
+    np.testing.assert_allclose(fact.cost, dense.cost, rtol=1e-9)
+    assert fact.n_kept_rows[-1] < 0.5 * problem.n_output_constraints  # a subset, not all
+    assert dense.violation[-1] < dense.violation[0]  # the loop does something
+
+
+def test_power_flow_sensitivity_factorized_choice() -> None:
+    pytest.importorskip("power_grid_model")
+    from feedbackopt import grid
+    from feedbackopt.errors import InvalidArgumentError
+
+    plant = grid.GridPlant(grid.example_network("lv_97bus"))
+    assert not grid.PowerFlowSensitivity(plant).factorized  # 193 x 108: dense
+    fl = grid.PowerFlowSensitivity(plant, factorized=True)(plant.initial_input())
+    assert is_sensitivity_operator(fl) and fl.shape == (plant.n_outputs, plant.n_inputs)
+    lossy = grid.GridPlant(grid.example_network("lv_97bus"), losses=True)
+    with pytest.raises(InvalidArgumentError, match="factorized=True covers voltages"):
+        grid.PowerFlowSensitivity(lossy, factorized=True)
+    with pytest.raises(InvalidArgumentError, match="factorized must be"):
+        grid.PowerFlowSensitivity(plant, factorized="yes")
