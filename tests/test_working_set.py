@@ -204,3 +204,21 @@ def test_power_flow_sensitivity_factorized_choice() -> None:
         grid.PowerFlowSensitivity(lossy, factorized=True)
     with pytest.raises(InvalidArgumentError, match="factorized must be"):
         grid.PowerFlowSensitivity(plant, factorized="yes")
+
+
+@pytest.mark.parametrize("name", ["primal-dual", "penalty"])
+def test_primal_dual_and_penalty_take_an_operator(name: str) -> None:
+    """Their steps need J^T v only: with an operator they equal the dense-matrix steps."""
+    problem, jac, u, y, alpha = _random_case(6, p=7)
+    op = DenseOperator(jac)
+    from feedbackopt.controllers import make_controller
+
+    opts = {"dual_step_size": 0.5} if name == "primal-dual" else {"weight": 10.0}
+    a = make_controller(name, problem, step_size=alpha, sensitivity=lambda v: op, **opts)
+    b = make_controller(name, problem, step_size=alpha, sensitivity=jac, **opts)
+    y_of = lambda v: y + jac @ (v - u)  # noqa: E731
+    ua, ub = u.copy(), u.copy()
+    for _ in range(5):
+        ua, ub = a.step(ua, y_of(ua)).u_next, b.step(ub, y_of(ub)).u_next
+    np.testing.assert_allclose(ua, ub, rtol=0, atol=1e-12)
+    assert np.abs(ua - u).max() > 1e-6  # they moved
