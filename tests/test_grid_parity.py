@@ -1,11 +1,14 @@
 """The two engines on every covered net: the same power flow, and the analytic sensitivity of
 the power-grid-model engine against finite differences through power-grid-model itself.
 
-Parity: at the same set-points, bus voltages within 1e-4 pu and branch loadings within 1e-3
-between power-grid-model (pandapower net converted through power-grid-model-io) and
-pandapower's own Newton-Raphson. Where power-grid-model cannot model a net (gens: no PV
-buses; xward, impedance), the net is refused with a message naming the element and the
-engine that can run it, and that refusal is what is checked.
+Parity: the same outputs (bus, line and transformer labels in the same order: fused buses
+one output, de-energized parts left out, three-winding transformers after the two-winding
+ones) with the same limits, and at the same set-points bus voltages within 1e-4 pu and
+branch loadings within 1e-3 between power-grid-model (pandapower net converted through
+power-grid-model-io) and pandapower's own Newton-Raphson. Where power-grid-model cannot
+model a net (gens: no PV buses in power-grid-model 1.12; xward, impedance), the net is
+refused with a message naming the element and the engine that can run it, and that
+refusal is what is checked.
 """
 
 from __future__ import annotations
