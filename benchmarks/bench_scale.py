@@ -211,7 +211,7 @@ def run(sizes: list[int], n_steps: int) -> list[dict[str, Any]]:
                 if p > MAX_P.get((kind, solver), 10**9):
                     rows.append({"kind": kind, "p": p, "solver": solver, "skipped": True})
                     continue
-                steps = n_steps if p < 1000 else max(2, n_steps // 2)
+                steps = n_steps if p <= 1000 else max(2, n_steps // 2)
                 t_s, t_u, t_f, kept, same, dw = _side_by_side(pr, solver, steps)
                 ms, ms_u, ms_f = (1e3 * statistics.median(t) for t in (t_s, t_u, t_f))
                 rows.append({

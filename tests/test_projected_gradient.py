@@ -375,3 +375,27 @@ def test_a_run_with_a_failing_model_keeps_nan_away_from_the_plant() -> None:
     res = fo.simulate(Recorder(), fo.ProjectedGradient(ex.problem, 0.05, sensitivity=sens), [0.5, -0.5], 50)
     assert res.status == "model_error"
     assert all(np.isfinite(u).all() for u in sent)
+
+
+@pytest.mark.parametrize("sparse", [False, True])
+def test_cost_gradient_of_a_large_model_with_and_without_an_output_term(sparse: bool) -> None:
+    """grad_u + J^T grad_y (eq. (7)); J^T 0 is not formed for a large J, NaN still caught."""
+    import scipy.sparse as sp
+
+    rng = np.random.default_rng(5)
+    p, n = 40, 30  # J has 1200 >= 256 entries
+    jac = rng.normal(size=(n, p)) * (rng.uniform(size=(n, p)) < 0.5)
+    gu, gy = rng.normal(size=p), rng.normal(size=n)
+    state = {"gy": gy}
+    cost = fo.Cost(lambda u, y: 0.0, lambda u, y: gu, lambda u, y: state["gy"])
+    pb = fo.Problem(cost, fo.Box(-np.ones(p), np.ones(p)), None, n_outputs=n)
+    ctrl = fo.ProjectedGradient(pb, 0.1, sensitivity=sp.csr_matrix(jac) if sparse else jac)
+    u, y = np.zeros(p), np.zeros(n)
+    j = ctrl.sensitivity(u)
+    np.testing.assert_allclose(ctrl.cost_gradient(u, y, j), gu + jac.T @ gy, rtol=1e-13)
+    state["gy"] = np.zeros(n)
+    np.testing.assert_array_equal(ctrl.cost_gradient(u, y, j), gu)
+    state["gy"] = np.where(np.arange(n) == 7, np.nan, 0.0)
+    with pytest.raises(errors.ModelError, match="non-finite") as info:
+        ctrl.cost_gradient(u, y, j)
+    assert info.value.culprit == "cost.grad_y"

@@ -284,12 +284,13 @@ class Controller(ABC):
         cost = self.problem.cost
         gu = _call_model(cost.grad_u, u, y, "cost.grad_u", self._grad_u_shape, self._where)
         gy = _call_model(cost.grad_y, u, y, "cost.grad_y", self._grad_y_shape, self._where)
-        # a cost without an output term (grad_y = 0, common): J^T 0 = 0 exactly, no product
-        if not gy.any():
-            f = gu
-        elif is_sensitivity_operator(jac):
-            f = gu + _checked_product(jac.rmatvec, gy, self._grad_u_shape, "rmatvec", self._where,
-                                      u)
+        # a cost without an output term (grad_y = 0, common): J^T 0 = 0 exactly, so an
+        # operator or a large J is not multiplied (a small one is: the test costs more)
+        if is_sensitivity_operator(jac):
+            f = gu if not gy.any() else gu + _checked_product(jac.rmatvec, gy, self._grad_u_shape,
+                                                               "rmatvec", self._where, u)
+        elif _is_sparse(jac) or jac.size >= 256:
+            f = gu + jac.T @ gy if gy.any() else gu
         else:
             f = gu + jac.T @ gy
         if not _all_finite(f):
