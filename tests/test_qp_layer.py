@@ -291,3 +291,34 @@ def test_persistent_workspace_multiplies_a_changing_metric() -> None:
         sol = qp.solve(np.eye(n) * d, f, None, lo, hi, update_H=True)
         np.testing.assert_allclose(sol.x, np.clip(-f / d, lo, hi), atol=1e-12)
     assert qp._h_ident is None  # never taken for the identity: multiplied every time
+
+
+@pytest.mark.parametrize("start", [None, "right", "wrong", "all"])
+def test_warm_started_dense_solve_whatever_the_start(start: str | None) -> None:
+    """solve_dense_warm (the working-set QPs): the known optimum from any guess of the
+    active set, verified; an infeasible QP is reported as such."""
+    H, f, R, lo, hi = _box_qp()
+    guess = {None: None, "right": np.array([1.0, 0.0, 1.0]), "wrong": np.array([-1.0, 1.0, 0.0]),
+             "all": np.array([1.0, -1.0, 1.0])}[start]
+    sol = _qp.solve_dense_warm(H, f, R, lo, hi, 2, dual_start=guess)
+    assert sol.status == "optimal"
+    np.testing.assert_allclose(sol.x, [1.0, 0.2], atol=1e-12)
+    np.testing.assert_allclose(sol.multipliers, [0.7, 0.0, 0.3], atol=1e-12)
+    bad_lo = lo.copy()
+    bad_lo[2] = 2.5  # x0 + x1 >= 2.5 with x <= 1: infeasible
+    assert _qp.solve_dense_warm(H, f, R, bad_lo, hi, 2, dual_start=guess).status == "infeasible"
+
+
+def test_warm_started_dense_solve_rejects_a_wrong_answer(monkeypatch: pytest.MonkeyPatch) -> None:
+    import daqp
+
+    H, f, R, lo, hi = _box_qp()
+    real = daqp.solve
+
+    def off(*args, **kwargs):  # noqa: ANN002, ANN003, ANN202
+        x, fval, flag, info = real(*args, **kwargs)
+        return x + 1e-3, fval, flag, info
+
+    monkeypatch.setattr(daqp, "solve", off)
+    with pytest.raises(errors.SolverError, match="does not verify"):
+        _qp.solve_dense_warm(H, f, R, lo, hi, 2)

@@ -884,6 +884,11 @@ def solve_dense_warm(
     x, _, flag, info = daqp.solve(np.ascontiguousarray(H), np.ascontiguousarray(f),
                                   np.ascontiguousarray(rows), np.ascontiguousarray(upper),
                                   np.ascontiguousarray(lower), sense, **kwargs)
+    if flag < 1 and flag != -1 and "dual_start" in kwargs:  # a start DAQP could not use
+        del kwargs["dual_start"]
+        x, _, flag, info = daqp.solve(np.ascontiguousarray(H), np.ascontiguousarray(f),
+                                      np.ascontiguousarray(rows), np.ascontiguousarray(upper),
+                                      np.ascontiguousarray(lower), sense, **kwargs)
     if flag >= 1:
         x = np.array(x, dtype=np.float64)
         lam = np.array(info["lam"], dtype=np.float64)
