@@ -12,7 +12,9 @@ QP here, by constraint generation:
 2. solve the QP on them (dense DAQP, warm-started from the last active set), with the
    rows of ``M dy/du`` computed only for the working set (``op.rows``);
 3. predict every output row at ``y + alpha dy/du w`` (one ``op.matvec``) and every input
-   row at ``u + alpha w``; add the violated rows and go back to 2.
+   row at ``u + alpha w``; add the violated rows (of the output rows at most as many as the
+   working set has, the worst first: when thousands of voltage rows along a feeder are
+   violated, holding the worst few often holds the rest) and go back to 2.
 
 The QP on a subset of the rows is a relaxation of the full one; its (unique, the cost
 being strictly convex) solution is the full QP's as soon as it satisfies the rows left
@@ -40,6 +42,8 @@ IntArray = NDArray[np.intp]
 KEEP_STEPS = 5
 #: the first working set adds at most this many rows beyond those recently active
 NEAR_EXTRA = 32
+#: a round adds at most max(ADD_MIN, rows in the working set) violated output rows, the worst
+ADD_MIN = 64
 #: most generation rounds in one step (each adds at least one row; never reached in practice)
 MAX_ROUNDS = 200
 
@@ -222,7 +226,12 @@ class WorkingSetQP:
                 bad_in = np.zeros(0, bool)
             if not bad_out.any() and not bad_in.any():
                 break
-            w_out = np.union1d(w_out, np.flatnonzero(bad_out)).astype(np.intp)
+            add = np.flatnonzero(bad_out)
+            most = max(ADD_MIN, w_out.size)  # the worst first: the others often follow them
+            if add.size > most:
+                excess = np.maximum(pred[add] - self._ohi[add], self._olo[add] - pred[add])
+                add = add[np.argsort(-excess / (1.0 + np.abs(my[add])))[:most]]
+            w_out = np.union1d(w_out, add).astype(np.intp)
             w_in = np.union1d(w_in, np.flatnonzero(bad_in)).astype(np.intp)
         self.last_rounds = rounds
         self._last_change = np.abs(pred - my)
