@@ -222,3 +222,20 @@ def test_primal_dual_and_penalty_take_an_operator(name: str) -> None:
         ua, ub = a.step(ua, y_of(ua)).u_next, b.step(ub, y_of(ub)).u_next
     np.testing.assert_allclose(ua, ub, rtol=0, atol=1e-12)
     assert np.abs(ua - u).max() > 1e-6  # they moved
+
+
+def test_grid_plant_gives_controllers_its_power_flow_sensitivity() -> None:
+    """sensitivity=None on a GridPlant: PowerFlowSensitivity (factorized at feeder scale)."""
+    pytest.importorskip("power_grid_model")
+    from feedbackopt import grid
+
+    plant = grid.GridPlant(grid.example_network("lv_97bus"))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        problem = grid.grid_problem(plant, v_max=1.03, facets=16)
+    ctrl = fo.ProjectedGradient(problem, 0.5)
+    ctrl.bind(plant)
+    assert isinstance(ctrl._jacobian, grid.PowerFlowSensitivity)
+    assert not ctrl._jacobian.factorized  # 193 x 108 entries: the dense dy/du
+    u = problem.input_set.project(plant.initial_input())
+    np.testing.assert_allclose(ctrl.sensitivity(u), plant.output_jacobian(u), rtol=0, atol=0)

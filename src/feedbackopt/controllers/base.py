@@ -204,7 +204,9 @@ class Controller(ABC):
     def bind(self, plant: Any) -> None:
         """Use the plant's own jacobian if the controller was built with ``sensitivity=None``.
 
-        Called by :func:`feedbackopt.simulate`.
+        Called by :func:`feedbackopt.simulate`. A plant with a ``controller_sensitivity()``
+        method (e.g. :class:`feedbackopt.grid.GridPlant`: the factorized linearization at
+        feeder scale) gives the sensitivity that way; otherwise its ``jacobian`` is used.
 
         Raises
         ------
@@ -213,7 +215,8 @@ class Controller(ABC):
         """
         if not self._uses_plant_jacobian:
             return
-        jac = getattr(plant, "jacobian", None)
+        make = getattr(plant, "controller_sensitivity", None)  # e.g. GridPlant's factorized one
+        jac = make() if callable(make) else getattr(plant, "jacobian", None)
         if jac is None:
             raise MissingSensitivityError(
                 f"{type(self).__name__} was built with sensitivity=None (use the plant's "

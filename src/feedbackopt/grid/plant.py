@@ -276,6 +276,19 @@ class GridPlant:
         """``u -> dy/du``, the analytic sensitivity at the current operating point."""
         return self.output_jacobian
 
+    def controller_sensitivity(self) -> PowerFlowSensitivity:
+        """The sensitivity a controller built with ``sensitivity=None`` uses on this plant.
+
+        :class:`PowerFlowSensitivity` with its defaults: recomputed every step, factorized
+        (rows and products, no dense matrix) at feeder scale. Called by
+        :meth:`feedbackopt.Controller.bind`.
+
+        Returns
+        -------
+        PowerFlowSensitivity
+        """
+        return PowerFlowSensitivity(self)
+
     def set_loads(self, p: ArrayLike, q: ArrayLike) -> None:
         """Change the uncontrolled loads (W, var), e.g. along a day profile."""
         self.engine.set_loads(np.asarray(p, dtype=float), np.asarray(q, dtype=float))
