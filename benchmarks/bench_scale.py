@@ -15,9 +15,9 @@ p inputs, p outputs and 2p output rows, and for each QP backend, this measures
 
 Same states, same warm start: the closed loop's states are recorded first; then the screened
 step, the unscreened step and the floor each start afresh, set up on the first state (untimed)
-and run through the others in order, each warm-starting from its own last QP; this is repeated
-3 times (the order rotating) and a state's time is the least over the repeats, for all three
-alike. The figures are medians over the states.
+and run through the others in order, each warm-starting from its own last QP; for DAQP this is
+repeated 3 times (the order rotating) and a state's time is the least over the repeats, for all
+three alike. The figures are medians over the states.
 
 Targets (issue 8): step <= 1.5x the floor for p >= 100; the feeder-like p = 3000 under 50 ms
 per step; memory linear in the nonzeros on the sparse path.
@@ -212,7 +212,9 @@ def run(sizes: list[int], n_steps: int) -> list[dict[str, Any]]:
                     rows.append({"kind": kind, "p": p, "solver": solver, "skipped": True})
                     continue
                 steps = n_steps if p <= 1000 else max(2, n_steps // 2)
-                t_s, t_u, t_f, kept, same, dw = _side_by_side(pr, solver, steps)
+                # DAQP's microseconds: the least of 3 repeats; the sparse backends' milliseconds: 1
+                t_s, t_u, t_f, kept, same, dw = _side_by_side(pr, solver, steps,
+                                                              repeats=3 if solver == "daqp" else 1)
                 ms, ms_u, ms_f = (1e3 * statistics.median(t) for t in (t_s, t_u, t_f))
                 rows.append({
                     "kind": kind, "p": p, "rows": 2 * p, "nnz": nnz, "solver": solver,
@@ -278,12 +280,69 @@ def plot(rows: list[dict[str, Any]], path: Path) -> None:
     fig.savefig(path, dpi=120)
 
 
+def parts(p: int, n_steps: int = 30) -> dict[str, float]:
+    """Microseconds of the pieces of one dense DAQP step with p inputs, each timed on its own.
+
+    After ``n_steps`` closed-loop steps (DAQP then solves in one or two iterations), at one
+    state: the whole ``ProjectedGradient.step``, the bare ``daqp.Model`` update and solve (the
+    floor), the verification of the answer (``_qp._kkt_residuals``), the checked cost gradient
+    and the QP bounds; "rest" is what the step spends besides (multiplier maps, the clip into U,
+    the residual, the step record, the calls between). Least of 7 repeats.
+    """
+    import timeit
+
+    pr = scale_problems.make("dense", p)
+    ctrl = fo.ProjectedGradient(pr.problem, ALPHA, sensitivity=pr.jacobian, solver="daqp")
+    u = pr.u0.copy()
+    for _ in range(n_steps):
+        u = ctrl.step(u, pr.h(u)).u_next
+    y = pr.h(u)
+    ctrl.step(u, y)
+    qp = ctrl._qp
+    assert qp is not None
+    model = qp._model
+    lower, upper = ctrl._qp_bounds(u, y, None)
+    f = ctrl.cost_gradient(u, y, pr.jacobian)
+    rows = ctrl._qp_rows(ctrl._output_rows(pr.jacobian, y)[0], None)
+    x, _, _, info = model.solve()
+    x, lam = np.array(x), info["lam"]
+
+    def solve() -> None:
+        model.update(f=f, bupper=upper, blower=lower)
+        model.solve()
+
+    pieces = {
+        "step": lambda: ctrl.step(u, y),
+        "floor: daqp update + solve": solve,
+        "verification of the answer": lambda: _qp._kkt_residuals(x, f, rows, lower, upper, x, lam, p,
+                                                                 qp._bufs),
+        "cost gradient (checked)": lambda: ctrl.cost_gradient(u, y, pr.jacobian),
+        "QP bounds": lambda: ctrl._qp_bounds(u, y, None),
+    }
+    number = max(20, 200000 // (p * p))
+    out = {k: 1e6 * min(timeit.repeat(fn, number=number, repeat=7)) / number for k, fn in pieces.items()}
+    out["rest"] = out["step"] - sum(v for k, v in out.items() if k != "step")
+    return out
+
+
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", default="out/bench_scale", help="output folder")
     parser.add_argument("--quick", action="store_true", help="p = 10, 100, 300 only")
     parser.add_argument("--steps", type=int, default=5, help="timed steps per case")
+    parser.add_argument("--parts", type=int, nargs="+", metavar="P",
+                        help="only time the pieces of one dense DAQP step at these p (see parts())")
     args = parser.parse_args(argv)
+    if args.parts:
+        from threadpoolctl import threadpool_limits
+
+        with threadpool_limits(limits=1):
+            for p in args.parts:
+                got = parts(p)
+                print(f"dense p = {p}, one DAQP step after 30 closed-loop steps (us, least of 7):")
+                for k, v in got.items():
+                    print(f"  {k:<28} {v:9.1f}  ({v / got['floor: daqp update + solve']:.2f}x the floor)")
+        return
     sizes = [10, 100, 300] if args.quick else [10, 100, 1000, 3000]
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)

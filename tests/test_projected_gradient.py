@@ -399,3 +399,23 @@ def test_cost_gradient_of_a_large_model_with_and_without_an_output_term(sparse: 
     with pytest.raises(errors.ModelError, match="non-finite") as info:
         ctrl.cost_gradient(u, y, j)
     assert info.value.culprit == "cost.grad_y"
+
+
+def test_the_fast_step_record_is_a_stepinfo_like_any_other() -> None:
+    import dataclasses
+
+    from feedbackopt.controllers.base import StepInfo, make_step_info
+
+    a, b = np.array([1.0, 2.0]), np.array([0.0, 3.0])
+    kw = dict(u_next=a, direction=b, residual=0.5, input_multipliers=b, output_multipliers=a,
+              active_input=b > 0, active_output=a > 0, relaxed=True, slack=b, n_kept_rows=7)
+    fast, slow = make_step_info(**kw), StepInfo(**kw)
+    assert type(fast) is StepInfo
+    for f in dataclasses.fields(StepInfo):
+        assert getattr(fast, f.name) is getattr(slow, f.name)
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        fast.residual = 1.0  # type: ignore[misc]
+    ex = haberle2021.make()
+    info = fo.ProjectedGradient(ex.problem, 0.1, sensitivity=haberle2021.jacobian).step(
+        np.array([0.5, -0.5]), haberle2021.h(np.array([0.5, -0.5])))
+    assert type(info) is StepInfo and dataclasses.replace(info, relaxed=True).relaxed

@@ -6,7 +6,7 @@ import math
 import warnings
 from abc import ABC, abstractmethod
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 from typing import Any, Literal
 
 import numpy as np
@@ -74,6 +74,39 @@ class StepInfo:
     relaxed: bool
     slack: FloatArray
     n_kept_rows: int
+
+
+_new_object = object.__new__
+(_set_u_next, _set_direction, _set_residual, _set_input_multipliers, _set_output_multipliers,
+ _set_active_input, _set_active_output, _set_relaxed, _set_slack, _set_n_kept_rows) = (
+    StepInfo.__dict__[f.name].__set__ for f in fields(StepInfo))
+
+
+def make_step_info(*, u_next: FloatArray, direction: FloatArray, residual: float,
+                   input_multipliers: FloatArray, output_multipliers: FloatArray,
+                   active_input: BoolArray, active_output: BoolArray, relaxed: bool,
+                   slack: FloatArray, n_kept_rows: int) -> StepInfo:
+    """A :class:`StepInfo`, built in about half the time its frozen ``__init__`` takes (hot path).
+
+    The same object (frozen, the same fields, by keywords): the slots are filled directly
+    instead of through the frozen dataclass's per-field ``object.__setattr__``.
+    """
+    info = _new_object(StepInfo)
+    _set_u_next(info, u_next)
+    _set_direction(info, direction)
+    _set_residual(info, residual)
+    _set_input_multipliers(info, input_multipliers)
+    _set_output_multipliers(info, output_multipliers)
+    _set_active_input(info, active_input)
+    _set_active_output(info, active_output)
+    _set_relaxed(info, relaxed)
+    _set_slack(info, slack)
+    _set_n_kept_rows(info, n_kept_rows)
+    return info
+
+
+assert [f.name for f in fields(StepInfo)] == list(make_step_info.__annotations__)[:-1], \
+    "make_step_info must take StepInfo's fields in their order"
 
 
 def take_deprecated_positional(

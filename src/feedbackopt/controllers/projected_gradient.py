@@ -27,6 +27,7 @@ from .base import (
     SensitivityLike,
     StepInfo,
     _is_sparse,
+    make_step_info,
     take_deprecated_positional,
 )
 from .registry import register_controller
@@ -454,9 +455,9 @@ class ProjectedGradient(Controller):
         residual = math.sqrt(float(delta @ delta)) / self.step_size
         if not math.isfinite(residual):
             raise SolverError(f"the step is not finite ({self._where(u)})")
-        return StepInfo(u_next=u_next, direction=w, residual=residual, input_multipliers=nu,
-                        output_multipliers=mu, active_input=nu > 0.0, active_output=mu > 0.0,
-                        relaxed=relaxed, slack=slack, n_kept_rows=n_kept)
+        return make_step_info(u_next=u_next, direction=w, residual=residual, input_multipliers=nu,
+                              output_multipliers=mu, active_input=nu > 0.0, active_output=mu > 0.0,
+                              relaxed=relaxed, slack=slack, n_kept_rows=n_kept)
 
     def _working_set_step(self, u: FloatArray, y: FloatArray, op: Any, f: FloatArray) -> StepInfo:
         """The step for a sensitivity given by rows and products (feeder scale).
