@@ -311,6 +311,10 @@ def test_trafo3w_loading_is_an_output_on_both_engines(worst: str) -> None:
         np.testing.assert_allclose(fl.rows([k])[0], jac, rtol=1e-9, atol=1e-12 * np.abs(jac).max())
         w = np.linspace(-1.0, 1.0, u.size)
         assert fl.matvec(w)[k] == pytest.approx(jac @ w, rel=1e-9)
+        e_k = np.zeros(fl.n_outputs)
+        e_k[k] = 2.0
+        np.testing.assert_allclose(fl.rmatvec(e_k), 2.0 * jac, rtol=1e-9,
+                                   atol=1e-12 * np.abs(jac).max())
 
 
 def test_trafo3w_limit_and_out_of_service_on_both_engines() -> None:
