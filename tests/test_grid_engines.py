@@ -362,3 +362,11 @@ def test_fused_buses_are_one_output_with_the_tighter_band_on_both_engines() -> N
     ja, jb = a.output_jacobian(u), b.output_jacobian(u)
     vs = a.voltage_slice
     assert np.abs(ja[vs] - jb[vs]).max() < 1e-5 * np.abs(jb[vs]).max()
+    # an out-of-service bus behind a closed bus-bus switch is not fused: it is isolated
+    # (with the feeder behind it), on both engines
+    net.bus.loc[20, "in_service"] = False
+    a, b = _quiet_plant(net, "power-grid-model"), _quiet_plant(net, "pandapower")
+    assert a.bus_labels == b.bus_labels and not {"20", "21", "22"} & set(a.bus_labels)
+    for plant, isolated in ((a, "3 buses not connected"), (b, "3 buses isolated")):
+        notes = plant.description.notes
+        assert any(isolated in n for n in notes) and any("2 buses fused" in n for n in notes)

@@ -9,7 +9,8 @@ sgens, shunts, wards and motors. What the converter lacks is done here:
 * ``storage``: the converter refuses it; a controlled storage becomes a ``sym_gen``
   (generation = ``-p_mw``), an uncontrolled one a constant-power ``sym_load``;
 * out-of-service buses: the converter ignores the flag; every element at such a bus
-  is switched off (the bus is then de-energized, as in pandapower);
+  is switched off and its bus-bus switches are opened (the bus is then de-energized,
+  as in pandapower, not joined to its neighbour by a link);
 * ``ext_grid``: pandapower's is an ideal voltage source in a power flow; the
   converter's source gets ``s_sc_max_mva`` (a voltage drop pandapower does not
   have), so its ``sk`` is set to :data:`IDEAL_SOURCE_SK`;
@@ -352,7 +353,10 @@ def _check_units(net: Any, units: list[tuple[str, int]] | None) -> list[tuple[st
 
 
 def _switch_off_dead_buses(net: Any, tables: dict[str, pd.DataFrame], notes: list[str]) -> None:
-    """Switch off every element at an out-of-service bus (the converter ignores the flag)."""
+    """Switch off every element and open every bus-bus switch at an out-of-service bus.
+
+    The converter ignores ``bus.in_service``.
+    """
     bus_off = set(net.bus.index[~net.bus["in_service"].astype(bool)])
     if not bus_off:
         return
@@ -370,6 +374,14 @@ def _switch_off_dead_buses(net: Any, tables: dict[str, pd.DataFrame], notes: lis
             table = table.copy()
             table.loc[hit, "in_service"] = False
             tables[name] = table
+    sw = tables.get("switch")
+    if sw is not None and len(sw):  # a closed bus-bus switch would energize the bus as a link
+        hit = (sw["et"] == "b").to_numpy() & (sw["bus"].isin(bus_off) | sw["element"].isin(bus_off)
+                                              ).to_numpy()
+        if hit.any():
+            sw = sw.copy()
+            sw.loc[hit, "closed"] = False
+            tables["switch"] = sw
     notes.append(f"{len(bus_off)} out-of-service buses (net.bus.in_service = False) and "
                  "their elements are switched off")
 
