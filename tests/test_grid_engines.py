@@ -329,8 +329,10 @@ def test_trafo3w_limit_and_out_of_service_on_both_engines() -> None:
     assert a.bus_labels == b.bus_labels and "36" not in b.bus_labels
     # the ten sgens behind it are left out on both engines, and said so
     assert a.n_units == b.n_units == 1
-    for plant in (a, b):
+    for plant, t3 in ((a, "1 three-winding transformers out of service"), (b, "1 trafo3ws out")):
         assert sum("not controlled" in n for n in plant.description.notes) == 10
+        assert any(n.startswith(t3) and n.endswith(": 3w0" if plant is a else ": 0")
+                   for n in plant.description.notes)
 
 
 def test_fused_buses_are_one_output_with_the_tighter_band_on_both_engines() -> None:

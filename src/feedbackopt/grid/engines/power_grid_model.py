@@ -246,8 +246,13 @@ class PowerGridModelEngine:
                 f"{dead.size} buses not connected to any source are left out of the outputs and "
                 f"the Jacobian: {', '.join(labels)}{more}")
         adm = self._adm
-        for name, rows, labels in (("lines", adm.line_rows, spec.line_labels),
-                                   ("transformers", adm.transformer_rows, spec.transformer_labels)):
+        t3_rows = adm.three_winding_rows
+        for name, rows, labels in (
+                ("lines", adm.line_rows, spec.line_labels),
+                ("transformers", adm.transformer_rows, spec.transformer_labels),
+                ("three-winding transformers",
+                 np.where((t3_rows >= 0).any(axis=1), 0, -1) if t3_rows.size else t3_rows[:, 0],
+                 spec.three_winding_labels)):
             off = np.flatnonzero(rows < 0)
             if off.size:
                 self._notes.append(
