@@ -550,12 +550,45 @@ class FactorizedLinearization:
         ok = pos_v >= 0  # a fixed magnitude (slack, PV bus): the row is zero
         pos_v = pos_v[ok] if perm is None else perm[pos_v[ok]]
         np.add.at(c, (pos_v, cols[volt][ok]), wts[volt][ok])
-        for r in np.flatnonzero(~volt):
-            pos, val = self._dx_coefficients(int(index[r]))
+        load = np.flatnonzero(~volt)
+        if load.size:
+            pos, which, val = self._loading_coefficients(index[load] - self.n_voltage)
             if perm is not None:
                 pos = perm[pos]
-            np.add.at(c[:, cols[r]], pos, wts[r] * val)  # a power row names its end bus twice
+            # a power row names its end bus twice: add, do not assign
+            np.add.at(c, (pos, cols[load][which]), wts[load][which] * val)
         return c
+
+    def _loading_coefficients(self, ks: NDArray[np.int64]
+                              ) -> tuple[NDArray[np.int64], NDArray[np.int64], FloatArray]:
+        """:meth:`_dx_coefficients` of many loading rows at once: (position, which row, value)."""
+        lin, pat = self.lin, self.pattern
+        v = lin.v
+        cur = self._cur[ks]
+        mag = np.abs(cur)
+        unit = np.divide(np.conj(cur), mag, out=np.zeros_like(cur), where=mag > 0)
+        power = self._power[ks]
+        end = self._end[ks]
+        scale = np.where(power, np.abs(v[end]), 1.0) / self._rating[ks]
+        rows = np.arange(ks.size)
+        pos_l, row_l, val_l = [], [], []
+        for bus, y in ((self._fb[ks], self._ya[ks]), (self._tb[ks], self._yb[ks])):
+            # d|I| = Re(conj(I)/|I| dI), dI = y (j V dth + V/|V| d|V|)
+            d_th = np.real(unit * y * 1j * v[bus])
+            d_vm = np.real(unit * y * v[bus] / np.abs(v[bus]))
+            for table, d in ((pat.p_pos, d_th), (pat.q_pos, d_vm)):
+                at = table[bus]
+                ok = at >= 0
+                pos_l.append(at[ok])
+                row_l.append(rows[ok])
+                val_l.append((scale * d)[ok])
+        at = pat.q_pos[end]  # |S| = |V_end| |I|: + |I| d|V_end|
+        ok = power & (at >= 0)
+        pos_l.append(at[ok])
+        row_l.append(rows[ok])
+        val_l.append(mag[ok] / self._rating[ks][ok])
+        return (np.concatenate(pos_l).astype(np.int64), np.concatenate(row_l),
+                np.concatenate(val_l))
 
     def _adjoint_rows(self, index: NDArray[np.int64], weights: FloatArray | None = None
                       ) -> FloatArray:
