@@ -527,7 +527,7 @@ def plot_day(results: list[DayResult], *, v_max: float | None = None,
         ax[2].plot(h, np.sum(r.p_available - r.p, axis=1), label=r.strategy)
         ax[3].plot(h, np.sum(r.q, axis=1), label=r.strategy)
     if v_max is not None:
-        ax[0].axhline(v_max, color="grey", ls="--", lw=0.8)
+        ax[0].axhline(v_max, color="grey", ls="--", lw=0.8, label=f"limit {v_max:g} pu")
     ax[1].axhline(1.0, color="grey", ls="--", lw=0.8)
     ax[0].set_ylabel("max |V| (pu)")
     ax[1].set_ylabel("transformer loading")
