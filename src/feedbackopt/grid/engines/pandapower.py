@@ -82,7 +82,9 @@ class PandapowerEngine:
     :func:`~feedbackopt.grid.pandapower_convert.pandapower_limits`); for a
     ``storage`` unit, ``p`` is its *generation* (pandapower's ``-p_mw``). Loadings
     are pandapower's: lines ``max(i_from, i_to) / (max_i_ka * df * parallel)``,
-    transformers current based, ``max(i_hv / i_hv_rated, i_lv / i_lv_rated)``. The
+    transformers current based, ``max(i_hv / i_hv_rated, i_lv / i_lv_rated)``, and
+    three-winding transformers (after the two-winding ones, labelled ``3w<index>``)
+    ``max_k i_k / (sn_k / (sqrt(3) vn_k))`` over the hv, mv and lv windings. The
     losses are those of lines, transformers, three-winding transformers and
     impedances. A net whose first power flow does not converge still builds (its
     topology comes from pandapower's ppc); :meth:`solve` then raises
