@@ -5,7 +5,8 @@ Parity: the same outputs (bus, line and transformer labels in the same order: fu
 one output, de-energized parts left out, three-winding transformers after the two-winding
 ones) with the same limits, and at the same set-points bus voltages within 1e-4 pu and
 branch loadings within 1e-3 between power-grid-model (pandapower net converted through
-power-grid-model-io) and pandapower's own Newton-Raphson. Where power-grid-model cannot
+power-grid-model-io) and pandapower's own Newton-Raphson, and the two analytic sensitivities within 1e-3 of each
+block's largest entry (nets up to 1000 buses). Where power-grid-model cannot
 model a net (gens: no PV buses in power-grid-model 1.12; xward, impedance), the net is
 refused with a message naming the element and the engine that can run it, and that
 refusal is what is checked.
@@ -155,6 +156,18 @@ def test_engines_agree(name: str) -> None:
             diff = abs(ya[sl][k] - yb[sl][k])
             assert diff < tol, f"{name}: {part} output {k} differs by {diff:.2e}"
     assert np.all(np.isfinite(ya))
+    # the two analytic sensitivities, each from its own engine's model and Jacobian, agree
+    # row by row (measured: within 1.8e-4 of each block's largest entry, at most on
+    # simple_mv_open_ring_net+pv and 1-MV-urban; power-grid-model's
+    # source is a 1e12 VA source and its fused buses hang on links); the dense dy/du of the
+    # MVLV "all" nets (thousands of buses) is left to the FD test's factorized columns
+    if a.n_buses <= 1000:
+        ja, jb = a.output_jacobian(u), b.output_jacobian(u)
+        for part, sl in (("voltage", a.voltage_slice), ("line", a.line_slice),
+                         ("transformer", a.transformer_slice)):
+            if ja[sl].size:
+                err = np.abs(ja[sl] - jb[sl]).max() / np.abs(jb[sl]).max()
+                assert err < 1e-3, f"{name}: {part} sensitivities differ by {err:.2e} (relative)"
 
 
 def _fd_columns(plant: grid.GridPlant, k: int = 8) -> np.ndarray:
