@@ -2,7 +2,8 @@
 
 Importable by any test (``from grid_nets import NETS, build_net``); the coverage walk
 (``tests/test_grid_coverage.py``), the engine parity test and
-``benchmarks/grid_coverage_table.py`` read the same list.
+``benchmarks/grid_coverage_table.py`` read the same list. The walk's closed loop
+(:func:`closed_loop`) and its finite-difference check (:func:`fd_check`) live here too.
 
 * Every SimBench grid code of the LV, MV and MVLV families, scenario 0, with switches
   (``-sw``), the ``all`` LV subnets included, as ``simbench.collect_all_simbench_codes``
@@ -31,8 +32,8 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["NETS", "INFO", "SKIPPED", "NetInfo", "add_pv", "build_net", "simbench_codes",
-           "net_names"]
+__all__ = ["NETS", "INFO", "SKIPPED", "FdReport", "NetInfo", "add_pv", "build_net", "fd_check",
+           "fd_columns", "line_end_loadings", "simbench_codes", "net_names"]
 
 
 def simbench_codes() -> list[str]:
@@ -274,8 +275,10 @@ def build_net(name: str) -> Any:
 STEPS = {"small": 200, "large": 2}
 TOL = 1e-6
 STEP_SIZE = 0.5
-#: tight power flows, so that finite differences through the engine resolve 1e-4
-ENGINE_OPTIONS: dict[str, dict[str, Any]] = {"pandapower": {"tolerance_mva": 1e-11}}
+#: tight power flows, so that finite differences through the engine resolve 1e-4; not
+#: tighter: 1e-11 MVA is at the rounding floor of the MV nets (on mv_oberrhein Newton
+#: stalls above 1e-12 from any start and misses 1e-11 from some)
+ENGINE_OPTIONS: dict[str, dict[str, Any]] = {"pandapower": {"tolerance_mva": 1e-10}}
 
 
 @dataclass
@@ -340,3 +343,229 @@ def closed_loop(name: str, engine: str, *, n_steps: int | None = None) -> WalkRu
     ctrl = fo.ProjectedGradient(problem, STEP_SIZE, sensitivity=grid.PowerFlowSensitivity(plant))
     res = fo.simulate(plant, ctrl, plant.initial_input(), steps, tol=TOL)
     return WalkRun(net, plant, res, time.perf_counter() - t1, t1 - t0)
+
+
+def line_end_loadings(plant: Any) -> tuple[np.ndarray, np.ndarray]:
+    """The loading of each output line at its from end and at its to end (1.0 = 100 %), as
+    the engine's last power flow reports them; the plant's line loading is their maximum.
+
+    Read from the engine's own results (pandapower's ``res_line`` currents, the line
+    output of power-grid-model), not from the linearization: each end's loading is a
+    smooth function of the set-points where the maximum of the two has a kink.
+
+    Parameters
+    ----------
+    plant : GridPlant
+        On the pandapower or the power-grid-model engine, after a power flow.
+
+    Returns
+    -------
+    (ndarray, ndarray)
+        From-end and to-end loadings, in the order of the plant's line outputs.
+    """
+    engine = plant.engine
+    if plant.engine_name == "pandapower":
+        res = engine.net.res_line.loc[[int(i) for i in plant.line_labels]]
+        loading = res["loading_percent"].to_numpy(float) / 100.0
+        i_from, i_to = res["i_from_ka"].to_numpy(float), res["i_to_ka"].to_numpy(float)
+    elif plant.engine_name == "power-grid-model":
+        out = engine._last[engine._ct.line][engine._out_line]  # the engine's last output
+        loading = out["loading"].astype(float)
+        i_from, i_to = out["i_from"].astype(float), out["i_to"].astype(float)
+    else:
+        raise NotImplementedError(f"line_end_loadings: no reader for engine {plant.engine_name!r}")
+    top = np.maximum(i_from, i_to)
+    per_current = np.divide(loading, top, out=np.zeros_like(top), where=top > 0)
+    return per_current * i_from, per_current * i_to
+
+
+def fd_columns(n_inputs: int, large: bool) -> np.ndarray:
+    """The input columns checked by finite differences."""
+    limit = 4 if large else 40
+    if n_inputs <= limit:
+        return np.arange(n_inputs)
+    return np.unique(np.linspace(0, n_inputs - 1, 4 if large else 16).round().astype(int))
+
+
+#: a loading's difference step moves it by at most this fraction of itself, else it is cut
+MOVE = 1e-3
+#: the cuts of the step tried in turn (the last is taken whatever the move)
+CUTS = (1.0, 10.0, 100.0, 1000.0)
+#: a loading below this is a zero current to the power flow's precision (its step is not cut)
+ZERO = 1e-9
+#: the two ends of a line are tied (either end's derivative is right) within this, relative
+TIE = 1e-9
+
+
+@dataclass
+class FdReport:
+    """What :func:`fd_check` compared and found.
+
+    Attributes
+    ----------
+    errors : dict
+        Per block ("voltage", "line", "transformer"): the largest ``|analytic - FD|`` over
+        the block's largest FD entry.
+    entries : int
+        Loading entries (row, column) compared.
+    cut : int
+        Of them, differenced with a cut step (the standard step moved the loading by more
+        than :data:`MOVE` of itself: a current near zero, where ``|I|`` is sharply curved).
+    unresolved : int
+        Of those, entries where not even the smallest step kept the move below MOVE.
+    switched : int
+        Line entries whose worse end differs between ``u - h`` and ``u + h``: there the
+        central difference of ``max(from end, to end)`` straddles its kink, and the worse
+        end's own loading is what is differenced.
+    tied : int
+        Line entries whose two ends are equally loaded at ``u`` (within :data:`TIE`):
+        either end's derivative counts.
+    worst_entry : str
+        Where the largest error is: output, input column, analytic and FD values.
+    """
+
+    errors: dict[str, float]
+    entries: int = 0
+    cut: int = 0
+    unresolved: int = 0
+    switched: int = 0
+    tied: int = 0
+    worst_entry: str = ""
+
+    @property
+    def worst(self) -> float:
+        """The largest relative error over the blocks (inf when nothing was compared)."""
+        return max(self.errors.values()) if self.errors else float("inf")
+
+
+def fd_check(run: WalkRun, u: np.ndarray, columns: np.ndarray) -> FdReport:
+    """The analytic ``dy/du`` against central differences through the engine, per block.
+
+    Each column's step moves the voltages by about 5e-6 pu (well above the power flow's own
+    error, below the curvature), at least 1e-4 and at most 1 times the unit's rating. On an
+    engine that warm-starts (pandapower) both power flows of a difference start from the
+    solution at ``u``: Newton stops at the first iterate within ``tolerance_mva``, whose
+    error is then about quadratic in the distance from the start; from ``u`` it is the same
+    on both sides and cancels, from the other side's solution (the order of the runs) it
+    leaves an O(h) error in the difference (5e-5 of the block's largest entry on IEEE
+    European LV).
+
+    Two things make a loading non-smooth; the check differences around them instead of
+    loosening its tolerance, and counts them in the report:
+
+    * a line's loading is ``max(from end, to end)``; on a line that carries next to no
+      reactive power the two ends differ only by the line's charging current, and the
+      maximum switches end within a few var of ``u`` (inside the step). A line's row is
+      compared with the central difference of the end the engine reports as the worse one
+      at ``u``, read by :func:`line_end_loadings` (each end's loading is smooth); where
+      the two ends are tied at ``u`` either end counts;
+    * ``|I|`` is sharply curved where a current is near zero (curvature ``|I'|^2 / |I|``):
+      where the step moves a loading by more than :data:`MOVE` of itself, that entry's
+      step is cut by 10, 100, 1000 until it does not (a loading below :data:`ZERO`, a
+      current that is zero to the power flow's precision, keeps its step).
+
+    Parameters
+    ----------
+    run : WalkRun
+        The plant (its engine is left at ``u``).
+    u : ndarray
+        The set-points.
+    columns : ndarray of int
+        The input columns checked.
+
+    Returns
+    -------
+    FdReport
+    """
+    plant = run.plant
+    if plant.n_inputs > 400:  # feeder scale: the columns from one LU, not the dense dy/du
+        lin = plant.factorized_linearization(u)
+        jac = np.column_stack([lin.matvec(np.eye(plant.n_inputs)[j]) for j in columns])
+    else:
+        jac = plant.output_jacobian(u)[:, columns].copy()
+    m = plant.n_units
+    size = np.maximum(np.nan_to_num(plant.units["s_inv"].to_numpy(float), nan=1e3), 1e3)
+    size = size[columns % m] / plant.unit_scale
+    vs = plant.voltage_slice
+    sens = np.maximum(np.abs(jac[vs]).max(axis=0), 1e-300)
+    h = np.clip(5e-6 / sens, 1e-4 * size, size)
+
+    return _fd_check(plant, jac, u, columns, h, bool(getattr(plant.engine, "warm_start", False)))
+
+
+def _fd_check(plant: Any, jac: np.ndarray, u: np.ndarray, columns: np.ndarray,
+              h: np.ndarray, recentre: bool) -> FdReport:
+    """:func:`fd_check` with the analytic columns ``jac`` and the standard steps ``h``;
+    ``recentre``: solve at ``u`` again before each side (a warm-starting engine)."""
+    vs, ls, ts = plant.voltage_slice, plant.line_slice, plant.transformer_slice
+    y0 = plant.apply(u)
+    f0, t0 = line_end_loadings(plant)
+    # the reader reads the plant's lines: their maximum is the plant's line loading
+    assert np.allclose(np.maximum(f0, t0), y0[ls], rtol=1e-12, atol=1e-15)
+    worse_from = f0 >= t0
+    tied = np.abs(f0 - t0) <= TIE * np.maximum(f0, t0)
+    nl = plant.n_lines
+
+    def loadings(y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The differenced loadings (each line's worse end, the transformers) and each
+        line's other end, at the power flow just solved (outputs ``y``)."""
+        f, t = line_end_loadings(plant)
+        return (np.concatenate([np.where(worse_from, f, t), y[ts]]),
+                np.where(worse_from, t, f))
+
+    def worse_end_is_from() -> np.ndarray:
+        f, t = line_end_loadings(plant)
+        return f >= t
+
+    base = loadings(y0)[0]
+    n_load = base.size
+    fd_v = np.empty((vs.stop - vs.start, columns.size))
+    fd_l = np.empty((n_load, columns.size))
+    fd_other = np.empty((nl, columns.size))
+    report = FdReport({}, entries=n_load * columns.size)
+    for c, j in enumerate(columns):
+        todo = np.ones(n_load, dtype=bool)
+        for cut in CUTS:
+            e = np.zeros_like(u)
+            e[j] = h[c] / cut
+            if recentre:
+                plant.apply(u)
+            y_up = plant.apply(u + e)
+            l_up, o_up = loadings(y_up)
+            side_up = worse_end_is_from()
+            if recentre:
+                plant.apply(u)
+            y_dn = plant.apply(u - e)
+            l_dn, o_dn = loadings(y_dn)
+            if cut == CUTS[0]:
+                fd_v[:, c] = (y_up - y_dn)[vs] / (2.0 * e[j])
+                report.switched += int(np.count_nonzero((side_up != worse_end_is_from()) & ~tied))
+            moved = (np.abs(l_up - l_dn) > 2.0 * MOVE * base) & (base > ZERO)
+            take = todo & (~moved | (cut == CUTS[-1]))
+            fd_l[take, c] = (l_up - l_dn)[take] / (2.0 * e[j])
+            fd_other[take[:nl], c] = (o_up - o_dn)[take[:nl]] / (2.0 * e[j])
+            if cut != CUTS[0]:
+                report.cut += int(np.count_nonzero(take))
+            if cut == CUTS[-1]:
+                report.unresolved += int(np.count_nonzero(take & moved))
+            todo &= ~take
+            if not todo.any():
+                break
+    plant.apply(u)
+    report.tied = int(np.count_nonzero(tied)) * columns.size
+    for block, rows, fd in (("voltage", vs, fd_v), ("line", ls, fd_l[:nl]),
+                            ("transformer", ts, fd_l[nl:])):
+        scale = np.abs(fd).max(initial=0.0)
+        if scale == 0:
+            continue
+        err = np.abs(jac[rows] - fd)
+        if block == "line":
+            err[tied] = np.minimum(err[tied], np.abs(jac[rows][tied] - fd_other[tied]))
+        report.errors[block] = float(err.max() / scale)
+        if report.errors[block] == report.worst:
+            r, c = np.unravel_index(int(err.argmax()), err.shape)
+            report.worst_entry = (
+                f"{plant.output_names()[rows.start + r]} / {plant.input_names()[columns[c]]}: "
+                f"analytic {jac[rows][r, c]:.6e}, FD {fd[r, c]:.6e} (at u: y = "
+                f"{y0[rows.start + r]:.6e}), scale {scale:.3e}")
+    return report

@@ -6,9 +6,12 @@ reports.
 
 What runs: each net on the pandapower engine and on the default engine (when the default
 engine refuses a net, the refusal must name the element and say which engine can). Nets
-marked ``large`` (the four MVLV ``all`` nets, lv_schutterwald) are ``slow``: 15 steps, finite
-differences on 8 input columns; the others up to 200 steps and every input column (or 16
-evenly spread columns above 40 inputs).
+marked ``large`` (the four MVLV ``all`` nets, lv_schutterwald) are ``slow``: 1-MVLV-rural-all
+runs 2 steps of the closed loop, the others build the plant and check the finite differences
+and the independent power flow at the initial set-points; finite differences on 4 input
+columns there. The other nets run up to 200 steps and check every input column (16 evenly
+spread columns above 40 inputs). How the finite differences step around the kinks of a
+loading: :func:`grid_nets.fd_check`.
 """
 
 from __future__ import annotations
@@ -21,7 +24,7 @@ import pytest
 
 from feedbackopt.errors import InvalidArgumentError
 from feedbackopt.grid.engines import DEFAULT_ENGINE
-from grid_nets import INFO, TOL, WalkRun, closed_loop, net_names
+from grid_nets import INFO, TOL, WalkRun, closed_loop, fd_check, fd_columns, net_names
 
 pytest.importorskip("pandapower")
 
@@ -29,87 +32,12 @@ ENGINES = list(dict.fromkeys(["pandapower", DEFAULT_ENGINE]))
 STATUSES = {"converged", "max_steps", "infeasible", "plant_error", "model_error", "solver_error"}
 
 
-#: (net, engine) pairs whose FD check misses 1e-4, and why (not strict: they may pass)
-KNOWN = {
-    (name, engine): "line-loading sensitivity vs finite differences 1.0-1.5e-4 of the block's "
-    "largest entry (limit 1e-4; 3e-4 on IEEE European LV) on lightly loaded LV cables of nets "
-    "with added PV, "
-    "on both engines alike; a kink of max(from end, to end) at q = 0 is suspected, not resolved"
-    for name in ("kerber_dorfnetz+pv", "kerber_landnetz_kabel_2+pv", "kb_extrem_dorfnetz+pv",
-                 "kb_extrem_vorstadtnetz_1+pv", "kb_extrem_vorstadtnetz_2+pv",
-                 "ieee_european_lv+pv")
-    for engine in ("pandapower", "power-grid-model")
-}
-
-
 def _params() -> list[Any]:
     out = []
     for name in net_names():
         for engine in ENGINES:
             marks = [pytest.mark.slow] if INFO[name].large else []
-            if (name, engine) in KNOWN:
-                marks.append(pytest.mark.xfail(reason=KNOWN[name, engine], strict=False))
             out.append(pytest.param(name, engine, id=f"{name}@{engine}", marks=marks))
-    return out
-
-
-def fd_columns(n_inputs: int, large: bool) -> np.ndarray:
-    """The input columns checked by finite differences."""
-    limit = 4 if large else 40
-    if n_inputs <= limit:
-        return np.arange(n_inputs)
-    return np.unique(np.linspace(0, n_inputs - 1, 4 if large else 16).round().astype(int))
-
-
-def fd_check(run: WalkRun, u: np.ndarray, columns: np.ndarray) -> dict[str, float]:
-    """Relative error of the analytic ``dy/du`` against central differences, per block.
-
-    Each column's step moves the voltages by about 5e-6 pu (well above the power flow's own
-    error, below the curvature), at least 1e-4 and at most 1 times the unit's rating; the
-    loadings are also differenced with 3.3 and 10 times smaller steps, centrally and (the
-    smallest) one-sided: a loading is max(from end, to end), and where both ends are loaded
-    alike the analytic derivative is that of one side of the kink. The closest counts.
-    """
-    plant = run.plant
-    if plant.n_inputs > 400:  # feeder scale: the columns from one LU, not the dense dy/du
-        lin = plant.factorized_linearization(u)
-        jac = np.column_stack([lin.matvec(np.eye(plant.n_inputs)[j]) for j in columns])
-    else:
-        jac = plant.output_jacobian(u)[:, columns].copy()
-    m = plant.n_units
-    size = np.maximum(np.nan_to_num(plant.units["s_inv"].to_numpy(float), nan=1e3), 1e3)
-    size = size[columns % m] / plant.unit_scale
-    vs = plant.voltage_slice
-    sens = np.maximum(np.abs(jac[vs]).max(axis=0), 1e-300)
-
-    y0 = plant.output_at(u)[:, None]
-
-    def differences(target: float) -> list[np.ndarray]:
-        """Central, forward and backward differences with the step for ``target``."""
-        h = np.clip(target / sens, 1e-4 * size, size)
-        up, down = np.empty_like(jac), np.empty_like(jac)
-        for k, j in enumerate(columns):
-            e = np.zeros_like(u)
-            e[j] = h[k]
-            up[:, k], down[:, k] = plant.apply(u + e), plant.apply(u - e)
-        return [(up - down) / (2.0 * h), (up - y0) / h, (y0 - down) / h]
-
-    big = differences(5e-6)[0]
-    # a loading is max(from end, to end): at a kink the analytic derivative is one side's
-    smaller = (differences(1.5e-6)[:1] + differences(5e-7)
-               if plant.n_lines + plant.n_transformers else [])
-    plant.apply(u)
-    out = {}
-    for block, sl in (("voltage", vs), ("line", plant.line_slice),
-                      ("transformer", plant.transformer_slice)):
-        scale = np.abs(big[sl]).max(initial=0.0)
-        if scale == 0:
-            continue
-        err = np.abs(jac[sl] - big[sl]).max(axis=0)
-        if block != "voltage":
-            for fd in smaller:
-                err = np.minimum(err, np.abs(jac[sl] - fd[sl]).max(axis=0))
-        out[block] = float(err.max() / scale)
     return out
 
 
@@ -170,8 +98,8 @@ def test_walk(name: str, engine: str) -> None:
             assert engine != "pandapower" and "pandapower" in str(exc), str(exc)
             return
         u0 = run.plant.initial_input()
-        errors = fd_check(run, u0, fd_columns(run.plant.n_inputs, True))
-        assert errors and max(errors.values()) < 1e-4, errors
+        report = fd_check(run, u0, fd_columns(run.plant.n_inputs, True))
+        assert report.worst < 1e-4, report
         y_pp, _ = independent_outputs(run, u0)
         n = y_pp.size
         tol = 1e-8 if engine == "pandapower" else 1e-3
@@ -193,8 +121,8 @@ def test_walk(name: str, engine: str) -> None:
     else:
         assert res.error is not None, res.message
     u = res.u_final if res.status != "plant_error" else res.u[0]
-    errors = fd_check(run, u, fd_columns(plant.n_inputs, INFO[name].large))
-    assert errors and max(errors.values()) < 1e-4, errors
+    report = fd_check(run, u, fd_columns(plant.n_inputs, INFO[name].large))
+    assert report.worst < 1e-4, report
     y_pp, viol_pp = independent_outputs(run, u)
     n = plant.n_buses + plant.n_lines + plant.n_transformers
     y = plant.output_at(u)[:n]
