@@ -25,6 +25,7 @@ whatever the working set was (tests/test_working_set.py compares them).
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -141,7 +142,7 @@ class WorkingSetQP:
         return float(max(np.max(v - self._gen_hi), np.max(self._gen_lo - v), 0.0))
 
     # -- the rows of the QP ----------------------------------------------------------------------
-    def _output_rows(self, op: Any, index: IntArray, where: str) -> FloatArray:
+    def _output_rows(self, op: Any, index: IntArray, where: Callable[[], str]) -> FloatArray:
         """Rows ``M_i dy/du`` of the output rows ``index`` (unscaled), checked."""
         p = self.n_inputs
         if self._m is None:
@@ -153,7 +154,7 @@ class WorkingSetQP:
             rows = np.asarray(sub[:, cols] @ jr, dtype=np.float64)
         return rows
 
-    def _predict(self, op: Any, w: FloatArray, where: str) -> FloatArray:
+    def _predict(self, op: Any, w: FloatArray, where: Callable[[], str]) -> FloatArray:
         """``M dy/du w`` for every output row, checked."""
         n = self.problem.n_outputs
         dy = _call(op.matvec, w, (n,), "matvec", where)
@@ -161,7 +162,7 @@ class WorkingSetQP:
 
     # -- the step --------------------------------------------------------------------------------
     def solve(self, u: FloatArray, y: FloatArray, op: Any, f: FloatArray, metric: FloatArray,
-              where: str) -> dict[str, Any]:
+              where: Callable[[], str]) -> dict[str, Any]:
         """The step direction ``w`` of eq. (11) and its multipliers.
 
         Returns
@@ -197,7 +198,7 @@ class WorkingSetQP:
             rounds += 1
             if rounds > MAX_ROUNDS:  # pragma: no cover - each round adds a row
                 raise SolverError(f"constraint generation did not settle in {MAX_ROUNDS} "
-                                  f"rounds ({where})")
+                                  f"rounds ({where()})")
             new = np.array([i for i in w_out.tolist() if i not in cache], dtype=np.intp)
             if new.size:
                 for i, r in zip(new.tolist(), self._output_rows(op, new, where), strict=True):
@@ -210,7 +211,7 @@ class WorkingSetQP:
                 sol = self._solve_qp(u, my, gen_u, f, metric, out_rows, w_out, w_in, relax)
                 if sol is None:
                     raise SolverError("the relaxed step QP failed: the input constraints "
-                                      f"alone are infeasible ({where})")
+                                      f"alone are infeasible ({where()})")
             w = sol["w"]
             pred = my + alpha * self._predict(op, w, where)
             tol = 1e-9 * (1.0 + np.abs(my))
@@ -348,17 +349,18 @@ def _nearest(value: FloatArray, reach: Any, lower: FloatArray, upper: FloatArray
     return cand
 
 
-def _call(fun: Any, arg: Any, shape: tuple[int, ...], name: str, where: str) -> FloatArray:
+def _call(fun: Any, arg: Any, shape: tuple[int, ...], name: str, where: Callable[[], str]
+          ) -> FloatArray:
     """Call a sensitivity operator's method; ModelError(culprit="sensitivity") on failure."""
     try:
         out = np.asarray(fun(arg), dtype=np.float64)
     except Exception as exc:  # noqa: BLE001 - every failure of the model is the model's
-        raise ModelError(f"sensitivity(u).{name} raised {type(exc).__name__}: {exc} ({where})",
+        raise ModelError(f"sensitivity(u).{name} raised {type(exc).__name__}: {exc} ({where()})",
                          culprit="sensitivity") from exc
     if out.shape != shape:
         raise ModelError(f"sensitivity(u).{name} must return shape {shape}, got {out.shape} "
-                         f"({where})", culprit="sensitivity")
+                         f"({where()})", culprit="sensitivity")
     if not np.isfinite(out).all():
-        raise ModelError(f"sensitivity(u).{name} returned non-finite entries ({where})",
+        raise ModelError(f"sensitivity(u).{name} returned non-finite entries ({where()})",
                          culprit="sensitivity")
     return out

@@ -478,7 +478,7 @@ class ProjectedGradient(Controller):
         if self._ws is None:
             self._ws = WorkingSetQP(self.problem, self.step_size,
                                     relaxation_weight=self.relaxation_weight)
-        res = self._ws.solve(u, y, op, f, metric, self._where(u))
+        res = self._ws.solve(u, y, op, f, metric, lambda: self._where(u))
         w = res["w"]
         inp, out = self.problem.input_set, self.problem.output_set
         nu = inp.row_multipliers(res["in_signed"])
