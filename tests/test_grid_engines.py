@@ -238,6 +238,33 @@ def test_gens_are_refused_by_name_with_the_engine_that_can() -> None:
         assert grid.GridPlant(net).n_units == 2
 
 
+def test_example_simple_gen_refused_and_without_it_the_engines_agree() -> None:
+    """pandapower.networks.example_simple: a gen, a shunt on a fused bus, two bus-bus switches."""
+    import pandapower.networks as pn
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        net = pn.example_simple()
+    with pytest.raises(InvalidArgumentError, match=r"'gen' elements \(index \[0\]\).*PV bus"):
+        grid.GridPlant(net)
+    net.gen["in_service"] = False
+    a, b = _quiet_plant(net, "power-grid-model"), _quiet_plant(net, "pandapower")
+    assert a.bus_labels == b.bus_labels == ["0", "1", "3", "5", "6"]  # 2 -> 1, 4 -> 3 fused
+    u = a.initial_input()
+    u[a.n_units:] = 0.5 * u[:a.n_units]
+    ya, yb = a.apply(u), b.apply(u)
+    assert np.abs(ya - yb).max() < 1e-4
+    ja, jb = a.output_jacobian(u), b.output_jacobian(u)
+    assert np.abs(ja - jb).max() < 1e-4 * np.abs(jb).max()
+    # the shunt (-0.96 Mvar at the fused bus 2) is in both models, alike: switched off, the
+    # voltages drop by about 1.2e-4 pu, by the same amount on both engines
+    net.shunt["in_service"] = False
+    vs = a.voltage_slice
+    da = _quiet_plant(net, "power-grid-model").apply(u)[vs] - ya[vs]
+    db = _quiet_plant(net, "pandapower").apply(u)[vs] - yb[vs]
+    assert da.min() < -1e-4 and np.abs(da - db).max() < 2e-6
+
+
 # -- nets of pandapower.networks with fused buses and a three-winding transformer -------------
 
 def _quiet_plant(net: object, engine: str, **options: object) -> grid.GridPlant:
