@@ -241,13 +241,13 @@ def run(sizes: list[int], n_steps: int) -> list[dict[str, Any]]:
 def table(rows: list[dict[str, Any]]) -> str:
     head = ("| problem | p | nnz(J) | solver | ms/step | unscreened | floor (bare solver) | "
             "step/floor | unscreened/floor | kept rows (of 2p) | peak MB | exponent in p | "
-            "memory exponent in nnz |\n"
-            "|---|---:|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|\n")
+            "memory exponent in nnz | max abs(w - floor's) |\n"
+            "|---|---:|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|\n")
     lines = []
     for r in rows:
         if r["skipped"]:
             lines.append(f"| {r['kind']} | {r['p']} | | {r['solver']} | not run (seconds per step) "
-                         "| | | | | | | | |")
+                         "| | | | | | | | | |")
             continue
         exp = "" if r.get("growth_exponent") is None else f"{r['growth_exponent']:.2f}"
         mem = "" if r.get("memory_exponent_in_nnz") is None else f"{r['memory_exponent_in_nnz']:.2f}"
@@ -255,7 +255,8 @@ def table(rows: list[dict[str, Any]]) -> str:
         lines.append(
             f"| {r['kind']} | {r['p']} | {r['nnz']} | {r['solver']}{star} | {r['ms_step']:.3f} | "
             f"{r['ms_step_unscreened']:.3f} | {r['ms_floor']:.3f} | {r['ratio']:.2f} | "
-            f"{r['ratio_unscreened']:.2f} | {r['kept_rows']:.0f} | {r['peak_mb']:.1f} | {exp} | {mem} |")
+            f"{r['ratio_unscreened']:.2f} | {r['kept_rows']:.0f} | {r['peak_mb']:.1f} | {exp} | {mem} | "
+            f"{r['step_vs_floor_answer']:.0e} |")
     return head + "\n".join(lines) + "\n"
 
 

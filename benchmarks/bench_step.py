@@ -12,12 +12,15 @@ Three implementations of the same step (eq. sigma_hat, G = I) on the same 2000 s
 Targets: feedbackopt within ~1.5x of bare DAQP (issue 9; it was 3x in issue 2), and >= 50x
 faster than cvxpy (the cvxpy column is left out when cvxpy is not installed).
 
-Run: ``PYTHONPATH=src python benchmarks/bench_step.py``
+Run: ``PYTHONPATH=src python benchmarks/bench_step.py`` (``--parts``: the pieces of the step,
+each timed on its own)
 """
 
 from __future__ import annotations
 
+import math
 import statistics
+import sys
 import time
 
 import numpy as np
@@ -125,8 +128,64 @@ def check_same_steps(points) -> float:  # noqa: ANN001
     return worst
 
 
+def parts(points) -> dict[str, float]:  # noqa: ANN001
+    """Microseconds of the pieces of feedbackopt's step, each timed on its own over the states.
+
+    The whole step; the bare loop's solver calls (``daqp.Model`` update with the new row and
+    solve, warm); the verification of the answer (``_qp._verify_small``, the KKT check in
+    plain Python); the checked sensitivity; the checked cost gradient; "rest" is the step
+    besides (bounds, row scaling, multiplier maps, the clip into U, the residual, the record).
+    """
+    from feedbackopt import _qp
+
+    ctrl = fo.ProjectedGradient(ex.make().problem, ALPHA, sensitivity=ex.jacobian)
+    for u, y in points[:50]:
+        ctrl.step(u, y)
+    qp = ctrl._qp
+    model = qp._model
+    data = []
+    for u, y in points[:200]:
+        jac = ctrl.sensitivity(u)
+        f = ctrl.cost_gradient(u, y, jac)
+        lower, upper = ctrl._qp_bounds(u, y, None)
+        rows = ctrl._qp_rows(ctrl._output_rows(jac, y)[0], None)
+        model.update(f=f, A=rows, bupper=upper, blower=lower)
+        x, _, _, info = model.solve()
+        data.append((u, y, jac, f, rows, lower, upper, np.array(x), info["lam"]))
+    h_rows = np.eye(2).tolist()
+    h = np.eye(2)
+
+    def each(fn) -> float:  # noqa: ANN001
+        best = math.inf
+        for _ in range(REPEATS):
+            t0 = time.perf_counter()
+            for d in data:
+                fn(*d)
+            best = min(best, (time.perf_counter() - t0) / len(data))
+        return 1e6 * best
+
+    out = {
+        "step": each(lambda u, y, *_: ctrl.step(u, y)),
+        "DAQP update + solve": each(lambda u, y, j, f, r, lo, hi, x, lam: (
+            model.update(f=f, A=r, bupper=hi, blower=lo), model.solve())),
+        "verification of the answer": each(lambda u, y, j, f, r, lo, hi, x, lam: _qp._verify_small(
+            h, f, r, lo, hi, x, lam, 2, h_rows)),
+        "sensitivity (checked)": each(lambda u, *_: ctrl.sensitivity(u)),
+        "cost gradient (checked)": each(lambda u, y, j, *_: ctrl.cost_gradient(u, y, j)),
+    }
+    out["rest"] = out["step"] - sum(v for k, v in out.items() if k != "step")
+    return out
+
+
 def main() -> None:
     points = states()
+    if "--parts" in sys.argv:
+        got = parts(points)
+        print("pieces of one feedbackopt step on the paper's example (us, least of "
+              f"{REPEATS} runs over 200 states)")
+        for k, v in got.items():
+            print(f"  {k:<28} {v:8.2f}")
+        return
     mismatch = check_same_steps(points)
     cvx_points = points[:200]
     ours, bare, cvx = [], [], []
