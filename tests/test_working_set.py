@@ -239,3 +239,36 @@ def test_grid_plant_gives_controllers_its_power_flow_sensitivity() -> None:
     assert not ctrl._jacobian.factorized  # 193 x 108 entries: the dense dy/du
     u = problem.input_set.project(plant.initial_input())
     np.testing.assert_allclose(ctrl.sensitivity(u), plant.output_jacobian(u), rtol=0, atol=0)
+
+
+def test_large_box_output_set_is_sparse_in_the_saddle_point_controllers() -> None:
+    """A Box of 5000 outputs: its (C, d) is sparse (not a dense 5000 x 5000 identity), and
+    PrimalDual's steps equal those with a Polyhedron holding the same rows densely."""
+    import scipy.sparse as sp
+
+    from feedbackopt.sets import DENSE_BOX_MAX
+
+    rng = np.random.default_rng(0)
+    n, p = DENSE_BOX_MAX + 500, 4
+    jac = rng.normal(size=(n, p)) * 0.01
+    lo, hi = -np.ones(n), np.ones(n)
+    hi[3] = 0.05
+    box = fo.Box(lo, hi)
+    c, d = box.as_inequalities()
+    assert sp.issparse(c) and c.shape == (2 * n, n) and c.nnz == 2 * n
+    np.testing.assert_array_equal(c @ np.arange(n, dtype=float),
+                                  np.concatenate([np.arange(n), -np.arange(n)]))
+    np.testing.assert_array_equal(d, np.concatenate([hi, -lo]))
+    cost = fo.Cost(lambda u, y: float(u @ u), lambda u, y: 2 * u, lambda u, y: np.zeros(n))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        p_box = fo.Problem(cost, fo.Box(-np.ones(p), np.ones(p)), box)
+    ctrl = fo.PrimalDual(p_box, 0.1, dual_step_size=1.0, sensitivity=jac)
+    u = np.full(p, 0.5)
+    y = jac @ u + np.where(np.arange(n) == 3, 0.2, 0.0)  # row 3 violated
+    step = ctrl.step(u, y)
+    # by hand: mu+ = max(0, mu + gamma (C y - d)), u+ = clip(u - alpha (2u + J^T C^T mu))
+    g = c @ y - d
+    np.testing.assert_allclose(step.u_next, np.clip(u - 0.1 * 2 * u, -1, 1), atol=1e-12)
+    ctrl.step(step.u_next, y)
+    assert ctrl.dual_state()[3] == pytest.approx(2 * g[3], rel=1e-9)

@@ -247,6 +247,10 @@ class ConstraintSet:
         return pts[:n]
 
 
+#: Box.as_inequalities gives a dense A up to this dimension, a sparse one above
+DENSE_BOX_MAX = 2000
+
+
 class Box(ConstraintSet):
     """The box ``{x : lower <= x <= upper}``.
 
@@ -281,6 +285,25 @@ class Box(ConstraintSet):
         if self._eye is None:
             self._eye = np.eye(self.dim)
         return self._eye
+
+    def as_inequalities(self) -> tuple[Any, FloatArray]:
+        """Return ``(A, b)`` with the box equal to ``{x : A x <= b}`` (rows as the base class).
+
+        ``A`` is a dense array up to :data:`DENSE_BOX_MAX` entries and a ``scipy.sparse``
+        CSR matrix above (a box of 10 000 outputs would otherwise be a dense 0.8 GB identity
+        in every saddle-point or penalty controller).
+        """
+        if self.dim <= DENSE_BOX_MAX:
+            return super().as_inequalities()
+        import scipy.sparse as sp
+
+        up, lo = self._upper_idx, self._lower_idx
+        rows = np.arange(up.size + lo.size)
+        cols = np.concatenate([up, lo])
+        vals = np.concatenate([np.ones(up.size), -np.ones(lo.size)])
+        a = sp.csr_matrix((vals, (rows, cols)), shape=(rows.size, self.dim))
+        b = np.concatenate([self.upper_rows[up], -self.lower_rows[lo]])
+        return a, b
 
     def times(self, x: FloatArray) -> FloatArray:
         """``x`` itself (M is the identity)."""
