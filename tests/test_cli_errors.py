@@ -399,3 +399,74 @@ def test_pandapower_nets_default_to_the_plants_engine(capsys: pytest.CaptureFixt
     # a net the conversion cannot take says which flag to use; one without units says so
     _error(capsys, "grid", "example_simple", names=["example_simple:", "--engine pandapower"])
     _error(capsys, "grid", "case33bw", names=["case33bw:", "no in-service sgen"])
+
+
+# -- a new user's trial: flags named, JSON for argument errors, counted words -----------------
+
+def test_a_simbench_profile_code_simbench_does_not_know_names_the_flag(
+        capsys: pytest.CaptureFixture[str]) -> None:
+    pytest.importorskip("simbench")
+    pytest.importorskip("power_grid_model")
+    line = _error(capsys, "grid", "lv_97bus", "--profile", "simbench:NOTACODE", "--day",
+                  names="--profile")
+    # load_simbench's message (what simbench said is in the middle), behind the flag
+    assert line.startswith("feedbackopt grid: error: --profile: 'NOTACODE' is not a SimBench "
+                           "grid code simbench can build (")
+    assert line.endswith("); e.g. '1-MV-rural--2-sw'") and "--debug" not in line
+
+
+@pytest.mark.parametrize("day", ["400", "366", "-1"])
+def test_a_simbench_profile_day_out_of_range_names_the_flag(
+        capsys: pytest.CaptureFixture[str], day: str) -> None:
+    # checked before anything is loaded: neither simbench nor an engine is needed
+    line = _error(capsys, "grid", "lv_97bus", "--profile", f"simbench:1-LV-rural1--0-sw:{day}",
+                  "--day", names="--profile")
+    assert line == f"feedbackopt grid: error: --profile: DAY must be in 0..365, got {int(day)}"
+
+
+@pytest.mark.parametrize(("argv", "message"), [
+    (["grid", "lv_97bus", "--max-iter", "-3", "--json"],
+     "argument --max-iter: expected an integer >= 1, got '-3'"),
+    (["grid", "--json"], "the following arguments are required: network"),
+    (["grid", "lv_97bus", "--js", "--step-size", "nan"],  # an abbreviation argparse accepts
+     "argument --step-size: expected a finite number, got 'nan'"),
+    (["grid", "lv_97bus", "--json", "--bogus"], "unrecognized arguments: --bogus"),
+])
+def test_argument_errors_with_json_print_the_json_error_too(
+        capsys: pytest.CaptureFixture[str], argv: list[str], message: str) -> None:
+    with pytest.raises(SystemExit) as exc:
+        main(argv)
+    captured = capsys.readouterr()
+    assert exc.value.code == 2
+    assert json.loads(captured.out) == {"status": "error", "message": message}
+    assert len(captured.err.splitlines()) == 1 and message in captured.err
+
+
+def test_argument_errors_without_json_print_nothing_on_stdout(
+        capsys: pytest.CaptureFixture[str]) -> None:
+    for argv in (["grid", "lv_97bus", "--max-iter", "-3"],
+                 ["reproduce", "haberle2021", "--json"],  # reproduce has no --json
+                 ["grid", "lv_97bus", "--", "--json"]):  # after --: not an option
+        with pytest.raises(SystemExit) as exc:
+            main(argv)
+        captured = capsys.readouterr()
+        assert exc.value.code == 2 and captured.out == "", argv
+        assert len(captured.err.splitlines()) == 1
+
+
+def test_one_iteration_is_singular_and_zero_has_no_time_per_iteration(
+        capsys: pytest.CaptureFixture[str]) -> None:
+    pytest.importorskip("power_grid_model")
+    assert main(["grid", "simple_example", "--max-iter", "1"]) == 0
+    first = capsys.readouterr().out.splitlines()[0]
+    assert first.startswith("simple_example on power-grid-model, projected-gradient: "
+                            "max_steps after 1 iteration (")
+    assert first.endswith(" ms per iteration)")
+    # infeasible at the first step: 0 iterations, so no time per iteration
+    assert main(["grid", "simple_example", "--v-max", "0.99"]) == 1
+    first = capsys.readouterr().out.splitlines()[0]
+    assert first == ("simple_example on power-grid-model, projected-gradient: infeasible "
+                     "after 0 iterations")
+    assert main(["grid", "simple_example", "--v-max", "0.99", "--json"]) == 1
+    out = json.loads(capsys.readouterr().out)
+    assert out["iterations"] == 0 and out["ms_per_iteration"] is None

@@ -715,3 +715,148 @@ def test_polyhedron_with_huge_or_tiny_coefficients_is_not_reported_empty() -> No
         fo.Polyhedron([[1e300, 0.0], [-1e300, 0.0]], [-1e300, -1e300])  # x <= -1 and x >= 1
     with pytest.raises(fo.errors.EmptySetError):
         fo.Polyhedron([[0.0, 0.0]], [-1.0])  # 0 <= -1
+
+
+# -- a new user's trial: messages that say what is wrong, once, in plain words -------------------
+def test_u0_outside_u_names_the_worst_entry_not_every_input() -> None:
+    pytest.importorskip("power_grid_model")
+    from feedbackopt import grid
+
+    plant = grid.GridPlant(grid.example_network("lv_97bus"))
+    problem = grid.grid_problem(plant)
+    u0 = plant.initial_input()
+    p_max = float(plant.units["p_max"].iloc[0]) / plant.unit_scale  # 15.9104 kW
+    u0[0] = p_max + 1000.0
+    first = ", ".join(f"{v:.6g}" for v in u0[:3])
+    worst = f"input 0 (p[0]) = {u0[0]:.6g} is above its bound {p_max:.6g} by 1000"
+    with pytest.raises(errors.InvalidArgumentError) as exc:
+        fo.simulate(plant, fo.ProjectedGradient(problem, step_size=0.5), u0, 5)
+    assert str(exc.value) == (f"u0 = <108 inputs: {first}, ...> is not in the input set: "
+                              f"{worst}; start from a point of U (input_set.project(u0) is "
+                              "the nearest)")
+    # the controller's own check (a step without simulate) says the same, names once bound
+    controller = fo.ProjectedGradient(problem, step_size=0.5)
+    controller.bind(plant)
+    with pytest.raises(errors.InvalidArgumentError) as exc:
+        controller.step(u0, plant.apply(plant.initial_input()))
+    assert str(exc.value) == (f"u = <108 inputs: {first}, ...> is not in the input set: "
+                              f"{worst}; start from a point of U")
+
+
+def test_worst_row_of_boxes_and_polyhedra() -> None:
+    from feedbackopt._validation import worst_row
+
+    box = fo.Box([-1.0, -1.0], [1.0, 1.0])
+    assert worst_row(box, np.array([0.5, -3.0])) == "input 1 = -3 is below its bound -1 by 2"
+    assert worst_row(box, np.array([0.5, 0.5])) == ""  # inside: nothing violated
+    # -2 x0 <= 1 is x0 >= -0.5; x0 + x1 <= 1 couples both entries
+    poly = fo.Polyhedron([[-2.0, 0.0], [1.0, 1.0]], [1.0, 1.0])
+    assert worst_row(poly, np.array([-1.0, 0.0]), names=["a", "b"]) == \
+        "input 0 (a) = -1 is below its bound -0.5 by 0.5"
+    assert worst_row(poly, np.array([0.9, 0.9])) == \
+        "row 1 of the set (on input 0 and input 1) is 1.8, above its upper bound 1 by 0.8"
+
+
+def test_u0_outside_a_small_box_is_listed_in_full(problem: fo.Problem) -> None:
+    with pytest.raises(errors.InvalidArgumentError) as exc:
+        fo.simulate(_Named(), fo.ProjectedGradient(problem, ALPHA), np.array([0.0, 1.5]), 5)
+    assert str(exc.value) == ("u0 = [0.  1.5] is not in the input set: input 1 (q[0]) = 1.5 "
+                              "is above its bound 1 by 0.5; start from a point of U "
+                              "(input_set.project(u0) is the nearest)")
+
+
+def test_non_finite_entries_are_named_by_a_plain_index(problem: fo.Problem) -> None:
+    with pytest.raises(errors.NonFiniteError) as exc:
+        fo.simulate(Recorder(), fo.ProjectedGradient(problem, ALPHA), np.array([np.nan, 0.0]), 5)
+    assert str(exc.value) == "u0 must not contain NaN; found NaN at index 0"
+    from feedbackopt._validation import as_matrix
+
+    with pytest.raises(errors.NonFiniteError) as exc:
+        as_matrix([[1.0, 2.0], [np.inf, 0.0]], "sensitivity")
+    assert str(exc.value) == "sensitivity must be finite; found inf at index (1, 0)"
+
+
+@pytest.mark.parametrize("fail_at", [1, 3])
+def test_a_raising_sensitivity_is_said_once_with_its_step(problem: fo.Problem,
+                                                          fail_at: int) -> None:
+    calls = {"n": 0}
+
+    def sens(u: np.ndarray) -> np.ndarray:
+        calls["n"] += 1
+        if calls["n"] >= fail_at:
+            raise LookupError("no linearization here")
+        return ex.jacobian(u)
+
+    res = fo.simulate(Recorder(), fo.ProjectedGradient(problem, 0.01, sensitivity=sens), U0, 50)
+    assert res.status == "model_error" and isinstance(res.error, errors.ModelError)
+    step = fail_at if fail_at == 1 else 2  # calls 1 and 2 are step 1's check and its step
+    u = np.array2string(res.u[-1], precision=6)
+    assert res.message == (f"step {step} (sensitivity): sensitivity(u) raised LookupError: "
+                           f"no linearization here (step {step} of ProjectedGradient, u = {u})")
+    assert res.message.count("no linearization here") == 1 and res.n_steps == step - 1
+
+
+def test_an_unclassified_error_the_diagnosis_repeats_is_said_once(problem: fo.Problem) -> None:
+    state = {"steps": 0}
+
+    class RawGradient(fo.ProjectedGradient):
+        """Calls the cost gradient itself, so that its raw exception escapes step()."""
+
+        def step(self, u, y):  # type: ignore[no-untyped-def]  # noqa: ANN001, ANN201
+            state["steps"] += 1
+            self.problem.cost.grad_u(u, y)
+            return super().step(u, y)
+
+    def grad_u(u: np.ndarray, y: np.ndarray) -> np.ndarray:
+        if state["steps"] >= 3:  # from step 3 on, for the step and for the diagnosis
+            raise ArithmeticError("table lookup out of range")
+        return ex._grad_u(u, y)
+
+    pb = fo.Problem(fo.Cost(ex._phi, grad_u, ex._grad_y), problem.input_set, problem.output_set)
+    res = fo.simulate(Recorder(), RawGradient(pb, 0.01), U0, 50)
+    assert res.status == "model_error" and isinstance(res.error, ArithmeticError)
+    assert res.message == ("step 3 (cost.grad_u): cost.grad_u raised ArithmeticError: table "
+                           "lookup out of range")
+
+
+def test_counts_of_one_are_singular_and_the_summary_says_the_count_once(
+        problem: fo.Problem) -> None:
+    one = fo.simulate(Recorder(), fo.ProjectedGradient(problem, ALPHA), U0, 1)
+    assert one.status == "max_steps"
+    assert one.summary().startswith("projected-gradient (alpha=0.05): max_steps after 1 step; ")
+    res = fo.simulate(Recorder(), fo.ProjectedGradient(problem, ALPHA), U0, 500)
+    assert res.status == "converged" and res.message.startswith(
+        f"converged after {res.n_steps} steps: residual")
+    text = res.summary()
+    assert text.count(f"after {res.n_steps} steps") == 1
+    assert text.startswith(f"projected-gradient (alpha=0.05): converged after {res.n_steps} "
+                           "steps; u = [-0.5  1. ], ")
+    assert text.endswith(f". {res.message[len(f'converged after {res.n_steps} steps: '):]}")
+
+    def stop(j: int, u: np.ndarray, y: np.ndarray, info: object) -> bool:
+        return True
+
+    stopped = fo.simulate(Recorder(), fo.ProjectedGradient(problem, ALPHA), U0, 50,
+                          callback=stop)
+    assert stopped.message == "stopped by the callback after 1 step"
+
+
+def test_grid_plant_apply_checks_the_shape_and_a_path_gets_a_hint() -> None:
+    pytest.importorskip("power_grid_model")
+    from feedbackopt import grid
+
+    plant = grid.GridPlant(grid.example_network("lv_97bus"))
+    with pytest.raises(errors.ShapeError) as exc:
+        plant.apply(np.zeros(3))
+    assert str(exc.value) == "u must have shape (108,), got shape (3,)"
+    with pytest.raises(errors.NonFiniteError, match="u must not contain NaN; found NaN at index 5"):
+        plant.apply(np.where(np.arange(108) == 5, np.nan, plant.initial_input()))
+    assert plant.n_power_flows == 0  # neither reached the engine
+    with pytest.raises(errors.InvalidArgumentError) as exc:
+        grid.GridPlant("file.json")
+    assert str(exc.value) == ("network must be a GridNetwork or a pandapower net, got the str "
+                              "'file.json': load it with grid.load_network('file.json')")
+    one = grid.GridPlant(grid.example_network("simple_example"))
+    assert one.describe().splitlines()[0] == (
+        "power-grid-model engine: 1 unit (2 inputs in kW and kvar), 3 outputs: 2 bus "
+        "voltages, 1 line and 0 transformer loadings")

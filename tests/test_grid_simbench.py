@@ -43,6 +43,23 @@ def test_simbench_day_profile_drives_a_day() -> None:
     assert np.isfinite(m_ours["curtailed_kwh"])
 
 
+def test_simbench_day_with_a_code_simbench_does_not_know_says_so() -> None:
+    from feedbackopt.errors import InvalidArgumentError
+    from feedbackopt.grid.io import load_simbench
+
+    with pytest.raises(InvalidArgumentError) as exc:
+        simbench_day("NOTACODE", 172)
+    with pytest.raises(InvalidArgumentError) as loaded:
+        load_simbench("NOTACODE")
+    assert str(exc.value) == str(loaded.value)  # the loader's message, word for word
+    assert str(exc.value).startswith("'NOTACODE' is not a SimBench grid code simbench can "
+                                     "build (")
+    assert str(exc.value).endswith("; e.g. '1-MV-rural--2-sw'")
+    with pytest.raises(InvalidArgumentError) as exc:
+        simbench_day("NOTACODE", 400)  # the day is checked first
+    assert str(exc.value) == "day_of_year must be an int in 0..365, got 400"
+
+
 def test_cli_day_with_simbench_profile(capsys: pytest.CaptureFixture[str]) -> None:
     import json
 

@@ -32,6 +32,41 @@ def test_run_plot_without_any_violation_says_so():
     assert any("no output violation" in t.get_text() for t in ax.texts)
 
 
+def test_plot_arguments_are_checked_and_named():
+    from feedbackopt import errors, plotting
+
+    res = haberle2021.run(step_size=0.1, n_steps=3)
+    with pytest.raises(errors.InvalidArgumentError) as exc:
+        plotting.plot_results([res], labels=["a", "b"])
+    assert str(exc.value) == "labels must have one label per result: 1 result, got 2 labels"
+    with pytest.raises(errors.InvalidTypeError) as exc:
+        plotting.plot_results([res, res], labels="ab")
+    assert str(exc.value) == "labels must be a sequence of str, one per result, got str"
+    with pytest.raises(errors.InvalidTypeError) as exc:
+        plotting.plot_result("x")
+    assert str(exc.value) == "result must be a Result of feedbackopt.simulate, got str"
+    with pytest.raises(errors.InvalidTypeError) as exc:
+        plotting.plot_result([res])
+    assert str(exc.value) == ("result must be a Result of feedbackopt.simulate, got list; "
+                              "for several runs use plot_results")
+    with pytest.raises(errors.InvalidArgumentError) as exc:
+        plotting.plot_results([])
+    assert str(exc.value) == "results must hold at least one Result, got an empty sequence"
+    with pytest.raises(errors.InvalidTypeError) as exc:
+        plotting.plot_results([res, "x"])
+    assert str(exc.value) == "results[1] must be a Result of feedbackopt.simulate, got str"
+    with pytest.raises(errors.InvalidTypeError) as exc:
+        plotting.plot_results(res)
+    assert str(exc.value) == ("results must be a sequence of Result, got one Result; use "
+                              "plot_result for one run or pass [result]")
+    # what is right still draws: two runs, two labels (a generator of results too)
+    fig = plotting.plot_results((r for r in [res, res]), labels=("a", "b"))
+    assert [t.get_text() for t in fig.axes[2].get_legend().get_texts()] == ["a", "b"]
+    assert fig.axes[0].figure._suptitle is None  # no default title for several runs
+    one = plotting.plot_result(haberle2021.run(step_size=0.1, n_steps=1))
+    assert one._suptitle.get_text().endswith(": max_steps after 1 step")
+
+
 grid = pytest.importorskip("feedbackopt.grid")
 
 

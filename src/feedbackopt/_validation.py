@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import numpy as np
@@ -62,16 +62,82 @@ def as_matrix(
     return arr
 
 
+def _index(idx: Any) -> str:
+    """A plain index for a message: ``3`` for a vector, ``(1, 2)`` for a matrix."""
+    ints = tuple(int(i) for i in idx)
+    return str(ints[0]) if len(ints) == 1 else str(ints)
+
+
 def check_finite(
     arr: FloatArray, name: str, *, allow_inf: bool = False, allow_nan: bool = False
 ) -> None:
     """Raise :class:`NonFiniteError` if ``arr`` holds NaN (or inf, unless allowed)."""
     if not allow_nan and np.isnan(arr).any():
         idx = np.argwhere(np.isnan(arr))[0]
-        raise NonFiniteError(f"{name} must not contain NaN; found NaN at index {tuple(idx)}")
+        raise NonFiniteError(f"{name} must not contain NaN; found NaN at index {_index(idx)}")
     if not allow_inf and np.isinf(arr).any():
         idx = np.argwhere(np.isinf(arr))[0]
-        raise NonFiniteError(f"{name} must be finite; found inf at index {tuple(idx)}")
+        raise NonFiniteError(f"{name} must be finite; found inf at index {_index(idx)}")
+
+
+def worst_row(constraint_set: Any, x: FloatArray, *, names: Sequence[str] | None = None,
+              noun: str = "input") -> str:
+    """The most violated row of a constraint set at ``x``, in words (for error messages).
+
+    Parameters
+    ----------
+    constraint_set : ConstraintSet
+        A :class:`~feedbackopt.Box` or :class:`~feedbackopt.Polyhedron`.
+    x : ndarray (dim,)
+        A finite point.
+    names : sequence of str, optional
+        A name per entry of ``x`` (a plant's ``input_names``).
+    noun : str
+        What an entry of ``x`` is.
+
+    Returns
+    -------
+    str
+        For a row on one entry ``"input 0 (p[0]) = 1015.9 is above its bound 15.9 by
+        1000"``; for a row on several ``"row 7 of the set (on input 0 (p[0]) and input 54
+        (q[0])) is 1015.9, above its upper bound 15.9 by 1000"``; ``""`` if no row is
+        violated.
+    """
+    values = constraint_set.row_values(x)
+    if values.size == 0 or not values.max() > 0:
+        return ""
+    k = int(np.argmax(values))
+    rows, signs = constraint_set.signed_row_map()
+    j, upper = int(rows[k]), bool(signs[k] > 0)
+    bound = float(constraint_set.upper_rows[j] if upper else constraint_set.lower_rows[j])
+    if constraint_set.is_box:
+        cols, coefs = np.array([j]), np.array([1.0])
+    else:
+        m = constraint_set.matrix
+        row = (np.asarray(m.getrow(j).toarray()).ravel() if hasattr(m, "tocsr")
+               else np.asarray(m[j], dtype=np.float64))
+        big = float(np.abs(row).max()) if row.size else 0.0
+        cols = np.flatnonzero(np.abs(row) > 1e-12 * big)
+        coefs = row[cols]
+
+    def label(i: int) -> str:
+        named = names is not None and len(names) == x.shape[0]
+        return f"{noun} {i}" + (f" ({names[i]})" if named else "")  # type: ignore[index]
+
+    if cols.size == 1:
+        i, a = int(cols[0]), float(coefs[0])
+        entry_bound = bound / a
+        side = "above" if upper == (a > 0) else "below"
+        return (f"{label(i)} = {x[i]:.6g} is {side} its bound {entry_bound:.6g} by "
+                f"{abs(x[i] - entry_bound):.4g}")
+    on = [label(int(i)) for i in cols[:3]]
+    if cols.size > 3:
+        on.append(f"{cols.size - 3} more")
+    said = ", ".join(on[:-1]) + " and " + on[-1] if len(on) > 1 else on[0]
+    value = bound + float(values[k]) if upper else bound - float(values[k])
+    return (f"row {j} of the set (on {said}) is {value:.6g}, "
+            f"{'above its upper' if upper else 'below its lower'} bound {bound:.6g} by "
+            f"{float(values[k]):.4g}")
 
 
 def check_callable(value: Any, name: str) -> Callable[..., Any]:

@@ -28,8 +28,9 @@ import os
 import sys
 import warnings
 from collections.abc import Sequence
+from contextvars import ContextVar
 from pathlib import Path
-from typing import NoReturn, TextIO
+from typing import Any, NoReturn, TextIO
 
 from .errors import FeedbackOptError, InvalidArgumentError
 
@@ -49,11 +50,27 @@ EXIT_ERROR = 2
 _DEBUG_HINT = "rerun with --debug for the traceback"
 
 
+#: whether the command line being parsed asked for --json (set by :func:`main`)
+_JSON_REQUESTED: ContextVar[bool] = ContextVar("feedbackopt_json_requested", default=False)
+
+
 class _Parser(argparse.ArgumentParser):
     """An argument parser whose errors are one line (argparse prints usage, then the error)."""
 
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        #: subcommand -> its parser (filled by build_parser on the top-level parser)
+        self.subcommand_parsers: dict[str, argparse.ArgumentParser] = {}
+
     def error(self, message: str) -> NoReturn:
-        """Print ``PROG: error: MESSAGE (see PROG --help)`` on one line and exit with 2."""
+        """Print ``PROG: error: MESSAGE (see PROG --help)`` on one line and exit with 2.
+
+        With ``--json`` on the command line of a subcommand that has it (whichever parser
+        finds the error), the JSON error object ``{"status": "error", "message": ...}`` is
+        printed on stdout first, as for every other error.
+        """
+        if _JSON_REQUESTED.get():
+            print(json.dumps({"status": "error", "message": _one_line(message)}))
         self.exit(EXIT_ERROR, f"{self.prog}: error: {_one_line(message)} "
                               f"(see '{self.prog} --help')\n")
 
@@ -90,6 +107,7 @@ def build_parser() -> argparse.ArgumentParser:
         sp.add_argument("--debug", action="store_true", default=argparse.SUPPRESS,
                         help="show the full traceback of an error instead of one line")
         sp.set_defaults(_run=module.run)
+        parser.subcommand_parsers[name] = sp
     return parser
 
 
@@ -136,6 +154,16 @@ def _show_warning(message: Warning | str, category: type[Warning], filename: str
         pass
 
 
+def _wants_json(parser: argparse.ArgumentParser, words: list[str]) -> bool:
+    """Whether ``words`` name a subcommand that has ``--json`` and give it (or a prefix of it)."""
+    options = words[:words.index("--")] if "--" in words else words
+    command = next((w for w in options if not w.startswith("-")), None)
+    sub = getattr(parser, "subcommand_parsers", {}).get(command)
+    if sub is None or "--json" not in sub._option_string_actions:
+        return False
+    return any(w.startswith("--j") and "--json".startswith(w) for w in options)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``feedbackopt`` console script.
 
@@ -152,7 +180,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         interrupt.
     """
     parser = build_parser()
-    args = parser.parse_args(argv)
+    words = list(sys.argv[1:] if argv is None else argv)
+    token = _JSON_REQUESTED.set(_wants_json(parser, words))
+    try:
+        args = parser.parse_args(words)
+    finally:
+        _JSON_REQUESTED.reset(token)
     if getattr(args, "_run", None) is None:
         parser.print_help(sys.stderr)
         return EXIT_ERROR

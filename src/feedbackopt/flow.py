@@ -28,6 +28,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from ._qp import solve_qp_once
+from ._text import plural
 from ._validation import as_matrix, as_vector, check_int, check_positive, check_spd
 from .errors import InvalidArgumentError, SolverError
 from .problem import Problem
@@ -379,7 +380,7 @@ def integrate_flow(
         vs.append(v)
         if float(np.linalg.norm(v)) <= tol:
             status = "converged"
-            message = f"||du/dt|| <= {tol:g} at t = {ts[-1]:.6g} (after {k} steps)"
+            message = f"||du/dt|| <= {tol:g} at t = {ts[-1]:.6g} (after {plural(k, 'step')})"
             break
         step = min(dt, t_final - ts[-1])
         nxt, restored = _euler_step(problem, h, jacobian, us[-1], v, step, g, restore_tol,

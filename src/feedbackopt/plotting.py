@@ -6,10 +6,13 @@ so they work headless and never open a window.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
+
+from ._text import plural
+from .errors import InvalidArgumentError, InvalidTypeError
 
 if TYPE_CHECKING:
     from matplotlib.figure import Figure
@@ -34,8 +37,51 @@ def plot_result(result: Result, *, title: str | None = None, **figure_kwargs: An
     Returns
     -------
     matplotlib.figure.Figure
+
+    Raises
+    ------
+    InvalidTypeError
+        If ``result`` is not a :class:`~feedbackopt.Result`.
     """
+    from .result import Result
+
+    if not isinstance(result, Result):
+        hint = ("; for several runs use plot_results"
+                if isinstance(result, (list, tuple)) else "")
+        raise InvalidTypeError(f"result must be a Result of feedbackopt.simulate, got "
+                               f"{type(result).__name__}{hint}")
     return plot_results([result], title=title, **figure_kwargs)
+
+
+def _check_results(results: Any, labels: Any) -> tuple[list[Result], list[str] | None]:
+    """``results`` as a non-empty list of Result and ``labels`` as one str per result."""
+    from .result import Result
+
+    if isinstance(results, Result):
+        raise InvalidTypeError("results must be a sequence of Result, got one Result; "
+                               "use plot_result for one run or pass [result]")
+    if isinstance(results, (str, bytes)) or not isinstance(results, Iterable):
+        raise InvalidTypeError(f"results must be a sequence of Result, got "
+                               f"{type(results).__name__}")
+    runs = list(results)
+    if not runs:
+        raise InvalidArgumentError("results must hold at least one Result, got an empty "
+                                   "sequence")
+    for i, r in enumerate(runs):
+        if not isinstance(r, Result):
+            raise InvalidTypeError(f"results[{i}] must be a Result of feedbackopt.simulate, "
+                                   f"got {type(r).__name__}")
+    if labels is None:
+        return runs, None
+    if isinstance(labels, (str, bytes)) or not isinstance(labels, Iterable):
+        raise InvalidTypeError(f"labels must be a sequence of str, one per result, got "
+                               f"{type(labels).__name__}")
+    names = list(labels)
+    if len(names) != len(runs):
+        raise InvalidArgumentError(f"labels must have one label per result: "
+                                   f"{plural(len(runs), 'result')}, got "
+                                   f"{plural(len(names), 'label')}")
+    return runs, [str(n) for n in names]
 
 
 def plot_results(
@@ -62,9 +108,18 @@ def plot_results(
     Returns
     -------
     matplotlib.figure.Figure
+
+    Raises
+    ------
+    InvalidTypeError
+        If ``results`` is not a sequence of :class:`~feedbackopt.Result` or ``labels``
+        not a sequence of str.
+    InvalidArgumentError
+        If ``results`` is empty or ``labels`` has not one label per result.
     """
     from matplotlib.figure import Figure
 
+    results, labels = _check_results(results, labels)
     figure_kwargs.setdefault("figsize", (10, 6.5))
     fig = Figure(layout="constrained", **figure_kwargs)
     axes = fig.subplots(2, 2, sharex=True)
@@ -94,7 +149,8 @@ def plot_results(
             ax.legend(fontsize="small")
     if title is None and len(results) == 1:
         r = results[0]
-        title = f"{r.controller}, alpha = {r.step_size:g}: {r.status} after {r.n_steps} steps"
+        title = (f"{r.controller}, alpha = {r.step_size:g}: {r.status} after "
+                 f"{plural(r.n_steps, 'step')}")
     if title:
         fig.suptitle(title)
     return fig

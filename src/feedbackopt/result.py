@@ -13,6 +13,8 @@ from typing import TYPE_CHECKING, Any, Literal
 import numpy as np
 from numpy.typing import NDArray
 
+from ._text import plural
+
 if TYPE_CHECKING:
     import pandas as pd
     from matplotlib.figure import Figure
@@ -255,11 +257,14 @@ class Result:
             given as its size, minimum and maximum (numpy's printing would list it).
         """
         cost = float(self.cost[-1]) if self.cost.size else float("nan")
+        head = f"{self.status} after {plural(self.n_steps, 'step')}"
+        message = self.message
+        if message.startswith(head):  # said once: "converged after 170 steps: residual ..."
+            message = message[len(head):].lstrip(":; ")
         return (
-            f"{self.controller} (alpha={self.step_size:g}): {self.status} after "
-            f"{self.n_steps} steps; u = {_describe(self.u_final)}, "
-            f"cost = {cost:.8g}, max transient violation = "
-            f"{self.max_transient_violation:.3g}. {self.message}"
+            f"{self.controller} (alpha={self.step_size:g}): {head}; "
+            f"u = {_describe(self.u_final)}, cost = {cost:.8g}, max transient violation = "
+            f"{self.max_transient_violation:.3g}" + (f". {message}" if message else ".")
         )
 
 

@@ -16,8 +16,9 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from ._text import entry_names, plural, short_vector
 from ._threads import check_blas_threads, limit_blas_threads
-from ._validation import as_vector, check_int, check_positive
+from ._validation import as_vector, check_int, check_positive, worst_row
 from .controllers.base import Controller, StepInfo
 from .errors import (
     InfeasibleStepError,
@@ -189,6 +190,8 @@ def _unexpected_step_error(controller: Controller, u: FloatArray, y: FloatArray,
                            exc: Exception) -> _RunEnd:
     """A model_error for an exception the controller did not classify, naming the model behind it."""
     found = _diagnose_models(controller, u, y)
+    if found is not None and str(exc) and str(exc) in str(found):  # the same failure, said once
+        return _RunEnd("model_error", f"step {step} ({found.culprit}): {found}", exc)
     culprit = found.culprit if found is not None else "controller.step"
     detail = f"; {found}" if found is not None else ""
     return _RunEnd("model_error", f"step {step}: the {controller.name} controller raised {type(exc).__name__}: "
@@ -289,14 +292,7 @@ def _lipschitz(output_lipschitz: Any, l_rows: int) -> FloatArray | None:
     return ell
 
 
-def _names(plant: Any, attr: str, size: int) -> list[str] | None:
-    value = getattr(plant, attr, None)
-    try:
-        names = value() if callable(value) else value
-        names = None if names is None else [str(s) for s in names]
-    except Exception:  # noqa: BLE001 - names are decoration; a plant without them is fine
-        return None
-    return names if names is not None and len(names) == size else None
+_names = entry_names
 
 
 # -- the loop -------------------------------------------------------------------------------------
@@ -364,11 +360,11 @@ class _Loop:
         _observe(self.controller, u_next, y_next, k)
         if info.residual <= self.tol and (viol := self._violation(rows)) <= self.tol:
             self.status = "converged"
-            self.message = (f"converged after {k} steps: residual {info.residual:.3g} and "
+            self.message = (f"converged after {plural(k, 'step')}: residual {info.residual:.3g} and "
                             f"output violation {viol:.3g} below tol = {self.tol:g}")
             return u_next, y_next, True
         if self.callback is not None and _call_back(self.callback, j, u_next, y_next, info):
-            self.status, self.message = "stopped", f"stopped by the callback after {k} steps"
+            self.status, self.message = "stopped", f"stopped by the callback after {plural(k, 'step')}"
             return u_next, y_next, True
         return u_next, y_next, False
 
@@ -389,7 +385,7 @@ class _Loop:
             self.status, self.message, self.error = end.status, end.message, end.error
         except KeyboardInterrupt as exc:
             self.status, self.error = "interrupted", exc
-            self.message = f"interrupted (KeyboardInterrupt) after {self.hist.k} steps"
+            self.message = f"interrupted (KeyboardInterrupt) after {plural(self.hist.k, 'step')}"
 
 
 def _costs(problem: Any, u: FloatArray, y: FloatArray) -> tuple[FloatArray, str]:
@@ -424,7 +420,7 @@ def _assemble(loop: _Loop, plant: Any) -> Result:
         )
     relaxed = hist.relaxed[:k].copy()
     if np.any(relaxed):
-        message += f" ({int(relaxed.sum())} steps used relaxed output rows)"
+        message += f" ({plural(relaxed.sum(), 'step')} used relaxed output rows)"
     if loop.status in FAILURE_STATUSES:
         logger.warning("simulate: %s: %s", loop.status, message)
     return Result(
@@ -512,9 +508,10 @@ def simulate(
     problem = controller.problem
     u = as_vector(u0, "u0", size=problem.n_inputs)
     if not problem.input_set.contains(u, tol=1e-9):
+        worst = worst_row(problem.input_set, u, names=_names(plant, "input_names", u.shape[0]))
         raise InvalidArgumentError(
-            f"u0 = {u.tolist()} is not in the input set (violation "
-            f"{problem.input_set.violation(u):.3g})"
+            f"u0 = {short_vector(u, 'inputs')} is not in the input set: {worst}; start from "
+            "a point of U (input_set.project(u0) is the nearest)"
         )
     ell = _lipschitz(output_lipschitz, problem.n_output_constraints)
     controller.bind(plant)

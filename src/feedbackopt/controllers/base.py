@@ -13,7 +13,8 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from .._qp import check_solver_name
-from .._validation import as_matrix, as_vector, check_positive
+from .._text import entry_names, short_vector
+from .._validation import as_matrix, as_vector, check_positive, worst_row
 from ..errors import (
     InvalidArgumentError,
     InvalidTypeError,
@@ -217,6 +218,7 @@ class Controller(ABC):
         self.solver = check_solver_name(solver)
         self._checked = False
         self._step_index = 0
+        self._input_names: list[str] | None = None  # the bound plant's, for messages
         self._jac_shape = (n, p)
         self._grad_u_shape = (p,)
         self._grad_y_shape = (n,)
@@ -246,6 +248,7 @@ class Controller(ABC):
         MissingSensitivityError
             If the controller has no sensitivity and the plant provides no jacobian.
         """
+        self._input_names = entry_names(plant, "input_names", self.problem.n_inputs)
         if not self._uses_plant_jacobian:
             return
         make = getattr(plant, "controller_sensitivity", None)  # e.g. GridPlant's factorized one
@@ -339,8 +342,12 @@ class Controller(ABC):
         return np.asarray(f, dtype=np.float64)
 
     def _where(self, u: FloatArray) -> str:
-        """Where a model failed: the step (counted since the last reset) and the input."""
-        return f"step {self._step_index} of {type(self).__name__}, u = {_short(u)}"
+        """Where a model failed: the step (counted from 1 since the last reset) and the input.
+
+        During the first step's checks the step is not counted yet: it is the next one.
+        """
+        step = self._step_index + (0 if self._checked else 1)
+        return f"step {step} of {type(self).__name__}, u = {_short(u)}"
 
     # -- checks done once ----------------------------------------------------------------------
     def _check_first(self, u: FloatArray, y: FloatArray) -> None:
@@ -350,7 +357,14 @@ class Controller(ABC):
         if self._constant_jacobian is None:  # the first evaluation: an argument error, as ever
             if self._jacobian is None:
                 self.sensitivity(u)  # raises MissingSensitivityError
-            raw: Any = self._jacobian(u)  # type: ignore[misc]
+            try:
+                raw: Any = self._jacobian(u)  # type: ignore[misc]
+            except (ModelError, InvalidArgumentError, InvalidTypeError,
+                    MissingSensitivityError):
+                raise  # classified already (argument errors stay argument errors)
+            except Exception as exc:  # noqa: BLE001 - a model that raises is the model's failure
+                raise ModelError(f"sensitivity(u) raised {type(exc).__name__}: {exc} "
+                                 f"({self._where(u)})", culprit="sensitivity") from exc
             if is_sensitivity_operator(raw):
                 if tuple(raw.shape) != (n, p):
                     raise ShapeError(f"sensitivity(u) must stand for shape ({n}, {p}), got "
@@ -370,9 +384,11 @@ class Controller(ABC):
 
     def _check_start(self, u: FloatArray) -> None:
         if not self.problem.input_set.contains(u, tol=1e-7):
+            worst = worst_row(self.problem.input_set, u,
+                              names=getattr(self, "_input_names", None))
             raise InvalidArgumentError(
-                f"u = {_short(u)} is not in the input set (violation "
-                f"{self.problem.input_set.violation(u):.3g}); start from a point of U"
+                f"u = {short_vector(u, 'inputs')} is not in the input set: {worst}; start "
+                "from a point of U"
             )
 
     # -- interface ----------------------------------------------------------------------------

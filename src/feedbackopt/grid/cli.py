@@ -29,6 +29,7 @@ from typing import Any
 
 import numpy as np
 
+from .._text import plural
 from ..cli import (
     check_output_file,
     plot_formats,
@@ -289,8 +290,10 @@ def _fmt(value: float | None, spec: str) -> str:
 
 
 def _print_run(out: dict[str, Any]) -> None:
+    speed = ("" if out["ms_per_iteration"] is None
+             else f" ({out['ms_per_iteration']:.2f} ms per iteration)")
     print(f"{out['network']} on {out['engine']}, {out['algorithm']}: {out['status']} after "
-          f"{out['iterations']} iterations ({out['ms_per_iteration']:.2f} ms per iteration)")
+          f"{plural(out['iterations'], 'iteration')}{speed}")
     unit = out["cost_units"].split(":")[0]
     print(f"  cost {_fmt(out['cost'], '.8g')} {unit}; voltage "
           f"{_fmt(out['v_min'], '.4f')} .. {_fmt(out['v_max'], '.4f')} pu; max line loading "
@@ -324,8 +327,8 @@ def _run_day(args: argparse.Namespace) -> int:
 
 
 def _print_day(out: dict[str, Any]) -> None:
-    print(f"{out['network']}: a day in {out['intervals']} intervals, "
-          f"{out['steps_per_interval']} steps per interval")
+    print(f"{out['network']}: a day in {plural(out['intervals'], 'interval')}, "
+          f"{plural(out['steps_per_interval'], 'step')} per interval")
     print("| strategy | voltage violation (h) | loading violation (h) | max violation "
           "| curtailed (kWh) | reactive (kvarh) |")
     print("|---|---:|---:|---:|---:|---:|")
@@ -566,7 +569,7 @@ def _execute(prep: _Prepared, say: Say) -> dict[str, Any]:
                               if ok else None),
         "max_violation": _finite(res.violation[-1]) if ok and len(res.violation) else None,
         "max_transient_violation": _finite(res.max_transient_violation),
-        "ms_per_iteration": 1e3 * elapsed / max(res.n_steps, 1),
+        "ms_per_iteration": 1e3 * elapsed / res.n_steps if res.n_steps else None,
         "power_flows": plant.n_power_flows,
         "sensitivity_updates": prep.sensitivity.n_updates,
         "n_units": m,
@@ -715,6 +718,16 @@ def _day(network: Any, *, say: Say, intervals: int = 96, steps_per_interval: int
         raise InvalidArgumentError(
             f"{say('profile')} must be 'synthetic' or 'simbench[:GRID_CODE[:DAY]]', "
             f"got {profile!r}")
+    day_of_year = 172
+    if source == "simbench" and len(rest) == 2:  # DAY checked before the (slow) loads
+        try:
+            day_of_year = int(rest[1])
+        except ValueError as exc:
+            raise InvalidArgumentError(
+                f"{say('profile')}: DAY must be an integer, got {rest[1]!r}") from exc
+        if not 0 <= day_of_year < 366:
+            raise InvalidArgumentError(
+                f"{say('profile')}: DAY must be in 0..365, got {day_of_year}")
     sb_net = load_simbench(network) if is_simbench_code(network) else None  # [MV]
     plant = simbench_plant(sb_net) if sb_net is not None else GridPlant(_load(network, say))
     _check_limits(plant, v_min, v_max, max_loading, say)
@@ -724,14 +737,13 @@ def _day(network: Any, *, say: Say, intervals: int = 96, steps_per_interval: int
     else:
         default_code = network if sb_net is not None else "1-LV-rural1--0-sw"
         code = rest[0] if rest and rest[0] else default_code
-        try:
-            day_of_year = int(rest[1]) if len(rest) == 2 else 172
-        except ValueError as exc:
-            raise InvalidArgumentError(
-                f"{say('profile')}: DAY must be an integer, got {rest[1]!r}") from exc
         # a SimBench net runs on its own element profiles; other nets on summed fractions
-        prof = (simbench_profiles(sb_net, day_of_year) if sb_net is not None and code == network
-                else simbench_day(code, day_of_year))
+        try:
+            prof = (simbench_profiles(sb_net, day_of_year)
+                    if sb_net is not None and code == network
+                    else simbench_day(code, day_of_year))
+        except InvalidArgumentError as exc:  # a GRID_CODE simbench does not know
+            raise InvalidArgumentError(f"{say('profile')}: {exc}") from exc
         intervals = len(prof)
     results = [simulate_day(plant, s, profile=prof, steps_per_interval=int(steps_per_interval),
                             step_size=step_size, dual_step_size=dual_step_size,

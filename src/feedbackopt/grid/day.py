@@ -106,6 +106,9 @@ def simbench_day(grid_code: str = "1-LV-rural1--0-sw", day_of_year: int = 172) -
 
     Raises
     ------
+    InvalidArgumentError
+        If ``day_of_year`` is not an int in 0..365, or simbench does not know
+        ``grid_code`` (as :func:`load_simbench`).
     MissingDependencyError
         If simbench is not installed (``pip install 'feedbackopt[simbench]'``).
     """
@@ -115,9 +118,9 @@ def simbench_day(grid_code: str = "1-LV-rural1--0-sw", day_of_year: int = 172) -
     if isinstance(day_of_year, bool) or not isinstance(day_of_year, (int, np.integer)) \
             or not 0 <= day_of_year < 366:
         raise InvalidArgumentError(f"day_of_year must be an int in 0..365, got {day_of_year!r}")
+    net = load_simbench(grid_code)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        net = sb.get_simbench_net(grid_code)
         prof = sb.get_absolute_values(net, profiles_instead_of_study_cases=True)
     window = slice(96 * day_of_year, 96 * (day_of_year + 1))
     pv = prof[("sgen", "p_mw")].iloc[window].sum(axis=1).to_numpy()

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import warnings
 from collections.abc import Callable
 from typing import Any, Literal
@@ -9,6 +10,7 @@ from typing import Any, Literal
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from .._text import plural
 from .._validation import as_vector
 from ..errors import InvalidArgumentError, PlantError
 from .engines.base import DEFAULT_ENGINE, PowerFlowResult, make_engine
@@ -78,6 +80,11 @@ class GridPlant:
             )
         self.power_unit = power_unit
         self.unit_scale = scales[power_unit]
+        if isinstance(network, (str, os.PathLike)):  # a file or a name, not a network yet
+            raise InvalidArgumentError(
+                f"network must be a GridNetwork or a pandapower net, got the "
+                f"{type(network).__name__} {str(network)!r}: load it with "
+                f"grid.load_network({str(network)!r})")
         self.engine = make_engine(network, engine, **engine_options)
         self.engine_name = engine
         self.n_units = int(self.engine.n_units)
@@ -119,7 +126,8 @@ class GridPlant:
             Engine, units, output sizes, and one line per note of the engine
             (isolated or fused buses, out-of-service elements, uncontrolled units).
         """
-        lines = [f"{self.engine_name} engine: {self.n_units} units ({self.n_inputs} inputs in "
+        lines = [f"{self.engine_name} engine: {plural(self.n_units, 'unit')} "
+                 f"({plural(self.n_inputs, 'input')} in "
                  f"{self.power_unit} and {self.power_unit[:-1]}var), {self.n_outputs} outputs: "
                  f"{self.n_buses} bus voltages, {self.n_lines} line and {self.n_transformers} "
                  "transformer loadings"
@@ -189,10 +197,12 @@ class GridPlant:
 
         Raises
         ------
+        ShapeError, NonFiniteError
+            If ``u`` is not a finite vector of shape ``(n_inputs,)``.
         PlantError
             If the power flow does not converge.
         """
-        u = np.asarray(u, dtype=np.float64)
+        u = as_vector(u, "u", size=self.n_inputs)
         m = self.n_units
         us = u * self.unit_scale
         try:

@@ -6,6 +6,8 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from .._text import plural
+
 if TYPE_CHECKING:
     from matplotlib.figure import Figure
 
@@ -66,5 +68,6 @@ def plot_grid_run(result: Result, plant: GridPlant, *, v_min: Any = None, v_max:
     ax[2].set_ylabel("loading (1 = 100 %)")
     ax[2].set_xlabel("iteration")
     ax[2].legend(loc="best", fontsize="small")
-    fig.suptitle(title or f"{result.controller}: {result.status} after {result.n_steps} steps")
+    fig.suptitle(title or f"{result.controller}: {result.status} after "
+                          f"{plural(result.n_steps, 'step')}")
     return fig
