@@ -839,6 +839,12 @@ def test_counts_of_one_are_singular_and_the_summary_says_the_count_once(
     stopped = fo.simulate(Recorder(), fo.ProjectedGradient(problem, ALPHA), U0, 50,
                           callback=stop)
     assert stopped.message == "stopped by the callback after 1 step"
+    # from the optimum (-0.5, 1): one step, and it converged
+    at_optimum = fo.simulate(Recorder(), fo.ProjectedGradient(problem, ALPHA),
+                             np.array([-0.5, 1.0]), 50)
+    assert at_optimum.status == "converged" and at_optimum.n_steps == 1
+    assert at_optimum.message.startswith("converged after 1 step: residual ")
+    assert "1 steps" not in at_optimum.summary()
 
 
 def test_grid_plant_apply_checks_the_shape_and_a_path_gets_a_hint() -> None:
