@@ -123,3 +123,38 @@ def test_static_plant_checks() -> None:
         fo.StaticPlant(1.0, n_inputs=2)  # type: ignore[arg-type]
     with pytest.raises(errors.ShapeError, match=r"jacobian\(u\) must return shape \(1, 2\)"):
         fo.StaticPlant(haberle2021.h, lambda u: np.ones((2, 2)), n_inputs=2)
+
+
+@pytest.mark.parametrize("sparse", [False, True])
+def test_is_bounded_known_sets(sparse: bool) -> None:
+    """Boxes as rows, a triangle, a cut closing an open side (bounded); a half-plane, a strip,
+    a cone (unbounded): the quick box test and the rank + LP test agree with the geometry."""
+    import scipy.sparse as sp
+
+    cases = {
+        "box rows": (np.vstack([np.eye(3), -np.eye(3)]), np.ones(6), True),
+        "triangle": (np.array([[-1.0, 0.0], [0.0, -1.0], [1.0, 1.0]]), np.array([0.0, 0, 1]), True),
+        "cut closes": (np.array([[1.0, 0.0], [-1.0, 0.0], [0.0, -1.0], [1.0, 1.0]]),
+                       np.array([1.0, 1.0, 1.0, 1.0]), True),
+        "half-plane": (np.array([[1.0, 1.0]]), np.array([1.0]), False),
+        "strip": (np.array([[1.0, 0.0], [-1.0, 0.0]]), np.array([1.0, 1.0]), False),
+        "cone": (np.array([[-1.0, 0.0], [0.0, -1.0], [1.0, -1.0]]), np.zeros(3), False),
+        "box but one side": (np.vstack([np.eye(2), -np.eye(2)[:1]]), np.ones(3), False),
+    }
+    for name, (a, b, bounded) in cases.items():
+        poly = fo.Polyhedron(sp.csr_matrix(a) if sparse else a, b)
+        assert poly.is_bounded() == bounded, name
+
+
+def test_is_bounded_shortcut_agrees_with_the_full_test() -> None:
+    from feedbackopt import sets
+
+    rng = np.random.default_rng(4)
+    for _ in range(30):
+        n = int(rng.integers(2, 6))
+        rows = [r for r in np.vstack([np.eye(n), -np.eye(n)]) if rng.uniform() < 0.8]
+        a = np.vstack(rows + [rng.normal(size=(int(rng.integers(0, 4)), n))])
+        if sets._single_rows_bound_every_variable(a):
+            assert sets._full_column_rank(a)  # a box inside: the full test must say bounded
+            poly = fo.Polyhedron(a, np.ones(a.shape[0]))
+            assert poly.is_bounded()

@@ -38,6 +38,30 @@ def _as_constraint_matrix(value: Any) -> Any:
     return a
 
 
+def _single_rows_bound_every_variable(a: Any) -> bool:
+    """Whether the rows of ``A x <= b`` with one nonzero bound every variable from both sides.
+
+    Sufficient for a non-empty set to be bounded (it lies in that box), and cheap: one pass
+    over A, where the rank test of :meth:`ConstraintSet.is_bounded` is an SVD.
+    """
+    if _is_sparse(a):
+        m = a.tocsr()
+        nnz = np.diff(m.indptr)
+        one = np.flatnonzero(nnz == 1)
+        cols = m.indices[m.indptr[one]]
+        vals = m.data[m.indptr[one]]
+    else:
+        nz = a != 0
+        one = np.flatnonzero(nz.sum(axis=1) == 1)
+        cols = np.argmax(nz[one], axis=1)
+        vals = a[one, cols]
+    upper = np.zeros(a.shape[1], dtype=bool)
+    lower = np.zeros(a.shape[1], dtype=bool)
+    upper[cols[vals > 0]] = True
+    lower[cols[vals < 0]] = True
+    return bool(np.all(upper & lower))
+
+
 def _full_column_rank(a: Any) -> bool:
     """Whether ``a`` (dense or sparse) has full column rank."""
     if not _is_sparse(a):
@@ -213,7 +237,15 @@ class ConstraintSet:
         ``lambda`` has ``A^T lambda = 0`` (Stiemke's lemma): one rank test and one LP.
         """
         a, _ = self.as_inequalities()
-        if a.shape[0] == 0 or not _full_column_rank(a):
+        if a.shape[0] == 0:
+            return False
+        if _single_rows_bound_every_variable(a):  # a box inside: bounded, no rank test
+            return True
+        if not _is_sparse(a) and a.size > 100_000 and np.count_nonzero(a) < 0.05 * a.size:
+            import scipy.sparse as sp  # mostly zeros (capability polygons): rank by sparse LU
+
+            a = sp.csr_matrix(a)
+        if not _full_column_rank(a):
             return False
         from scipy.optimize import linprog
 
