@@ -68,3 +68,21 @@ def test_factorized_linearization_refuses_what_it_does_not_cover() -> None:
     fl = plain.factorized_linearization(plain.initial_input())
     with pytest.raises(IndexError, match="output rows must lie in 0.."):
         fl.rows([plain.n_outputs])
+
+
+def test_factorized_rows_are_cached_and_stay_exact() -> None:
+    """Rows asked for twice (a sensitivity kept for several steps) come from the cache."""
+    plant = grid.GridPlant(grid.example_network("lv_97bus"))
+    u = _operating_point(plant)
+    fl = plant.factorized_linearization(u)
+    dense = plant.output_jacobian(u)
+    calls = []
+    real = fl._adjoint_rows
+    fl._adjoint_rows = lambda index, weights=None: (calls.append(len(index)),  # type: ignore
+                                                     real(index, weights))[1]
+    first = fl.rows([5, 3, 150])
+    again = fl.rows([3, 150, 7, 5])
+    assert calls == [3, 1]  # only row 7 was new
+    np.testing.assert_array_equal(again[[0, 1, 3]], first[[1, 2, 0]])
+    scale = np.abs(dense).max()
+    np.testing.assert_allclose(again, dense[[3, 150, 7, 5]], rtol=1e-9, atol=1e-12 * scale)

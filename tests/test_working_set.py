@@ -196,7 +196,9 @@ def test_power_flow_sensitivity_factorized_choice() -> None:
     from feedbackopt.errors import InvalidArgumentError
 
     plant = grid.GridPlant(grid.example_network("lv_97bus"))
-    assert not grid.PowerFlowSensitivity(plant).factorized  # 193 x 108: dense
+    assert grid.PowerFlowSensitivity(plant).factorized  # 193 x 108 >= FACTORIZED_MIN_ENTRIES
+    small = grid.GridPlant(grid.example_network("simple_example"))
+    assert not grid.PowerFlowSensitivity(small).factorized  # a few entries: the dense dy/du
     fl = grid.PowerFlowSensitivity(plant, factorized=True)(plant.initial_input())
     assert is_sensitivity_operator(fl) and fl.shape == (plant.n_outputs, plant.n_inputs)
     lossy = grid.GridPlant(grid.example_network("lv_97bus"), losses=True)
@@ -236,9 +238,12 @@ def test_grid_plant_gives_controllers_its_power_flow_sensitivity() -> None:
     ctrl = fo.ProjectedGradient(problem, 0.5)
     ctrl.bind(plant)
     assert isinstance(ctrl._jacobian, grid.PowerFlowSensitivity)
-    assert not ctrl._jacobian.factorized  # 193 x 108 entries: the dense dy/du
+    assert ctrl._jacobian.factorized  # 193 x 108 entries: factorized
     u = problem.input_set.project(plant.initial_input())
-    np.testing.assert_allclose(ctrl.sensitivity(u), plant.output_jacobian(u), rtol=0, atol=0)
+    op = ctrl.sensitivity(u)
+    dense = plant.output_jacobian(u)
+    rows = np.arange(plant.n_outputs)
+    np.testing.assert_allclose(op.rows(rows), dense, rtol=1e-9, atol=1e-12 * np.abs(dense).max())
 
 
 def test_large_box_output_set_is_sparse_in_the_saddle_point_controllers() -> None:
@@ -272,3 +277,38 @@ def test_large_box_output_set_is_sparse_in_the_saddle_point_controllers() -> Non
     np.testing.assert_allclose(step.u_next, np.clip(u - 0.1 * 2 * u, -1, 1), atol=1e-12)
     ctrl.step(step.u_next, y)
     assert ctrl.dual_state()[3] == pytest.approx(2 * g[3], rel=1e-9)
+
+
+def test_primal_dual_projects_large_sparse_polygons_exactly() -> None:
+    """p = 600 inputs in 300 separable polygons (a capability set held as a dense A): the
+    primal step's projection goes the sparse way and equals the dense DAQP projection."""
+    from feedbackopt import _qp
+
+    rng = np.random.default_rng(8)
+    m = 300
+    ang = np.linspace(0, 2 * np.pi, 8, endpoint=False)
+    a = np.zeros((8 * m, 2 * m))
+    for k in range(m):
+        a[8 * k:8 * k + 8, k] = np.cos(ang)
+        a[8 * k:8 * k + 8, m + k] = np.sin(ang)
+    b = np.ones(8 * m)
+    n = 5
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        problem = fo.Problem(fo.Cost(lambda u, y: float(u @ u), lambda u, y: 2 * u,
+                                     lambda u, y: np.zeros(n)),
+                             fo.Polyhedron(a, b), fo.Box(-np.ones(n), np.ones(n)))
+    jac = rng.normal(size=(n, 2 * m)) * 1e-3
+    ctrl = fo.PrimalDual(problem, 2.0, dual_step_size=1.0, sensitivity=jac)
+    u = np.zeros(2 * m)
+    target = u - 2.0 * 2 * u + rng.normal(size=2 * m)  # grad = 2u = 0 at u = 0 ...
+    ctrl.cost_gradient = lambda u, y, jac: -(target - u) / 2.0  # type: ignore[method-assign]
+    step = ctrl.step(u, np.zeros(n))
+    ref = _qp.solve_qp_once(np.eye(2 * m), -target, a, None, None, np.full(8 * m, -np.inf), b,
+                            solver="daqp").x
+    np.testing.assert_allclose(step.u_next, ref, atol=1e-6)
+    assert problem.input_set.violation(step.u_next) < 1e-7
+    assert np.abs(step.u_next - target).max() > 0.1  # the projection did something
+    import scipy.sparse as sp
+
+    assert sp.issparse(ctrl._input_matrix)

@@ -809,7 +809,9 @@ def project_onto(
     lower, upper : ndarray
         Row bounds (infinite entries allowed).
     solver : str
-        QP backend for a general M ("auto": DAQP for small dense M, PIQP for sparse).
+        QP backend for a general M ("auto": DAQP for small dense M, PIQP for sparse M and
+        for a dense M of more than :data:`AUTO_DENSE_MAX_VARS` columns that is mostly
+        zeros, which is then made sparse).
 
     Returns
     -------
@@ -824,6 +826,11 @@ def project_onto(
     if matrix is None:
         return np.clip(x, lower, upper)
     n = x.size
+    if (not _is_sparse(matrix) and solver == "auto" and n > AUTO_DENSE_MAX_VARS
+            and np.count_nonzero(matrix) < 0.05 * matrix.size):
+        import scipy.sparse as sp  # a large mostly-zero M (capability polygons): the sparse path
+
+        matrix = sp.csr_matrix(matrix)
     if _is_sparse(matrix):
         import scipy.sparse as sp
 
@@ -899,3 +906,4 @@ def solve_dense_warm(
         return QPSolution(x, lam, n_var_bounds, "optimal", "daqp")
     status = "infeasible" if flag == -1 else "failed"
     return QPSolution(None, np.zeros(lower.size), n_var_bounds, status, "daqp")
+

@@ -441,6 +441,7 @@ class FactorizedLinearization:
     def __init__(self, lin: Linearization, *, input_scale: float = 1.0) -> None:
         pat, self._lu = _factorize(lin, "COLAMD")
         self._adjoint_solver: Any = None
+        self._row_cache: dict[int, FloatArray] = {}
         self.lin = lin
         self.pattern = pat
         v = lin.v
@@ -618,7 +619,15 @@ class FactorizedLinearization:
             raise IndexError(f"output rows must lie in 0..{self.n_outputs - 1}")
         if index.size == 0:
             return np.zeros((0, self.n_inputs))
-        return self._adjoint_rows(index)
+        # rows asked for before come from the cache (a sensitivity kept for several steps,
+        # update="fixed" or every N, asks for the same working set again)
+        cache = self._row_cache
+        missing = np.unique(np.fromiter((i for i in index.tolist() if i not in cache),
+                                        np.int64))
+        if missing.size:
+            for i, r in zip(missing.tolist(), self._adjoint_rows(missing), strict=True):
+                cache[i] = r
+        return np.array([cache[i] for i in index.tolist()]).reshape(index.size, self.n_inputs)
 
     def rmatvec(self, v: FloatArray) -> FloatArray:
         """``(dy/du)^T v`` (n_inputs,): one adjoint solve for the weighted sum of rows."""

@@ -310,10 +310,12 @@ class GridPlant:
         return int(self.engine.n_power_flows)
 
 
-#: PowerFlowSensitivity(factorized="auto") factorizes from this many entries of dy/du on
-#: (2e6: 16 MB dense; benchmarks/bench_grid_scale.py: 1-MV-urban has 0.2e6, 1-MVLV-rural-all
-#: with PV x 3 12.7e6, where the dense dy/du costs seconds per step)
-FACTORIZED_MIN_ENTRIES = 2_000_000
+#: PowerFlowSensitivity(factorized="auto") factorizes from this many entries of dy/du on:
+#: measured (CPU time per closed-loop step, the same final cost to 1e-11) the factorized path
+#: is 1.4x faster on lv_97bus (2.1e4 entries), 1.9x on SimBench 1-MV-rural and 2.1x on
+#: 1-MV-semiurb (PV x 3; 4e4, 6e4) and as fast on 1-LV-semiurb4 (174); at feeder scale
+#: (1-MVLV-rural-all, 1.3e7) it is 34 ms against 7 s (docs/grid.md)
+FACTORIZED_MIN_ENTRIES = 10_000
 
 
 class PowerFlowSensitivity:
