@@ -135,3 +135,36 @@ def test_walk(name: str, engine: str) -> None:
     k = -1 if res.status != "plant_error" else 0
     assert abs(res.violation[k] - viol_pp) < (1e-7 if same_engine else 1e-3), (
         res.violation[k], viol_pp)
+
+
+def test_fd_check_tells_the_ends_of_a_line_apart(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The check is not blind where ``max(from end, to end)`` switches: analytic line rows
+    taken at each line's other end (a wrong implementation) fail it on kerber_dorfnetz+pv,
+    whose cable ends differ only by their charging current, while the right rows pass."""
+    from feedbackopt.grid import linearization as lin_module
+    from feedbackopt.grid.linearization import BranchLoading
+
+    run = closed_loop("kerber_dorfnetz+pv", "pandapower", n_steps=0)
+    u = run.plant.initial_input()
+    columns = fd_columns(run.plant.n_inputs, False)
+    right = fd_check(run, u, columns)
+    assert right.worst < 1e-4 and right.switched > 0, right
+
+    original = lin_module._loading_jacobian
+
+    def other_end(lin: Any, spec: Any, dv: Any, dvm: Any, i_f: Any, i_t: Any) -> Any:
+        rows = spec.rows
+        q_f, q_t = np.abs(i_f[rows]), np.abs(i_t[rows])
+        if spec.kind == "power":
+            q_f = q_f * np.abs(lin.v[lin.from_bus[rows]])
+            q_t = q_t * np.abs(lin.v[lin.to_bus[rows]])
+        from_worse = q_f / spec.rating_from >= q_t / spec.rating_to
+        # a rating 1e6 times larger makes the worse end look unloaded: the other end is taken
+        flipped = BranchLoading(rows, np.where(from_worse, 1e6, 1.0) * spec.rating_from,
+                                np.where(from_worse, 1.0, 1e6) * spec.rating_to, spec.kind)
+        return original(lin, flipped, dv, dvm, i_f, i_t)
+
+    monkeypatch.setattr(lin_module, "_loading_jacobian", other_end)
+    run = closed_loop("kerber_dorfnetz+pv", "pandapower", n_steps=0)
+    wrong = fd_check(run, u, columns)
+    assert wrong.errors["line"] > 1e-4, wrong
