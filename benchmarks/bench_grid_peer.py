@@ -147,13 +147,13 @@ def run_peer(python: Path, side: str, network: Path = NETWORK, *,
 
 
 def run_ours(*, update: str | int = "every-step", algorithm: str = "projected-gradient",
-             facets: int = 32, network: Path = NETWORK) -> dict:
+             facets: int = 32, network: Path = NETWORK, factorized: bool | str = "auto") -> dict:
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         net = grid.load_network(network)
     plant = grid.GridPlant(net)
     problem = grid.grid_problem(plant, facets=facets)
-    sens = grid.PowerFlowSensitivity(plant, update)
+    sens = grid.PowerFlowSensitivity(plant, update, factorized=factorized)
     if algorithm == "projected-gradient":
         ctrl: fo.Controller = fo.ProjectedGradient(problem, 0.5, sensitivity=sens)
     else:
@@ -249,10 +249,11 @@ def main() -> int:
     version = next((ln.split()[-1] for ln in version.splitlines() if ln.startswith("Version")),
                    "?")
     rows: dict[str, dict] = {}
-    peer_to, peer_from, ours, every2, fixed, pd_ = [], [], [], [], [], []
+    peer_to, peer_from, ours, every2, fixed, pd_, dense = [], [], [], [], [], [], []
     for _ in range(args.repeats):  # interleaved, so that machine load hits both sides alike
         peer_to.append(run_peer(python, "to"))
         ours.append(run_ours())
+        dense.append(run_ours(factorized=False))
         every2.append(run_ours(update=2))
         fixed.append(run_ours(update="fixed"))
         pd_.append(run_ours(algorithm="primal-dual"))
@@ -261,6 +262,8 @@ def main() -> int:
     rows[f"grid-feedback-optimizer {version} gp, loading side 'from' (its default)"] = \
         _best(peer_from)
     rows["feedbackopt ProjectedGradient, sensitivity every step"] = _best(ours)
+    rows["feedbackopt ProjectedGradient, sensitivity every step, dense dy/du "
+         "(factorized=False)"] = _best(dense)
     rows["feedbackopt ProjectedGradient, sensitivity every 2 steps"] = _best(every2)
     rows["feedbackopt ProjectedGradient, sensitivity fixed at start (as the peer)"] = _best(fixed)
     rows["feedbackopt PrimalDual (gamma 2000), sensitivity every step"] = _best(pd_)

@@ -327,7 +327,7 @@ def _tables(rows: list[dict[str, Any]], args: argparse.Namespace) -> None:
           f"{args.steps} closed-loop steps, ProjectedGradient(alpha 0.5, 16-facet capability "
           "polygons), sensitivity updated every step; medians over the steps after the first\n")
     print("**Factorized** (`PowerFlowSensitivity(plant, factorized=True)`, the default from "
-          "2e6 entries of dy/du):\n")
+          "1e4 entries of dy/du):\n")
     print("| net | buses | inputs | output rows | step (ms) | power flow / LU / rows / "
           "products / QP + rest (ms) | one power flow (ms) | step / power flow | rows per step "
           "| kept rows (last) | first step (ms) | peak memory (MB) | status | first step vs "

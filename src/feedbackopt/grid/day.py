@@ -119,12 +119,9 @@ def simbench_day(grid_code: str = "1-LV-rural1--0-sw", day_of_year: int = 172) -
             or not 0 <= day_of_year < 366:
         raise InvalidArgumentError(f"day_of_year must be an int in 0..365, got {day_of_year!r}")
     net = load_simbench(grid_code)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        prof = sb.get_absolute_values(net, profiles_instead_of_study_cases=True)
-    window = slice(96 * day_of_year, 96 * (day_of_year + 1))
-    pv = prof[("sgen", "p_mw")].iloc[window].sum(axis=1).to_numpy()
-    load = prof[("load", "p_mw")].iloc[window].sum(axis=1).to_numpy()
+    prof = _absolute_day(sb, net, day_of_year)
+    pv = prof[("sgen", "p_mw")].sum(axis=1).to_numpy()
+    load = prof[("load", "p_mw")].sum(axis=1).to_numpy()
     if pv.size != 96:
         raise InvalidArgumentError(f"SimBench's profiles have no day {day_of_year}")
     installed = float(net.sgen.p_mw.sum())
@@ -132,6 +129,34 @@ def simbench_day(grid_code: str = "1-LV-rural1--0-sw", day_of_year: int = 172) -
     if installed <= 0 or nominal <= 0:
         raise InvalidArgumentError(f"SimBench grid {grid_code!r} has no PV or no load to scale by")
     return pd.DataFrame({"hour": np.arange(96) * 0.25, "pv": pv / installed, "load": load / nominal})
+
+
+def _absolute_day(sb: Any, net: Any, day_of_year: int) -> dict[tuple[str, str], pd.DataFrame]:
+    """SimBench's absolute profiles (MW, Mvar) of one day: 96 rows per element table.
+
+    What ``simbench.get_absolute_values`` gives, but from the day's 96 rows of the
+    relative profiles only: the whole year of every element of an MVLV net is several GB
+    (8 GB peak on 1-MVLV-rural-all), one day is a few MB.
+    """
+    window = slice(96 * day_of_year, 96 * (day_of_year + 1))
+    profiles = net.profiles
+    rel: dict[str, Any] = {}
+    for element in ("load", "storage"):
+        if element in profiles and len(profiles[element]):
+            rel[element] = profiles[element].iloc[window]
+    gens = [profiles[k].iloc[window] for k in ("powerplants", "renewables")
+            if k in profiles and len(profiles[k])]
+    if gens:
+        rel["sgen"] = rel["gen"] = sb.merge_dataframes(gens)
+    out: dict[tuple[str, str], pd.DataFrame] = {}
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        for element, column in (("load", "p_mw"), ("load", "q_mvar"), ("sgen", "p_mw"),
+                                ("gen", "p_mw"), ("storage", "p_mw")):
+            if element in rel and element in net and len(net[element]):
+                out[element, column] = sb.get_absolute_profiles_from_relative_profiles(
+                    net, element, column, relative_profiles=rel[element])
+    return out
 
 
 @dataclass(frozen=True)
@@ -223,15 +248,12 @@ def simbench_profiles(net: Any, day_of_year: int = 172, *,
         raise InvalidArgumentError(f"day_of_year must be an int in 0..365, got {day_of_year!r}")
     if type(net).__name__ != "pandapowerNet" or not getattr(net, "profiles", None):
         raise InvalidArgumentError("simbench_profiles needs a SimBench net with its profiles")
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        prof = sb.get_absolute_values(net, profiles_instead_of_study_cases=True)
-    window = slice(96 * day_of_year, 96 * (day_of_year + 1))
+    prof = _absolute_day(sb, net, day_of_year)
 
     def table(key: tuple[str, str], index: Any) -> FloatArray:
         if key not in prof:
             return np.zeros((96, len(index)))
-        df = prof[key].iloc[window]
+        df = prof[key]
         if len(df) != 96:
             raise InvalidArgumentError(f"SimBench's profiles have no day {day_of_year}")
         return df.reindex(columns=index).to_numpy(dtype=float) * 1e6
