@@ -181,10 +181,13 @@ def _fd_columns(plant: grid.GridPlant, k: int = 8) -> np.ndarray:
 
 #: nets where a difference quotient cannot reach 1e-4, and why (left open, not hidden)
 FD_KNOWN = {
-    "ieee_european_lv+pv": "line 895 carries 4e-5 of its rating; analytic and difference "
-                           "quotient differ by 2.5 % there (1.1e-4 of the block's largest "
-                           "entry) at every step tried: not explained yet (max() kink or a "
-                           "model difference of the asymmetric loads)",
+    "ieee_european_lv+pv": "line 895 carries 4e-5 of its rating, where |I| is sharply "
+                           "curved (curvature |I'|^2/|I|): this check's fixed candidate steps "
+                           "leave 2.5 % there (1.1e-4 of the block's largest entry); the "
+                           "coverage walk's FD check (tests/grid_nets.fd_check), which cuts "
+                           "the step where a loading moves by more than 0.1 % of itself and "
+                           "differences each line's worse end, passes on this net on both "
+                           "engines",
 }
 
 
