@@ -312,3 +312,24 @@ def test_primal_dual_projects_large_sparse_polygons_exactly() -> None:
     import scipy.sparse as sp
 
     assert sp.issparse(ctrl._input_matrix)
+
+
+def test_multipliers_of_bounds_written_as_scaled_rows() -> None:
+    """Single-variable rows with coefficients 2 and -3 become simple bounds in the working-set
+    QP; their multipliers map back to the rows exactly as the dense path reports them."""
+    rng = np.random.default_rng(12)
+    p, n = 4, 30
+    a = np.vstack([2.0 * np.eye(p), -3.0 * np.eye(p), [[1.0, 1.0, 0.0, 0.0]]])
+    b = np.concatenate([2.0 * np.full(p, 0.2), -3.0 * np.full(p, -0.3), [0.25]])
+    jac = rng.normal(size=(n, p))
+    u = np.zeros(p)
+    y = jac @ u
+    cost = fo.Cost(lambda u, y: float((u - 5) @ (u - 5)), lambda u, y: 2 * (u - 5),
+                   lambda u, y: np.zeros(n))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        problem = fo.Problem(cost, fo.Polyhedron(a, b), fo.Box(y - 0.5, y + 0.5))
+    a_ctrl, b_ctrl, _ = _pair(problem, jac, 0.5)
+    sa, sb = a_ctrl.step(u, y), b_ctrl.step(u, y)
+    _same_step(sa, sb)
+    assert sa.input_multipliers.max() > 0.1  # bounds and the cut are active: a real check
