@@ -299,7 +299,6 @@ class WorkingSetQP:
     def _record(self, sol: dict[str, Any], w_out: IntArray, w_in: IntArray,
                 rounds: int) -> dict[str, Any]:
         """Map the working-set multipliers to the problem's rows; remember the active sets."""
-        p = self.n_inputs
         lam_b = sol["bounds"]
         in_signed = np.zeros(self._in_rows)
         # a bound x_j <= ub_j from row a x (a = coef): the row's side is the bound's side
@@ -334,7 +333,6 @@ class WorkingSetQP:
         recent = step - KEEP_STEPS
         self._seen_out = {i: s for i, s in self._seen_out.items() if s >= recent}
         self._seen_in = {i: s for i, s in self._seen_in.items() if s >= recent}
-        del p
         return {"w": sol["w"], "in_signed": in_signed, "out_signed": out_signed,
                 "slack": slack, "kept": w_out, "rounds": rounds}
 
