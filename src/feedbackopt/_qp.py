@@ -50,6 +50,7 @@ __all__ = [
     "resolve_solver",
     "solve_dense_warm",
     "solve_qp_once",
+    "sparse_if_large_and_mostly_zero",
     "verify_solution",
 ]
 
@@ -790,6 +791,26 @@ def solve_qp_once(
     return qp.solve(H, f, R, np.concatenate(parts_lo), np.concatenate(parts_hi))
 
 
+def sparse_if_large_and_mostly_zero(matrix: Matrix) -> Matrix:
+    """``matrix`` as CSR if it is dense, has more than :data:`AUTO_DENSE_MAX_VARS` columns and
+    under 5 % nonzeros (what :func:`project_onto` then solves the sparse way); else itself.
+
+    Parameters
+    ----------
+    matrix : ndarray or scipy.sparse matrix
+
+    Returns
+    -------
+    ndarray or scipy.sparse.csr_matrix
+    """
+    if (_is_sparse(matrix) or matrix.shape[1] <= AUTO_DENSE_MAX_VARS
+            or np.count_nonzero(matrix) >= 0.05 * matrix.size):
+        return matrix
+    import scipy.sparse as sp
+
+    return sp.csr_matrix(matrix)
+
+
 def project_onto(
     x: FloatArray,
     matrix: Matrix | None,
@@ -826,11 +847,8 @@ def project_onto(
     if matrix is None:
         return np.clip(x, lower, upper)
     n = x.size
-    if (not _is_sparse(matrix) and solver == "auto" and n > AUTO_DENSE_MAX_VARS
-            and np.count_nonzero(matrix) < 0.05 * matrix.size):
-        import scipy.sparse as sp  # a large mostly-zero M (capability polygons): the sparse path
-
-        matrix = sp.csr_matrix(matrix)
+    if solver == "auto":  # a large mostly-zero M (capability polygons): the sparse path
+        matrix = sparse_if_large_and_mostly_zero(matrix)
     if _is_sparse(matrix):
         import scipy.sparse as sp
 
@@ -888,14 +906,11 @@ def solve_dense_warm(
     kwargs: dict[str, Any] = dict(_DAQP_SETTINGS)
     if dual_start is not None and np.any(dual_start):
         kwargs["dual_start"] = np.ascontiguousarray(dual_start, dtype=np.float64)
-    x, _, flag, info = daqp.solve(np.ascontiguousarray(H), np.ascontiguousarray(f),
-                                  np.ascontiguousarray(rows), np.ascontiguousarray(upper),
-                                  np.ascontiguousarray(lower), sense, **kwargs)
+    args = tuple(np.ascontiguousarray(a) for a in (H, f, rows, upper, lower)) + (sense,)
+    x, _, flag, info = daqp.solve(*args, **kwargs)
     if flag < 1 and flag != -1 and "dual_start" in kwargs:  # a start DAQP could not use
         del kwargs["dual_start"]
-        x, _, flag, info = daqp.solve(np.ascontiguousarray(H), np.ascontiguousarray(f),
-                                      np.ascontiguousarray(rows), np.ascontiguousarray(upper),
-                                      np.ascontiguousarray(lower), sense, **kwargs)
+        x, _, flag, info = daqp.solve(*args, **kwargs)
     if flag >= 1:
         x = np.array(x, dtype=np.float64)
         lam = np.array(info["lam"], dtype=np.float64)

@@ -7,7 +7,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from .._qp import AUTO_DENSE_MAX_VARS, project_onto
+from .._qp import project_onto, sparse_if_large_and_mostly_zero
 from .._validation import as_vector, check_positive
 from ..errors import InvalidArgumentError, InvalidTypeError, SolverError
 from ..problem import Problem
@@ -17,7 +17,6 @@ from .base import (
     SensitivityLike,
     StepInfo,
     _checked_product,
-    _is_sparse,
     take_deprecated_positional,
 )
 from .registry import register_controller
@@ -73,13 +72,8 @@ def penalized_primal_step(ctrl: Controller, u: FloatArray, y: FloatArray,
         u_next = np.clip(target, inp.lower_rows, inp.upper_rows)
     else:
         matrix = getattr(ctrl, "_input_matrix", None)
-        if matrix is None:  # once: a large mostly-zero M is kept sparse (see project_onto)
-            matrix = inp.matrix
-            if (not _is_sparse(matrix) and matrix.shape[1] > AUTO_DENSE_MAX_VARS
-                    and np.count_nonzero(matrix) < 0.05 * matrix.size):
-                import scipy.sparse as sp
-
-                matrix = sp.csr_matrix(matrix)
+        if matrix is None:  # once, not at every projection (see project_onto)
+            matrix = sparse_if_large_and_mostly_zero(inp.matrix)
             ctrl._input_matrix = matrix  # type: ignore[attr-defined]
         u_next = project_onto(target, matrix, inp.lower_rows, inp.upper_rows, solver=ctrl.solver)
     if not np.isfinite(u_next).all():

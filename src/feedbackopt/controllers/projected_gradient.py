@@ -156,6 +156,7 @@ class ProjectedGradient(Controller):
         self._out_sides = np.isfinite(self._out_lower).astype(np.intp) + np.isfinite(self._out_upper)
         self._n_ineq_out = int(self._out_sides.sum())
         self._n_var_bounds = p if self._input_is_box else 0
+        self._in_matrix: Any = None  # U's rows as the backend takes them (see _choose_backend)
         self._screen = (self._n_out_rows >= SCREEN_MIN_ROWS) if screening == "auto" else bool(screening)
         # signed QP multipliers (bounds or input rows, then output rows) -> [nu; mu]
         rows_in, signs_in = inp.signed_row_map()
@@ -451,6 +452,11 @@ class ProjectedGradient(Controller):
             np.minimum(u_next, hi_u, out=u_next)
         else:
             u_next = self._stay_in_input_set(u_next)
+        return self._step_info(u, u_next, w, nu, mu, relaxed, slack, n_kept)
+
+    def _step_info(self, u: FloatArray, u_next: FloatArray, w: FloatArray, nu: FloatArray,
+                   mu: FloatArray, relaxed: bool, slack: FloatArray, n_kept: int) -> StepInfo:
+        """The step's record, with the residual ``|u+ - u| / alpha`` (finite, or SolverError)."""
         delta = u_next - u
         residual = math.sqrt(float(delta @ delta)) / self.step_size
         if not math.isfinite(residual):
@@ -499,19 +505,13 @@ class ProjectedGradient(Controller):
         n_kept = int(self._out_sides[res["kept"]].sum())
         u_next = self._ws.clip_to_bounds(u + self.step_size * w)
         if not self._input_is_box and self._ws.input_violation(u_next) > PRIMAL_TOL * 1e-2:
-            if not hasattr(self, "_in_matrix"):
+            if self._in_matrix is None:  # the dense path's backend choice never ran
                 import scipy.sparse as sp
 
                 self._in_matrix = sp.csr_matrix(inp.matrix)
                 self._sparse = True
             u_next = self._stay_in_input_set(u_next)
-        delta = u_next - u
-        residual = math.sqrt(float(delta @ delta)) / self.step_size
-        if not math.isfinite(residual):
-            raise SolverError(f"the step is not finite ({self._where(u)})")
-        return StepInfo(u_next=u_next, direction=w, residual=residual, input_multipliers=nu,
-                        output_multipliers=mu, active_input=nu > 0.0, active_output=mu > 0.0,
-                        relaxed=relaxed, slack=slack, n_kept_rows=n_kept)
+        return self._step_info(u, u_next, w, nu, mu, relaxed, slack, n_kept)
 
     def _stay_in_input_set(self, u_next: FloatArray) -> FloatArray:
         """Lemma 2 exactly: the applied input lies in U whatever the backend's tolerance."""

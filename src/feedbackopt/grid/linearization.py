@@ -498,41 +498,6 @@ class FactorizedLinearization:
         self._fb, self._tb = fb, tb
         self._end = np.where(worse_all, fb, tb)
 
-    def _dx_coefficients(self, i: int) -> tuple[NDArray[np.int64], FloatArray]:
-        """Positions in the unknown vector and the derivative of output ``i`` there."""
-        lin, pat = self.lin, self.pattern
-        if i < self.n_voltage:
-            pos = pat.q_pos[lin.output_bus[i]]
-            if pos < 0:  # a fixed magnitude: the row is zero
-                return np.zeros(0, np.int64), np.zeros(0)
-            return np.array([pos], np.int64), np.array([1.0])
-        k = i - self.n_voltage
-        v = lin.v
-        cur = self._cur[k]
-        mag = abs(cur)
-        unit = np.conj(cur) / mag if mag > 0 else 0.0
-        idx: list[int] = []
-        val: list[float] = []
-        for bus, y in ((self._fb[k], self._ya[k]), (self._tb[k], self._yb[k])):
-            # d|I| = Re(conj(I)/|I| dI), dI = y (j V dth + V/|V| d|V|)
-            d_th = float(np.real(unit * y * 1j * v[bus]))
-            d_vm = float(np.real(unit * y * v[bus] / abs(v[bus])))
-            scale = 1.0
-            if self._power[k]:
-                scale = abs(v[self._end[k]])
-            if pat.p_pos[bus] >= 0:
-                idx.append(int(pat.p_pos[bus]))
-                val.append(scale * d_th)
-            if pat.q_pos[bus] >= 0:
-                idx.append(int(pat.q_pos[bus]))
-                val.append(scale * d_vm)
-        if self._power[k]:  # |S| = |V_end| |I|: + |I| d|V_end|
-            end = self._end[k]
-            if pat.q_pos[end] >= 0:
-                idx.append(int(pat.q_pos[end]))
-                val.append(mag)
-        return np.asarray(idx, np.int64), np.asarray(val) / self._rating[k]
-
     @property
     def shape(self) -> tuple[int, int]:
         """``(n_outputs, n_inputs)``: the shape of the ``dy/du`` this stands for."""
@@ -562,7 +527,11 @@ class FactorizedLinearization:
 
     def _loading_coefficients(self, ks: NDArray[np.int64]
                               ) -> tuple[NDArray[np.int64], NDArray[np.int64], FloatArray]:
-        """:meth:`_dx_coefficients` of many loading rows at once: (position, which row, value)."""
+        """Where the loading rows ``ks`` depend on the unknowns: (position, which row, value).
+
+        Row k's derivative with respect to the angles and magnitudes at its two ends (and,
+        for a power-based loading, the magnitude at its worse end), over its rating.
+        """
         lin, pat = self.lin, self.pattern
         v = lin.v
         cur = self._cur[ks]
