@@ -285,44 +285,81 @@ def parts(p: int, n_steps: int = 30) -> dict[str, float]:
     """Microseconds of the pieces of one dense DAQP step with p inputs, each timed on its own.
 
     After ``n_steps`` closed-loop steps (DAQP then solves in one or two iterations), at one
-    state: the whole ``ProjectedGradient.step``, the bare ``daqp.Model`` update and solve (the
-    floor), the verification of the answer (``_qp._kkt_residuals``), the checked cost gradient
-    and the QP bounds; "rest" is what the step spends besides (multiplier maps, the clip into U,
-    the residual, the step record, the calls between). Least of 7 repeats.
+    state: the whole ``ProjectedGradient.step``; the floor (a ``daqp.Model`` on the QP as
+    written, eq. (11): ``update(f=..., bupper=..., blower=...)`` and ``solve()``); the step's
+    own DAQP calls (its model holds the least-distance form, so ``update`` only copies the
+    bounds); the shift of the bounds into that form; the verification of the answer; the
+    checked cost gradient and the QP bounds; "rest" is what the step spends besides
+    (multiplier maps, the clip into U, the residual, the step record, the calls between).
+    Least of 7 repeats.
     """
     import timeit
+
+    from feedbackopt import _kernels
 
     pr = scale_problems.make("dense", p)
     ctrl = fo.ProjectedGradient(pr.problem, ALPHA, sensitivity=pr.jacobian, solver="daqp")
     u = pr.u0.copy()
+    states = []
     for _ in range(n_steps):
+        states.append((u, pr.h(u)))
         u = ctrl.step(u, pr.h(u)).u_next
     y = pr.h(u)
     ctrl.step(u, y)
+    floor = _Floor(pr, "daqp")
+    for us, ys in states:  # the floor's warm start: the same loop
+        floor.solve(us, ys)
+    floor.solve(u, y)
+    f_model = floor.model
+    f_grad = u - _u_ref(pr, u, y)
+    inp, out = floor.inp, floor.out
+    bu = np.concatenate(((inp.upper_rows - u) / ALPHA, (out.upper_rows - y) / ALPHA))
+    bl = np.concatenate(((inp.lower_rows - u) / ALPHA, (out.lower_rows - y) / ALPHA))
     qp = ctrl._qp
     assert qp is not None
     model = qp._model
     lower, upper = ctrl._qp_bounds(u, y, None)
     f = ctrl.cost_gradient(u, y, pr.jacobian)
     rows = ctrl._qp_rows(ctrl._output_rows(pr.jacobian, y)[0], None)
-    x, _, _, info = model.solve()
-    x, lam = np.array(x), info["lam"]
+    sol = qp.solve(ctrl._metric, f, rows, lower, upper, update_H=False, update_R=False)
+    x, lam = sol.x, sol.multipliers
+    lo_s, hi_s = qp._lo_s, qp._hi_s
 
-    def solve() -> None:
-        model.update(f=f, bupper=upper, blower=lower)
+    def floor_solve() -> None:
+        f_model.update(f=f_grad, bupper=bu, blower=bl)
+        f_model.solve()
+
+    def own_solve() -> None:
+        model.update(bupper=hi_s, blower=lo_s)
         model.solve()
+
+    if _kernels.available():
+        def verify() -> None:
+            _kernels.kkt_dense(x, f, rows, lower, upper, x, lam, p)
+
+        def shift() -> None:
+            _kernels.shift_bounds(lower, upper, rows, f, p, lo_s, hi_s)
+    else:
+        def verify() -> None:
+            _qp._kkt_residuals(x, f, rows, lower, upper, x, lam, p, qp._bufs)
+
+        def shift() -> None:
+            es = np.concatenate((f, rows @ f))
+            np.add(lower, es, out=lo_s)
+            np.add(upper, es, out=hi_s)
 
     pieces = {
         "step": lambda: ctrl.step(u, y),
-        "floor: daqp update + solve": solve,
-        "verification of the answer": lambda: _qp._kkt_residuals(x, f, rows, lower, upper, x, lam, p,
-                                                                 qp._bufs),
+        "floor: daqp update + solve": floor_solve,
+        "the step's daqp update + solve": own_solve,
+        "shift into least-distance form": shift,
+        "verification of the answer": verify,
         "cost gradient (checked)": lambda: ctrl.cost_gradient(u, y, pr.jacobian),
         "QP bounds": lambda: ctrl._qp_bounds(u, y, None),
     }
     number = max(20, 200000 // (p * p))
     out = {k: 1e6 * min(timeit.repeat(fn, number=number, repeat=7)) / number for k, fn in pieces.items()}
-    out["rest"] = out["step"] - sum(v for k, v in out.items() if k != "step")
+    out["rest"] = out["step"] - sum(v for k, v in out.items() if k not in ("step", "floor: daqp update + solve"))
     return out
 
 

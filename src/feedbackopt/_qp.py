@@ -33,6 +33,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from . import _kernels
 from .errors import InvalidArgumentError, InvalidTypeError, MissingDependencyError, SolverError
 
 FloatArray = NDArray[np.float64]
@@ -488,7 +489,7 @@ class StepQP:
     """
 
     def __init__(self, n_vars: int, n_rows: int, *, has_var_bounds: bool, solver: str = "daqp",
-                 sparse: bool = False):
+                 sparse: bool = False, constant_hessian: bool = False):
         self.n_vars = n_vars
         self.n_rows = n_rows
         self.has_var_bounds = has_var_bounds
@@ -500,11 +501,20 @@ class StepQP:
         self._h_rows: Any = None
         self._h_ident: bool | None = None
         self._bufs: _Buffers | None = None
+        # least-distance form (see solve): DAQP set up without f, the shift done here
+        self._ldp = self.solver == "daqp" and constant_hessian and not self._small
+        self._kernels = False
         if self.solver == "daqp":
             self._daqp = _import_daqp()
             self._model = self._daqp.Model()
             if not self._small:
-                self._bufs = _Buffers(n_vars, (n_vars if has_var_bounds else 0) + n_rows)
+                nv = (n_vars if has_var_bounds else 0) + n_rows
+                self._bufs = _Buffers(n_vars, nv)
+                self._kernels = _kernels.available()
+                self._no_rows = np.zeros((0, n_vars))
+                if self._ldp:
+                    self._lo_s, self._hi_s = np.empty(nv), np.empty(nv)
+                    self._h_chol: Any = None  # Cholesky factor of a constant H that is not I
 
     def solve(
         self,
@@ -545,6 +555,8 @@ class StepQP:
             H = H.toarray() if _is_sparse(H) else np.asarray(H)  # noqa: N806
         if R is not None and not isinstance(R, np.ndarray):
             R = R.toarray() if _is_sparse(R) else np.asarray(R)  # noqa: N806
+        if self._ldp:
+            return self._solve_least_distance(H, f, R, lower, upper, nb, update_H, update_R)
         model = self._model
         if not self._ready:
             rows = R if self.n_rows else np.zeros((0, self.n_vars))
@@ -565,20 +577,88 @@ class StepQP:
                 return self._failed(flag, nb)
         x, _, flag, info = model.solve()
         if flag >= 1:
-            x = x.copy()
-            lam = info["lam"]
-            rows = R if self.n_rows else None
-            if self._small:
-                if update_H or H is not self._h_seen:  # H as lists, again whenever H may change
-                    self._h_seen, self._h_rows = H, H.tolist()
-                res = _verify_small(H, f, rows, lower, upper, x, lam, nb, self._h_rows)
-            else:
-                res = _kkt_residuals(self._h_times(H, x, update_H), f, rows, lower, upper, x, lam, nb,
-                                     self._bufs)
-            if not (res[0] <= PRIMAL_TOL and res[1] <= DUAL_TOL and res[2] <= DUAL_TOL):
-                _raise_unverified("daqp", res)
-            return QPSolution(x, lam, nb, "optimal", "daqp")
+            return self._verified(H, f, R, lower, upper, x.copy(), info["lam"], nb, update_H)
         return self._failed(flag, nb)
+
+    def _solve_least_distance(self, H: FloatArray, f: FloatArray, R: FloatArray | None,  # noqa: N803
+                              lower: FloatArray, upper: FloatArray, nb: int, update_H: bool,  # noqa: N803
+                              update_R: bool) -> QPSolution:  # noqa: N803
+        """DAQP on the QP shifted to ``z = x + H^{-1} f``: ``min 1/2 z^T H z`` s.t. the shifted bounds.
+
+        This is the least-distance problem DAQP forms internally from every QP
+        (Arnström, Bemporad, Axehill, 2022); forming it here means DAQP's update is a copy
+        of the bounds instead of a product with all rows (for a constant H, with one BLAS
+        or compiled pass ``R s`` instead). ``x = z - s`` and the multipliers are those of
+        the QP as given, which is what :meth:`_verified` checks.
+        """
+        if update_H or H is not self._h_seen:  # a new H (the caller says when): factor once
+            self._h_seen = None if update_H else H
+            n = self.n_vars
+            ident = bool(H.shape == (n, n) and np.count_nonzero(H) == n and (H.diagonal() == 1.0).all())
+            self._h_ident = ident
+            if not ident:
+                import scipy.linalg as sla
+
+                self._h_chol = sla.cho_factor(H)
+        if self._h_ident:
+            shift = f
+        else:
+            import scipy.linalg as sla
+
+            shift = sla.cho_solve(self._h_chol, f)
+        rows = R if (R is not None and self.n_rows) else self._no_rows
+        if not rows.flags.c_contiguous:
+            rows = np.ascontiguousarray(rows)
+        lo_s, hi_s = self._lo_s, self._hi_s
+        if self._kernels:
+            _kernels.shift_bounds(lower, upper, rows, shift, nb, lo_s, hi_s)
+        else:
+            es = np.concatenate((shift[:nb], rows @ shift))
+            np.add(lower, es, out=lo_s)
+            np.add(upper, es, out=hi_s)
+        model = self._model
+        if not self._ready:
+            flag, _ = model.setup(H, None, rows, hi_s, lo_s)
+            if flag < 0:
+                return self._failed(flag, nb)
+            model.settings = _DAQP_SETTINGS
+            self._ready = True
+        else:
+            flag = model.update(H=H if update_H else None, A=rows if (update_R and self.n_rows) else None,
+                                bupper=hi_s, blower=lo_s)
+            if flag is not None and flag < 0:
+                return self._failed(flag, nb)
+        z, _, flag, info = model.solve()
+        if flag >= 1:
+            return self._verified(H, f, R, lower, upper, z - shift, info["lam"], nb, update_H)
+        return self._failed(flag, nb)
+
+    def _verified(self, H: FloatArray, f: FloatArray, R: FloatArray | None, lower: FloatArray,  # noqa: N803
+                  upper: FloatArray, x: FloatArray, lam: FloatArray, nb: int,
+                  update_H: bool) -> QPSolution:  # noqa: N803
+        """DAQP's answer as a verified :class:`QPSolution` (:func:`verify_solution`), or SolverError."""
+        rows = R if self.n_rows else None
+        if self._small:
+            if update_H or H is not self._h_seen:  # H as lists, again whenever H may change
+                self._h_seen, self._h_rows = H, H.tolist()
+            res = _verify_small(H, f, rows, lower, upper, x, lam, nb, self._h_rows)
+        elif self._kernels:
+            hx = self._hx(H, x, update_H)
+            r = self._no_rows if rows is None else rows
+            if not r.flags.c_contiguous:
+                r = np.ascontiguousarray(r)
+            res = _kernels.kkt_dense(hx, f, r, lower, upper, x, lam, nb)
+        else:
+            hx = self._hx(H, x, update_H)
+            res = _kkt_residuals(hx, f, rows, lower, upper, x, lam, nb, self._bufs)
+        if not (res[0] <= PRIMAL_TOL and res[1] <= DUAL_TOL and res[2] <= DUAL_TOL):
+            _raise_unverified("daqp", res)
+        return QPSolution(x, lam, nb, "optimal", "daqp")
+
+    def _hx(self, H: FloatArray, x: FloatArray, update_H: bool) -> FloatArray:  # noqa: N803
+        if self._ldp:  # the identity test was done with the shift
+            return x if self._h_ident else np.asarray(H @ x, dtype=np.float64)
+        return self._h_times(H, x, update_H)
 
     def _h_times(self, H: FloatArray, x: FloatArray, update_H: bool) -> FloatArray:  # noqa: N803
         """``H x`` for the verification; ``x`` itself when H is the identity.

@@ -10,6 +10,7 @@ from typing import Any, Literal
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from .. import _kernels
 from .._qp import PRIMAL_TOL, StepQP, project_onto, resolve_solver, solve_qp_once
 from .._validation import as_matrix, check_positive, check_spd
 from ..errors import (
@@ -251,6 +252,10 @@ class ProjectedGradient(Controller):
         self._all_upper = np.concatenate((inp.upper_rows, self._out_upper))
         self._bound_scale = np.concatenate((np.ones(self._n_var_bounds), scale)) / self.step_size
         self._out_scale_col = self._out_scale[:, None]
+        # the compiled hot path (numba, when installed): bounds into buffers, the step's end
+        self._kernels = not self._sparse and _kernels.available()
+        self._lo_buf, self._hi_buf = np.empty(self._all_lower.size), np.empty(self._all_lower.size)
+        self._mult_gather_c = np.ascontiguousarray(self._mult_gather, dtype=np.intp)
 
     def metric(self, u: FloatArray) -> Any:
         """The metric G(u) of eq. (7), checked (shape (p, p), finite, symmetric, SPD).
@@ -420,6 +425,18 @@ class ProjectedGradient(Controller):
         sol, keep = self._solve(u, f, metric, rows, my, keep)
         relaxed = False
         n_kept = self._n_ineq_out if keep is None else int(self._out_sides[keep].sum())
+        if sol is not None and self._kernels and self._input_is_box:  # the compiled end
+            w = sol[0]
+            lo_u, hi_u = self._input_box_bounds
+            u_next, mult, act, residual = _kernels.finish_box_step(
+                u, w, self.step_size, lo_u, hi_u, sol[1], self._mult_gather_c, self._mult_scale)
+            if not math.isfinite(residual):
+                raise SolverError(f"the step is not finite ({self._where(u)})")
+            q = self._q
+            return make_step_info(u_next=u_next, direction=w, residual=residual,
+                                  input_multipliers=mult[:q], output_multipliers=mult[q:],
+                                  active_input=act[:q], active_output=act[q:], relaxed=False,
+                                  slack=self._zero_slack, n_kept_rows=n_kept)
         if sol is not None:
             w = sol[0]
             mult = np.maximum(sol[1][self._mult_gather] * self._mult_scale, 0.0)
@@ -532,7 +549,13 @@ class ProjectedGradient(Controller):
     def _qp_bounds(self, u: FloatArray, my: FloatArray, keep: NDArray[np.intp] | None
                    ) -> tuple[FloatArray, FloatArray]:
         if keep is None:
-            cur = np.concatenate((u if self._input_is_box else self._in_matrix @ u, my))
+            head = u if self._input_is_box else self._in_matrix @ u
+            if self._kernels:  # the same arithmetic, into buffers used until the step's end
+                lo, hi = self._lo_buf, self._hi_buf
+                _kernels.offset_bounds(self._all_lower, self._all_upper, head, my, self._bound_scale,
+                                       lo, hi)
+                return lo, hi
+            cur = np.concatenate((head, my))
             return (self._all_lower - cur) * self._bound_scale, (self._all_upper - cur) * self._bound_scale
         alpha = self.step_size
         inp = self.problem.input_set
@@ -629,7 +652,8 @@ class ProjectedGradient(Controller):
         if fresh:
             assert self._backend is not None
             self._qp = StepQP(self.problem.n_inputs, n_rows, has_var_bounds=self._input_is_box,
-                              solver=self._backend, sparse=self._sparse)
+                              solver=self._backend, sparse=self._sparse,
+                              constant_hessian=self._metric_fun is None)
             self._qp_key = key
         assert self._qp is not None
         lower, upper = self._qp_bounds(u, my, keep)

@@ -1,0 +1,221 @@
+"""Compiled kernels of the hot loop (numba): the verification of a dense QP answer and the
+shift of a QP into DAQP's least-distance form, each one pass over the rows.
+
+A step of a dense problem with a hundred inputs spends about 11 µs in DAQP; the numpy code
+around it (two dozen calls of about half a microsecond each, whatever the size) cost more
+than the solver. These kernels do the same arithmetic in one call each. Without numba
+(:func:`available` is False) :mod:`feedbackopt._qp` uses its numpy versions, which give
+the same results to round-off (``tests/test_kernels.py`` compares them).
+
+Every array argument is C-contiguous float64 (the callers make sure of it), so each kernel
+compiles once (cached on disk by numba). The dot products allow reassociation (SIMD);
+nothing else is relaxed: NaN and infinite values keep their IEEE meaning.
+
+This module imports nothing from feedbackopt.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+
+__all__ = ["available", "finish_box_step", "kkt_dense", "offset_bounds", "shift_bounds"]
+
+_FASTMATH = {"reassoc", "contract"}  # SIMD dot products; no "nnan"/"ninf": NaN must propagate
+_state: dict[str, Any] = {}
+
+
+def _kkt_dense(hx, f, R, lower, upper, x, lam, nb):  # noqa: ANN001, ANN202, N803, C901
+    """The residuals of :func:`feedbackopt._qp.verify_solution`, in one pass over the rows."""
+    n = x.size
+    m = R.shape[0]
+    nv = nb + m
+    nan = math.nan
+    for j in range(n):
+        if not (math.isfinite(x[j]) and math.isfinite(hx[j])):
+            return nan, nan, nan
+    lmax = 0.0
+    for i in range(nv):
+        if not math.isfinite(lam[i]):
+            return nan, nan, nan
+        a = abs(lam[i])
+        if a > lmax:
+            lmax = a
+    # E^T lam, E = [I (bounds); R]: the rows with a nonzero multiplier only
+    et = np.zeros(n)
+    for j in range(nb):
+        et[j] = lam[j]
+    v = np.empty(nv)
+    for j in range(nb):
+        v[j] = x[j]
+    for i in range(m):
+        row = R[i]
+        s = 0.0
+        for j in range(n):
+            s += row[j] * x[j]
+        v[nb + i] = s
+        li = lam[nb + i]
+        if li != 0.0:
+            for j in range(n):
+                et[j] += row[j] * li
+    big_hx = 0.0
+    big_f = 0.0
+    big_et = 0.0
+    stat = 0.0
+    for j in range(n):
+        a = abs(hx[j])
+        big_hx = a if a > big_hx else big_hx
+        a = abs(f[j])
+        big_f = a if a > big_f else big_f
+        a = abs(et[j])
+        big_et = a if a > big_et else big_et
+        a = abs(hx[j] + f[j] + et[j])
+        stat = a if a > stat else stat
+    if not (math.isfinite(stat) and math.isfinite(big_f) and math.isfinite(big_et)):
+        return nan, nan, nan
+    dual = stat / (1.0 + max(big_hx, big_f, big_et))
+    if nv == 0:
+        return 0.0, dual, 0.0
+    vmax = 0.0
+    for i in range(nv):
+        if lower[i] != lower[i] or upper[i] != upper[i]:
+            return nan, dual, nan
+        if not math.isfinite(v[i]):
+            return nan, dual, nan
+        a = abs(v[i])
+        vmax = a if a > vmax else vmax
+    vscale = 1.0 + vmax
+    cap = 1e6 * vscale
+    primal = 0.0
+    comp = 0.0
+    for i in range(nv):
+        vi = v[i]
+        a = vi - upper[i]
+        primal = a if a > primal else primal
+        a = lower[i] - vi
+        primal = a if a > primal else primal
+        li = lam[i]
+        if li > 0.0:
+            gap = min(upper[i] - vi, cap)
+            a = li * gap
+        elif li < 0.0:
+            gap = min(vi - lower[i], cap)
+            a = -li * gap
+        else:
+            continue
+        comp = a if a > comp else comp
+    return primal / vscale, dual, comp / ((1.0 + lmax) * vscale)
+
+
+def _shift_bounds(lower, upper, R, s, nb, lo_out, hi_out):  # noqa: ANN001, ANN202, N803
+    """``lo_out = lower + E s``, ``hi_out = upper + E s`` with ``E = [I (bounds); R]``."""
+    n = s.size
+    for j in range(nb):
+        lo_out[j] = lower[j] + s[j]
+        hi_out[j] = upper[j] + s[j]
+    for i in range(R.shape[0]):
+        row = R[i]
+        t = 0.0
+        for j in range(n):
+            t += row[j] * s[j]
+        lo_out[nb + i] = lower[nb + i] + t
+        hi_out[nb + i] = upper[nb + i] + t
+
+
+def _offset_bounds(lower, upper, head, tail, scale, lo_out, hi_out):  # noqa: ANN001, ANN202
+    """``lo_out = (lower - [head; tail]) * scale`` and the same for ``upper`` (elementwise)."""
+    k = head.size
+    for i in range(k):
+        lo_out[i] = (lower[i] - head[i]) * scale[i]
+        hi_out[i] = (upper[i] - head[i]) * scale[i]
+    for i in range(tail.size):
+        lo_out[k + i] = (lower[k + i] - tail[i]) * scale[k + i]
+        hi_out[k + i] = (upper[k + i] - tail[i]) * scale[k + i]
+
+
+def _finish_box_step(u, w, alpha, lo, hi, lam, gather, mult_scale):  # noqa: ANN001, ANN202
+    """``u+ = clip(u + alpha w, lo, hi)``, ``|u+ - u| / alpha`` and the mapped multipliers.
+
+    The multipliers: ``max(lam[gather] * mult_scale, 0)`` and where they are positive.
+    The clip and the multipliers are the numpy code's operations in its order (bit for
+    bit; NaN stays NaN); the residual's sum may differ from BLAS's by round-off.
+    """
+    p = u.size
+    u_next = np.empty(p)
+    r2 = 0.0
+    for j in range(p):
+        t = u[j] + alpha * w[j]
+        if t < lo[j]:
+            t = lo[j]
+        if t > hi[j]:
+            t = hi[j]
+        u_next[j] = t
+        d = t - u[j]
+        r2 += d * d
+    k = gather.size
+    mult = np.empty(k)
+    active = np.empty(k, dtype=np.bool_)
+    for i in range(k):
+        m = lam[gather[i]] * mult_scale[i]
+        if m < 0.0:
+            m = 0.0
+        mult[i] = m
+        active[i] = m > 0.0
+    return u_next, mult, active, math.sqrt(r2) / alpha
+
+
+def available() -> bool:
+    """Whether the compiled kernels can be used (numba importable); imports numba once."""
+    if "ok" not in _state:
+        try:
+            import numba
+        except ImportError:
+            _state["ok"] = False
+        else:
+            jit = numba.njit(cache=True, nogil=True, fastmath=_FASTMATH)
+            _state["kkt_dense"] = jit(_kkt_dense)
+            _state["shift_bounds"] = jit(_shift_bounds)
+            exact = numba.njit(cache=True, nogil=True)  # elementwise: numpy's results bit for bit
+            _state["offset_bounds"] = exact(_offset_bounds)
+            _state["finish_box_step"] = exact(_finish_box_step)
+            _state["ok"] = True
+    return bool(_state["ok"])
+
+
+def kkt_dense(hx: np.ndarray, f: np.ndarray, R: np.ndarray, lower: np.ndarray,  # noqa: N803
+              upper: np.ndarray, x: np.ndarray, lam: np.ndarray, nb: int
+              ) -> tuple[float, float, float]:
+    """Residuals (primal, dual, complementarity) of a dense QP answer, compiled.
+
+    The same definitions as :func:`feedbackopt._qp.verify_solution`; ``hx = H x``,
+    ``R`` of shape (m, n) (m may be 0), ``lower``/``upper``/``lam`` of length nb + m.
+    Call :func:`available` first.
+    """
+    res = _state["kkt_dense"](hx, f, R, lower, upper, x, lam, nb)
+    return float(res[0]), float(res[1]), float(res[2])
+
+
+def shift_bounds(lower: np.ndarray, upper: np.ndarray, R: np.ndarray, s: np.ndarray,  # noqa: N803
+                 nb: int, lo_out: np.ndarray, hi_out: np.ndarray) -> None:
+    """``lo_out = lower + E s`` and ``hi_out = upper + E s`` (``E = [I; R]``), compiled."""
+    _state["shift_bounds"](lower, upper, R, s, nb, lo_out, hi_out)
+
+
+def offset_bounds(lower: np.ndarray, upper: np.ndarray, head: np.ndarray, tail: np.ndarray,
+                  scale: np.ndarray, lo_out: np.ndarray, hi_out: np.ndarray) -> None:
+    """``lo_out = (lower - [head; tail]) * scale``, ``hi_out`` likewise, compiled (no concatenation)."""
+    _state["offset_bounds"](lower, upper, head, tail, scale, lo_out, hi_out)
+
+
+def finish_box_step(u: np.ndarray, w: np.ndarray, alpha: float, lo: np.ndarray, hi: np.ndarray,
+                    lam: np.ndarray, gather: np.ndarray, mult_scale: np.ndarray
+                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
+    """The end of a step with a box U, compiled: ``(u+, multipliers, active, residual)``.
+
+    ``u+ = clip(u + alpha w, lo, hi)`` (Lemma 2 exactly), the residual ``|u+ - u| / alpha``,
+    the multipliers ``max(lam[gather] * mult_scale, 0)`` and the mask where they are positive.
+    """
+    u_next, mult, active, res = _state["finish_box_step"](u, w, alpha, lo, hi, lam, gather, mult_scale)
+    return u_next, mult, active, float(res)

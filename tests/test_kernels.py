@@ -1,0 +1,193 @@
+"""The compiled hot loop (feedbackopt._kernels) and DAQP's least-distance form in StepQP.
+
+The kernels must give what the numpy code they replace gives (to round-off, bit for bit
+where they say so), refuse what it refuses, and the least-distance form must give the QP's
+own answer and multipliers; without numba everything must work the same on numpy.
+"""
+
+from __future__ import annotations
+
+import sys
+
+import numpy as np
+import pytest
+
+import feedbackopt as fo
+from feedbackopt import _kernels, _qp, errors
+
+sys.path.insert(0, str(__import__("pathlib").Path(__file__).resolve().parent.parent / "benchmarks"))
+import scale_problems  # noqa: E402
+
+pytestmark = pytest.mark.skipif(not _kernels.available(), reason="numba not installed")
+
+
+def _qp_data(seed: int, n: int = 40, m: int = 60, nb: bool = True):  # noqa: ANN202
+    rng = np.random.default_rng(seed)
+    a = rng.normal(size=(n, n))
+    H = a @ a.T / n + np.eye(n)
+    f = rng.normal(size=n) * 3.0
+    R = rng.normal(size=(m, n))
+    lo_r = np.where(rng.uniform(size=m) < 0.5, -np.inf, -2.0)
+    hi_r = np.full(m, 2.0)
+    if nb:
+        lo = np.concatenate((np.full(n, -1.0), lo_r))
+        hi = np.concatenate((np.where(rng.uniform(size=n) < 0.2, np.inf, 1.0), hi_r))
+    else:
+        lo, hi = lo_r, hi_r
+    return H, f, R, lo, hi
+
+
+def _candidates(seed: int, nb: bool):  # noqa: ANN202
+    """A verified answer, and wrong ones of every kind (perturbed, wrong signs, NaN, inf)."""
+    H, f, R, lo, hi = _qp_data(seed, nb=nb)
+    n = f.size
+    k = n if nb else 0
+    sol = _qp.solve_qp_once(H, f, R, lo[:k] if k else None, hi[:k] if k else None, lo[k:], hi[k:])
+    assert sol.status == "optimal"
+    x, lam = sol.x, sol.multipliers
+    rng = np.random.default_rng(seed + 50)
+    out = [(x, lam), (x + rng.normal(size=n) * 1e-3, lam), (x, rng.normal(size=lam.size)),
+           (x, -lam), (x, np.zeros_like(lam))]
+    bad_x = x.copy()
+    bad_x[3] = np.nan
+    bad_l = lam.copy()
+    bad_l[-1] = np.inf
+    out += [(bad_x, lam), (x, bad_l)]
+    return H, f, R, lo, hi, k, out
+
+
+@pytest.mark.parametrize("seed", range(3))
+@pytest.mark.parametrize("nb", [True, False])
+def test_compiled_verification_equals_numpys(seed: int, nb: bool) -> None:
+    H, f, R, lo, hi, k, cands = _candidates(seed, nb)
+    for x, lam in cands:
+        hx = H @ x
+        got = _kernels.kkt_dense(hx, f, R, lo, hi, x, lam, k)
+        ref = _qp._kkt_residuals(hx, f, R, lo, hi, x, lam, k)
+        if np.isfinite(ref).all():
+            np.testing.assert_allclose(got, ref, rtol=1e-9, atol=1e-15)
+        else:  # NaN or inf in the answer: both refuse it (NaN fails every "<=")
+            assert not all(r <= 1.0 for r in got) and not all(r <= 1.0 for r in ref)
+    x, lam = cands[0]
+    assert max(_kernels.kkt_dense(H @ x, f, R, lo, hi, x, lam, k)) < 1e-10  # the true answer passes
+    bad_lo = lo.copy()
+    bad_lo[k + 2] = np.nan  # a NaN bound fails, as in numpy
+    assert not _kernels.kkt_dense(H @ x, f, R, bad_lo, hi, x, lam, k)[0] <= 1.0
+
+
+def test_compiled_verification_without_rows_and_without_anything() -> None:
+    x = np.array([0.5, -1.0, 1.0])
+    f = -x.copy()
+    lo, hi = np.full(3, -1.0), np.full(3, 1.0)
+    none = np.zeros((0, 3))
+    assert _kernels.kkt_dense(x, f, none, lo, hi, x, np.zeros(3), 3) == (0.0, 0.0, 0.0)
+    assert _kernels.kkt_dense(x, f, none, lo[:0], hi[:0], x, np.zeros(0), 0) == (0.0, 0.0, 0.0)
+    # x at its upper bound with a wrong-signed multiplier: dual and complementarity fail
+    res = _kernels.kkt_dense(x, f, none, lo, hi, x, np.array([0.0, 0.0, -0.5]), 3)
+    assert res[1] > 0.1 and res[2] > 0.1
+
+
+def test_the_elementwise_kernels_are_numpys_bit_for_bit() -> None:
+    rng = np.random.default_rng(7)
+    p, m = 30, 50
+    lower = np.concatenate((np.full(p, -1.0), np.where(rng.uniform(size=m) < 0.3, -np.inf, -2.0)))
+    upper = np.concatenate((np.full(p, 1.0), np.full(m, 2.0)))
+    u, my, scale = rng.normal(size=p), rng.normal(size=m), rng.uniform(0.5, 2.0, size=p + m)
+    lo, hi = np.empty(p + m), np.empty(p + m)
+    _kernels.offset_bounds(lower, upper, u, my, scale, lo, hi)
+    cur = np.concatenate((u, my))
+    assert np.array_equal(lo, (lower - cur) * scale) and np.array_equal(hi, (upper - cur) * scale)
+    R, s = rng.normal(size=(m, p)), rng.normal(size=p)
+    _kernels.shift_bounds(lower, upper, R, s, p, lo, hi)
+    es = np.concatenate((s, R @ s))
+    np.testing.assert_allclose(lo, lower + es, rtol=1e-14, atol=1e-13)
+    np.testing.assert_allclose(hi, upper + es, rtol=1e-14, atol=1e-13)
+    w, lam = rng.normal(size=p) * 3.0, rng.normal(size=p + m)
+    gather = rng.permutation(p + m)[: p + 20].astype(np.intp)
+    mscale = rng.choice([-1.0, 1.0], size=gather.size) * rng.uniform(0.5, 2.0, size=gather.size)
+    lo_u, hi_u = np.full(p, -1.0), np.full(p, 1.0)
+    u_next, mult, act, res = _kernels.finish_box_step(u, w, 0.3, lo_u, hi_u, lam, gather, mscale)
+    ref = np.minimum(np.maximum(u + 0.3 * w, lo_u), hi_u)
+    assert np.array_equal(u_next, ref)
+    ref_mult = np.maximum(lam[gather] * mscale, 0.0)
+    assert np.array_equal(mult, ref_mult) and np.array_equal(act, ref_mult > 0.0)
+    assert res == pytest.approx(np.linalg.norm(ref - u) / 0.3, rel=1e-14)
+    w[4] = np.nan  # a NaN direction gives a NaN residual (the step refuses it)
+    assert np.isnan(_kernels.finish_box_step(u, w, 0.3, lo_u, hi_u, lam, gather, mscale)[3])
+
+
+@pytest.mark.parametrize("metric", ["identity", "spd"])
+def test_least_distance_form_gives_the_qps_answer_and_multipliers(metric: str) -> None:
+    """StepQP with constant_hessian=True (DAQP without f, the shift done by us) against the
+    QP as written, over a warm-started sequence; then an infeasible QP and a lying DAQP."""
+    rng = np.random.default_rng(11)
+    n, m = 30, 40
+    H = np.eye(n) if metric == "identity" else (lambda a: a @ a.T / n + np.eye(n))(rng.normal(size=(n, n)))
+    R = rng.normal(size=(m, n))
+    plain = _qp.StepQP(n, m, has_var_bounds=True, solver="daqp")
+    ldp = _qp.StepQP(n, m, has_var_bounds=True, solver="daqp", constant_hessian=True)
+    assert ldp._ldp and not plain._ldp
+    for k in range(6):
+        f = rng.normal(size=n) * 4.0
+        lo = np.concatenate((np.full(n, -1.0), np.full(m, -1.5 - 0.1 * k)))
+        hi = np.concatenate((np.full(n, 1.0), np.full(m, 1.0 + 0.1 * k)))
+        a = plain.solve(H, f, R, lo, hi, update_H=k == 0, update_R=k == 0)
+        b = ldp.solve(H, f, R, lo, hi, update_H=k == 0, update_R=k == 0)
+        assert a.status == b.status == "optimal"
+        np.testing.assert_allclose(b.x, a.x, atol=1e-10)
+        np.testing.assert_allclose(b.multipliers, a.multipliers, atol=1e-8)
+        assert np.count_nonzero(a.multipliers[n:]) > 0  # rows are active: not a plain clip
+    assert ldp._h_ident is (metric == "identity")
+    lo_bad = lo.copy()
+    lo_bad[n:] = 0.5
+    hi_bad = hi.copy()
+    hi_bad[n:] = 0.4  # lower > upper on every row: infeasible
+    assert ldp.solve(H, f, R, lo_bad, hi_bad, update_H=False, update_R=False).status in ("infeasible",
+                                                                                           "failed")
+    assert ldp.solve(H, f, R, lo, hi, update_H=False, update_R=False).status == "optimal"  # rebuilt
+
+    class Lying:
+        def __init__(self, model) -> None:  # noqa: ANN001
+            self.model = model
+
+        def update(self, **kw):  # noqa: ANN003, ANN202
+            return self.model.update(**kw)
+
+        def solve(self):  # noqa: ANN202
+            z, fval, flag, info = self.model.solve()
+            return np.asarray(z) + 1e-4, fval, flag, info
+
+    ldp._model = Lying(ldp._model)
+    with pytest.raises(errors.SolverError, match="does not verify"):
+        ldp.solve(H, f, R, lo, hi, update_H=False, update_R=False)
+
+
+@pytest.mark.parametrize("kind", ["dense", "feeder"])
+def test_controller_steps_are_the_same_with_and_without_the_kernels(
+        kind: str, monkeypatch: pytest.MonkeyPatch) -> None:
+    """A closed loop with the compiled path and with the numpy one (numba 'missing')."""
+    pr = scale_problems.make(kind, 60)
+
+    def run() -> list[fo.StepInfo]:
+        ctrl = fo.ProjectedGradient(pr.problem, 0.5, sensitivity=pr.jacobian, solver="daqp")
+        u, out = pr.u0.copy(), []
+        for _ in range(8):
+            info = ctrl.step(u, pr.h(u))
+            out.append(info)
+            u = info.u_next
+        return out
+
+    fast = run()
+    monkeypatch.setattr(_kernels, "_state", {"ok": False})
+    assert not _kernels.available()
+    slow = run()
+    for a, b in zip(fast, slow, strict=True):
+        np.testing.assert_allclose(a.u_next, b.u_next, atol=1e-12)
+        np.testing.assert_allclose(a.output_multipliers, b.output_multipliers, atol=1e-9)
+        np.testing.assert_allclose(a.input_multipliers, b.input_multipliers, atol=1e-9)
+        assert np.array_equal(a.active_output, b.active_output)
+        assert a.n_kept_rows == b.n_kept_rows
+        assert a.residual == pytest.approx(b.residual, rel=1e-9)
+    assert any(a.active_output.any() for a in fast)  # output rows bind: a real test of the maps
+    u = fast[-1].u_next
+    assert np.all(u >= -1.0) and np.all(u <= 1.0)  # U is the box [-1, 1]: Lemma 2
