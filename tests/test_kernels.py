@@ -191,3 +191,41 @@ def test_controller_steps_are_the_same_with_and_without_the_kernels(
     assert any(a.active_output.any() for a in fast)  # output rows bind: a real test of the maps
     u = fast[-1].u_next
     assert np.all(u >= -1.0) and np.all(u <= 1.0)  # U is the box [-1, 1]: Lemma 2
+
+
+def test_the_screening_kernels_follow_the_rule_written_out() -> None:
+    rng = np.random.default_rng(5)
+    n, p = 80, 20
+    rows = rng.normal(size=(n, p)) * (rng.uniform(size=(n, 1)) < 0.5)  # half the rows are zero
+    lo, hi, u = np.full(p, -1.0), np.full(p, 1.0), rng.uniform(-1, 1, size=p)
+    my = rng.normal(size=n)
+    lower = my - rng.uniform(0.0, 8.0, size=n)
+    upper = np.where(rng.uniform(size=n) < 0.2, np.inf, my + rng.uniform(0.0, 8.0, size=n))
+    always = np.zeros(n, dtype=bool)
+    always[:5] = True
+    cand = np.arange(5, n, dtype=np.intp)
+    du = np.maximum(hi - u, u - lo)
+    reach = np.abs(rows) @ du
+    margin = np.minimum(upper - my, my - lower)
+    rule = always | (margin <= reach + 1e-9 * (np.abs(my) + reach) + 1e-12)
+    keep = _kernels.screen_rows(rows, cand, lo, hi, u, my, lower, upper, always)
+    assert np.array_equal(keep, np.flatnonzero(rule)) and 10 < keep.size < n - 10
+    hi_inf = hi.copy()
+    hi_inf[3] = np.inf  # no finite box: every row is kept (None)
+    assert _kernels.screen_rows(rows, cand, lo, hi_inf, u, my, lower, upper, always) is None
+    w = rng.normal(size=p)
+    pred = my + 0.4 * (rows @ w)
+    tol = 1e-9 * (1.0 + np.abs(my))
+    viol = (pred > upper + tol) | (pred < lower - tol)
+    viol[keep] = False
+    assert np.array_equal(_kernels.violated_rows(rows, w, 0.4, my, lower, upper, keep), np.flatnonzero(viol))
+    lam = rng.normal(size=p + keep.size)
+    sides = rng.integers(1, 3, size=n).astype(np.intp)
+    signed, count = _kernels.scatter_kept(lam, p, keep, n, sides)
+    ref = np.zeros(p + n)
+    ref[:p], ref[p + keep] = lam[:p], lam[p:]
+    assert np.array_equal(signed, ref) and count == sides[keep].sum()
+    scale = rng.uniform(0.5, 2.0, size=n)
+    got_lo, got_hi = _kernels.kept_bounds(lo, hi, u, np.full(p, 2.5), lower, upper, my, scale, keep)
+    assert np.array_equal(got_lo, np.concatenate(((lo - u) * 2.5, (lower[keep] - my[keep]) * scale[keep])))
+    assert np.array_equal(got_hi, np.concatenate(((hi - u) * 2.5, (upper[keep] - my[keep]) * scale[keep])))

@@ -21,7 +21,8 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["available", "finish_box_step", "kkt_dense", "offset_bounds", "shift_bounds"]
+__all__ = ["available", "finish_box_step", "kept_bounds", "kkt_dense", "offset_bounds",
+           "scatter_kept", "screen_rows", "shift_bounds", "violated_rows"]
 
 _FASTMATH = {"reassoc", "contract"}  # SIMD dot products; no "nnan"/"ninf": NaN must propagate
 _state: dict[str, Any] = {}
@@ -166,6 +167,97 @@ def _finish_box_step(u, w, alpha, lo, hi, lam, gather, mult_scale):  # noqa: ANN
     return u_next, mult, active, math.sqrt(r2) / alpha
 
 
+def _screen_rows(rows, cand, lo, hi, u, my, lower, upper, always):  # noqa: ANN001, ANN202
+    """The output rows that can reach a bound in this step, by the rule of ProjectedGradient.
+
+    ``du_j = max(hi_j - u_j, u_j - lo_j)``; candidate row i is kept when
+    ``min(upper_i - my_i, my_i - lower_i) <= reach_i + 1e-9 (|my_i| + reach_i) + 1e-12`` with
+    ``reach_i = sum_j |rows_ij| du_j``; rows with ``always[i]`` are kept whatever. Returns
+    the kept rows in increasing order, or an empty array with a negative count when some
+    ``du_j`` is not finite (then every row is kept).
+    """
+    p = u.size
+    du = np.empty(p)
+    for j in range(p):
+        d = max(hi[j] - u[j], u[j] - lo[j])
+        if not math.isfinite(d):
+            return np.empty(0, dtype=np.intp), -1
+        du[j] = d
+    n = always.size
+    keep = always.copy()
+    for k in range(cand.size):
+        i = cand[k]
+        row = rows[i]
+        reach = 0.0
+        for j in range(p):
+            reach += abs(row[j]) * du[j]
+        margin = min(upper[i] - my[i], my[i] - lower[i])
+        if margin <= reach + (1e-9 * (abs(my[i]) + reach) + 1e-12):
+            keep[i] = True
+    count = 0
+    for i in range(n):
+        if keep[i]:
+            count += 1
+    out = np.empty(count, dtype=np.intp)
+    count = 0
+    for i in range(n):
+        if keep[i]:
+            out[count] = i
+            count += 1
+    return out, count
+
+
+def _kept_bounds(in_lo, in_hi, head, in_scale, out_lo, out_hi, my, out_scale, keep):  # noqa: ANN001, ANN202
+    """The QP bounds with the kept output rows only: ``(bound - value) * scale``, inputs first."""
+    k = head.size
+    m = keep.size
+    lo = np.empty(k + m)
+    hi = np.empty(k + m)
+    for i in range(k):
+        lo[i] = (in_lo[i] - head[i]) * in_scale[i]
+        hi[i] = (in_hi[i] - head[i]) * in_scale[i]
+    for t in range(m):
+        i = keep[t]
+        lo[k + t] = (out_lo[i] - my[i]) * out_scale[i]
+        hi[k + t] = (out_hi[i] - my[i]) * out_scale[i]
+    return lo, hi
+
+
+def _violated_rows(rows, w, alpha, my, lower, upper, keep):  # noqa: ANN001, ANN202
+    """The rows not kept that the predicted output ``my + alpha rows w`` violates (1e-9 relative)."""
+    n, p = rows.shape
+    kept = np.zeros(n, dtype=np.bool_)
+    for t in range(keep.size):
+        kept[keep[t]] = True
+    bad = np.zeros(n, dtype=np.bool_)
+    count = 0
+    for i in range(n):
+        if kept[i]:
+            continue
+        row = rows[i]
+        t = 0.0
+        for j in range(p):
+            t += row[j] * w[j]
+        pred = my[i] + alpha * t
+        tol = 1e-9 * (1.0 + abs(my[i]))
+        if pred > upper[i] + tol or pred < lower[i] - tol or pred != pred:
+            bad[i] = True
+            count += 1
+    return np.flatnonzero(bad), count
+
+
+def _scatter_kept(lam, n_in, keep, n_out, sides):  # noqa: ANN001, ANN202
+    """The QP's multipliers (inputs, then the kept output rows) over all rows, and the kept count."""
+    out = np.zeros(n_in + n_out)
+    for i in range(n_in):
+        out[i] = lam[i]
+    kept = 0
+    for t in range(keep.size):
+        out[n_in + keep[t]] = lam[n_in + t]
+        kept += sides[keep[t]]
+    return out, kept
+
+
 def available() -> bool:
     """Whether the compiled kernels can be used (numba importable); imports numba once."""
     if "ok" not in _state:
@@ -180,6 +272,10 @@ def available() -> bool:
             exact = numba.njit(cache=True, nogil=True)  # elementwise: numpy's results bit for bit
             _state["offset_bounds"] = exact(_offset_bounds)
             _state["finish_box_step"] = exact(_finish_box_step)
+            for name in ("screen_rows", "violated_rows"):  # sums of products: SIMD
+                _state[name] = jit(globals()["_" + name])
+            for name in ("kept_bounds", "scatter_kept"):
+                _state[name] = exact(globals()["_" + name])
             _state["ok"] = True
     return bool(_state["ok"])
 
@@ -219,3 +315,38 @@ def finish_box_step(u: np.ndarray, w: np.ndarray, alpha: float, lo: np.ndarray, 
     """
     u_next, mult, active, res = _state["finish_box_step"](u, w, alpha, lo, hi, lam, gather, mult_scale)
     return u_next, mult, active, float(res)
+
+
+def screen_rows(rows: np.ndarray, cand: np.ndarray, lo: np.ndarray, hi: np.ndarray, u: np.ndarray,
+                my: np.ndarray, lower: np.ndarray, upper: np.ndarray, always: np.ndarray
+                ) -> np.ndarray | None:
+    """The screening rule of ProjectedGradient on dense rows, compiled.
+
+    ``rows`` (n, p) are the output rows ``M J``, ``cand`` the rows to test, ``always`` a
+    bool mask of rows kept whatever, ``lo``/``hi`` U's box. Returns the kept rows
+    (increasing), or None when U's box gives no finite bound (every row is kept).
+    """
+    keep, count = _state["screen_rows"](rows, cand, lo, hi, u, my, lower, upper, always)
+    return None if count < 0 else keep
+
+
+def kept_bounds(in_lo: np.ndarray, in_hi: np.ndarray, head: np.ndarray, in_scale: np.ndarray,
+                out_lo: np.ndarray, out_hi: np.ndarray, my: np.ndarray, out_scale: np.ndarray,
+                keep: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``(lower, upper)`` of the screened QP: input rows, then the kept output rows, compiled."""
+    lo, hi = _state["kept_bounds"](in_lo, in_hi, head, in_scale, out_lo, out_hi, my, out_scale, keep)
+    return lo, hi
+
+
+def violated_rows(rows: np.ndarray, w: np.ndarray, alpha: float, my: np.ndarray, lower: np.ndarray,
+                  upper: np.ndarray, keep: np.ndarray) -> np.ndarray:
+    """The rows not in ``keep`` that ``my + alpha rows w`` violates (or makes NaN), compiled."""
+    bad, _ = _state["violated_rows"](rows, w, alpha, my, lower, upper, keep)
+    return bad
+
+
+def scatter_kept(lam: np.ndarray, n_in: int, keep: np.ndarray, n_out: int, sides: np.ndarray
+                 ) -> tuple[np.ndarray, int]:
+    """The screened QP's multipliers spread over all rows, and ``sides[keep].sum()``, compiled."""
+    out, kept = _state["scatter_kept"](lam, n_in, keep, n_out, sides)
+    return out, int(kept)

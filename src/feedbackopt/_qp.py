@@ -93,9 +93,9 @@ PRIMAL_TOL = 1e-7
 DUAL_TOL = 1e-7
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(slots=True)  # not frozen: a frozen __init__ costs a microsecond per step (hot path)
 class QPSolution:
-    """Solution of one QP.
+    """Solution of one QP (treat as read-only).
 
     Attributes
     ----------

@@ -329,7 +329,7 @@ class Controller(ABC):
             f = gu if not gy.any() else gu + _checked_product(jac.rmatvec, gy, self._grad_u_shape,
                                                                "rmatvec", self._where, u)
         elif _is_sparse(jac) or jac.size >= 256:
-            f = gu + jac.T @ gy if gy.any() else gu
+            f = gu + jac.T @ gy if _any(gy) else gu
         else:
             f = gu + jac.T @ gy
         if not _all_finite(f):
@@ -430,10 +430,16 @@ def _is_sparse(a: Any) -> bool:
     return not isinstance(a, np.ndarray) and hasattr(a, "tocsr")
 
 
+_any = np.logical_or.reduce  # ndarray.any without its Python wrapper (NaN counts as nonzero)
+
+
 def _all_finite(a: Any) -> bool:
     """Whether every entry is finite: one sum (NaN and inf propagate), exact check if it is not."""
     if isinstance(a, np.ndarray) and a.size <= 64:  # small: a Python sum is cheaper than numpy's
         if math.isfinite(sum(a.ravel().tolist())):
+            return True
+    elif a.ndim == 1 and a.dtype == np.float64:
+        if math.isfinite(a.dot(a)):  # NaN and inf propagate; an overflow goes to the exact check
             return True
     elif math.isfinite(float(np.add.reduce(a, axis=None))):
         return True

@@ -256,6 +256,11 @@ class ProjectedGradient(Controller):
         self._kernels = not self._sparse and _kernels.available()
         self._lo_buf, self._hi_buf = np.empty(self._all_lower.size), np.empty(self._all_lower.size)
         self._mult_gather_c = np.ascontiguousarray(self._mult_gather, dtype=np.intp)
+        n_in = self._n_var_bounds + self._n_in_rows
+        self._in_bound_scale = self._bound_scale[:n_in]
+        self._out_bound_scale = self._bound_scale[n_in:]
+        self._all_out_rows = np.arange(self._n_out_rows, dtype=np.intp)
+        self._no_out_rows = np.zeros(self._n_out_rows, dtype=bool)
 
     def metric(self, u: FloatArray) -> Any:
         """The metric G(u) of eq. (7), checked (shape (p, p), finite, symmetric, SPD).
@@ -307,6 +312,8 @@ class ProjectedGradient(Controller):
             rows = rows.tocsr()
         my = y if self._out_matrix is None else np.asarray(self._out_matrix @ y, dtype=np.float64)
         if self.has_constant_sensitivity and self._const_rows is None:
+            if isinstance(rows, np.ndarray) and not rows.flags.c_contiguous:
+                rows = np.ascontiguousarray(rows)  # the compiled passes read rows row by row
             self._const_rows = rows
         return rows, my
 
@@ -325,6 +332,15 @@ class ProjectedGradient(Controller):
                 return None  # no row can ever be left out (see _init_constant_screen)
         else:
             cand = None
+        if self._kernels:  # the same rule in one compiled pass (dense rows)
+            n = self._n_out_rows
+            some = cand is not None and cand.size < n
+            if not rows.flags.c_contiguous:
+                rows = np.ascontiguousarray(rows)
+            keep = _kernels.screen_rows(rows, cand if some else self._all_out_rows, lo, hi, u, my,
+                                        self._out_lower, self._out_upper,
+                                        self._screen_always if some else self._no_out_rows)
+            return None if keep is None or keep.size == n else keep
         du = np.maximum(hi - u, u - lo)  # the largest |change| of each input within U
         if not np.isfinite(du).all():
             return None
@@ -424,7 +440,7 @@ class ProjectedGradient(Controller):
         keep = self._screen_rows(u, rows, my)
         sol, keep = self._solve(u, f, metric, rows, my, keep)
         relaxed = False
-        n_kept = self._n_ineq_out if keep is None else int(self._out_sides[keep].sum())
+        n_kept = self._n_ineq_out if keep is None else int(np.add.reduce(self._out_sides[keep]))
         if sol is not None and self._kernels and self._input_is_box:  # the compiled end
             w = sol[0]
             lo_u, hi_u = self._input_box_bounds
@@ -557,8 +573,13 @@ class ProjectedGradient(Controller):
                 return lo, hi
             cur = np.concatenate((head, my))
             return (self._all_lower - cur) * self._bound_scale, (self._all_upper - cur) * self._bound_scale
-        alpha = self.step_size
         inp = self.problem.input_set
+        if self._kernels:
+            return _kernels.kept_bounds(inp.lower_rows, inp.upper_rows,
+                                        u if self._input_is_box else self._in_matrix @ u,
+                                        self._in_bound_scale, self._out_lower, self._out_upper, my,
+                                        self._out_bound_scale, keep)
+        alpha = self.step_size
         out_lo, out_hi, s_out = self._out_lower, self._out_upper, self._out_scale
         if keep is not None:
             out_lo, out_hi, s_out, my = out_lo[keep], out_hi[keep], s_out[keep], my[keep]
@@ -631,6 +652,15 @@ class ProjectedGradient(Controller):
             if keep is None:
                 return (w, sol.multipliers), keep
             n_in = self._n_var_bounds + self._n_in_rows
+            if self._kernels:  # the same in two compiled passes (dense rows)
+                signed = _kernels.scatter_kept(sol.multipliers, n_in, keep, self._n_out_rows,
+                                               self._out_sides)[0]
+                bad_rows = _kernels.violated_rows(rows, w, alpha, my, self._out_lower,
+                                                  self._out_upper, keep)
+                if bad_rows.size == 0:
+                    return (w, signed), keep
+                keep = np.union1d(keep, bad_rows)
+                continue
             signed = np.zeros(n_in + self._n_out_rows)
             signed[:n_in] = sol.multipliers[:n_in]
             signed[n_in + keep] = sol.multipliers[n_in:]
