@@ -337,7 +337,8 @@ class ProjectedGradient(Controller):
             some = cand is not None and cand.size < n
             if not rows.flags.c_contiguous:
                 rows = np.ascontiguousarray(rows)
-            keep = _kernels.screen_rows(rows, cand if some else self._all_out_rows, lo, hi, u, my,
+            tested = cand if (some and cand is not None) else self._all_out_rows
+            keep = _kernels.screen_rows(rows, tested, lo, hi, u, my,
                                         self._out_lower, self._out_upper,
                                         self._screen_always if some else self._no_out_rows)
             return None if keep is None or keep.size == n else keep
