@@ -3,8 +3,9 @@
 For random dense and radial-feeder-like sparse problems (``benchmarks/scale_problems.py``) with
 p inputs, p outputs and 2p output rows, and for each QP backend, this measures
 
-* ``ms/step``: ``ProjectedGradient.step`` (solver=..., screening on) over a few steps of the
-  closed loop, and the same with screening off;
+* ``ms/step``: ``ProjectedGradient.step`` (solver=..., the default ``screening="auto"``,
+  which screens from 32 output rows on, i.e. from p = 16) over a few steps of the closed
+  loop, and the same with screening off;
 * ``floor``: the bare solver call on the *full* step QP of the same states (DAQP: a warm
   ``daqp.Model`` with its default settings, updated in place; the others:
   ``qpsolvers.solve_problem`` with the settings feedbackopt passes) -- only the solver call is
@@ -129,9 +130,9 @@ def _side_by_side(pr: scale_problems.ScaleProblem, solver: str, n_steps: int, re
     three lists of seconds, the kept rows, the largest difference between the screened and
     unscreened inputs and the largest |w - the floor's answer|.
     """
-    def make(screening: bool) -> fo.ProjectedGradient:
+    def make(screening: bool) -> fo.ProjectedGradient:  # True: the default ("auto")
         return fo.ProjectedGradient(pr.problem, ALPHA, sensitivity=pr.jacobian, solver=solver,
-                                    screening=screening)
+                                    screening="auto" if screening else False)
 
     ctrl = make(True)
     u = pr.u0.copy()
@@ -239,7 +240,7 @@ def run(sizes: list[int], n_steps: int) -> list[dict[str, Any]]:
 
 
 def table(rows: list[dict[str, Any]]) -> str:
-    head = ("| problem | p | nnz(J) | solver | ms/step | unscreened | floor (bare solver) | "
+    head = ("| problem | p | nnz(J) | solver | ms/step (default) | unscreened | floor (bare solver) | "
             "step/floor | unscreened/floor | kept rows (of 2p) | peak MB | exponent in p | "
             "memory exponent in nnz | max abs(w - floor's) |\n"
             "|---|---:|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|\n")
