@@ -229,3 +229,19 @@ def test_the_screening_kernels_follow_the_rule_written_out() -> None:
     got_lo, got_hi = _kernels.kept_bounds(lo, hi, u, np.full(p, 2.5), lower, upper, my, scale, keep)
     assert np.array_equal(got_lo, np.concatenate(((lo - u) * 2.5, (lower[keep] - my[keep]) * scale[keep])))
     assert np.array_equal(got_hi, np.concatenate(((hi - u) * 2.5, (upper[keep] - my[keep]) * scale[keep])))
+
+
+def test_a_mis_sized_u_or_y_after_the_first_step_is_a_shape_error() -> None:
+    """The compiled passes index by the problem's sizes: a wrong size must stop before them."""
+    pr = scale_problems.make("dense", 30)
+    ctrl = fo.ProjectedGradient(pr.problem, 0.5, sensitivity=pr.jacobian)
+    u = pr.u0.copy()
+    for _ in range(2):
+        u = ctrl.step(u, pr.h(u)).u_next
+    with pytest.raises(errors.ShapeError, match="u"):
+        ctrl.step(np.append(u, 0.0), pr.h(u))
+    with pytest.raises(errors.ShapeError, match="y"):
+        ctrl.step(u, pr.h(u)[:-1])
+    with pytest.raises(errors.ShapeError, match="u must be a 1-D array"):  # as at the first step
+        ctrl.step(u.reshape(1, -1), pr.h(u))
+    assert np.all(np.isfinite(ctrl.step(u, pr.h(u)).u_next))  # and the controller goes on
