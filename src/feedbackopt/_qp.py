@@ -265,7 +265,9 @@ def verify_solution(
       infinite bound counted as ``1e6 (1 + ||v||)``;
 
     all norms the max norm. Small dense QPs are checked in plain Python (cheaper than
-    numpy's per-call cost at that size), the others with numpy / scipy.sparse.
+    numpy's per-call cost at that size), larger dense ones in one compiled pass
+    (:mod:`feedbackopt._kernels`, when numba is installed), the others with numpy /
+    scipy.sparse.
 
     Parameters
     ----------
@@ -283,8 +285,17 @@ def verify_solution(
     """
     m = 0 if R is None else R.shape[0]
     n = x.size
-    if n * (n + m) <= 64 and isinstance(H, np.ndarray) and (R is None or isinstance(R, np.ndarray)):
+    dense = isinstance(H, np.ndarray) and (R is None or isinstance(R, np.ndarray))
+    if n * (n + m) <= 64 and dense:
         return _verify_small(H, f, R if m else None, lower, upper, x, multipliers, n_var_bounds)
+    if dense and _kernels.available():  # one compiled pass (the same residuals)
+        rows = np.zeros((0, n)) if R is None else np.ascontiguousarray(R, dtype=np.float64)
+        return _kernels.kkt_dense(np.ascontiguousarray(H @ x, dtype=np.float64),
+                                  np.ascontiguousarray(f, dtype=np.float64), rows,
+                                  np.ascontiguousarray(lower, dtype=np.float64),
+                                  np.ascontiguousarray(upper, dtype=np.float64),
+                                  np.ascontiguousarray(x, dtype=np.float64),
+                                  np.ascontiguousarray(multipliers, dtype=np.float64), n_var_bounds)
     return _kkt_residuals(np.asarray(H @ x, dtype=np.float64), f, R if m else None, lower, upper, x,
                           multipliers, n_var_bounds)
 
