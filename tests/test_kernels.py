@@ -245,3 +245,56 @@ def test_a_mis_sized_u_or_y_after_the_first_step_is_a_shape_error() -> None:
     with pytest.raises(errors.ShapeError, match="u must be a 1-D array"):  # as at the first step
         ctrl.step(u.reshape(1, -1), pr.h(u))
     assert np.all(np.isfinite(ctrl.step(u, pr.h(u)).u_next))  # and the controller goes on
+
+
+def _nonlinear_case(on_infeasible: str):  # noqa: ANN202
+    """p = 12 inputs in a polytope U (20 random facets and a box), a tanh plant, a constant SPD metric and the
+    sensitivity as a callable: the least-distance form with a metric that is not I."""
+    rng = np.random.default_rng(21)
+    p, n = 12, 16
+    j0 = rng.normal(size=(n, p)) / np.sqrt(p)
+
+    def h(u: np.ndarray) -> np.ndarray:
+        return np.tanh(j0 @ u)
+
+    def jac(u: np.ndarray) -> np.ndarray:
+        return (1.0 - np.tanh(j0 @ u) ** 2)[:, None] * j0
+
+    a = np.vstack((rng.normal(size=(20, p)), np.eye(p), -np.eye(p)))  # bounded: |u_j| <= 2 too
+    u_ref = rng.normal(size=p) * 2.0
+    cost = fo.Cost(lambda u, y: 0.5 * float((u - u_ref) @ (u - u_ref)) + float(y.sum()),
+                   lambda u, y: u - u_ref, lambda u, y: np.ones(n))
+    y_lo = np.full(n, -0.9 if on_infeasible == "raise" else -0.99)
+    y_hi = np.full(n, 0.3 if on_infeasible == "raise" else -0.95)  # the second: out of reach
+    b = np.concatenate((np.ones(20), np.full(2 * p, 2.0)))
+    problem = fo.Problem(cost, fo.Polyhedron(a, b), fo.Box(y_lo, y_hi))
+    g = (lambda b: b @ b.T / p + np.eye(p))(rng.normal(size=(p, p)))
+    return problem, h, jac, g, np.zeros(p)
+
+
+@pytest.mark.parametrize("on_infeasible", ["raise", "relax"])
+def test_polygon_metric_and_callable_sensitivity_with_and_without_the_kernels(
+        on_infeasible: str, monkeypatch: pytest.MonkeyPatch) -> None:
+    problem, h, jac, g, u0 = _nonlinear_case(on_infeasible)
+
+    def run() -> tuple[list[fo.StepInfo], list[bool]]:
+        ctrl = fo.ProjectedGradient(problem, 0.3, sensitivity=jac, metric=g, on_infeasible=on_infeasible)
+        u, out = u0.copy(), []
+        for _ in range(12):
+            info = ctrl.step(u, h(u))
+            out.append(info)
+            u = info.u_next
+        assert ctrl._qp is None or ctrl._qp._ldp  # the least-distance form was used
+        return out, [info.relaxed for info in out]
+
+    fast, relaxed = run()
+    monkeypatch.setattr(_kernels, "_state", {"ok": False})
+    slow, relaxed_slow = run()
+    assert relaxed == relaxed_slow and any(relaxed) == (on_infeasible == "relax")
+    for a, b in zip(fast, slow, strict=True):
+        np.testing.assert_allclose(a.u_next, b.u_next, atol=1e-10)
+        np.testing.assert_allclose(a.output_multipliers, b.output_multipliers, atol=1e-7)
+        np.testing.assert_allclose(a.input_multipliers, b.input_multipliers, atol=1e-7)
+    assert max(problem.input_set.violation(info.u_next) for info in fast) <= 1e-9  # Lemma 2
+    if on_infeasible == "raise":
+        assert any(info.active_output.any() for info in fast)  # output rows bind
