@@ -298,3 +298,61 @@ def test_polygon_metric_and_callable_sensitivity_with_and_without_the_kernels(
     assert max(problem.input_set.violation(info.u_next) for info in fast) <= 1e-9  # Lemma 2
     if on_infeasible == "raise":
         assert any(info.active_output.any() for info in fast)  # output rows bind
+
+
+@pytest.mark.parametrize("kind", ["dense", "feeder"])
+def test_the_hot_path_gives_the_general_paths_steps(kind: str, monkeypatch: pytest.MonkeyPatch) -> None:
+    """_hot_step (after the first step: only bounds and f change) against the general step,
+    then an infeasible state inside the hot loop (InfeasibleStepError or a relaxed step, as
+    in the general path) and a DAQP answer that does not verify (SolverError)."""
+    pr = scale_problems.make(kind, 60)
+
+    def run(hot: bool, on_infeasible: str = "raise") -> tuple[fo.ProjectedGradient, list[fo.StepInfo]]:
+        ctrl = fo.ProjectedGradient(pr.problem, 0.5, sensitivity=pr.jacobian, screening=False,
+                                    on_infeasible=on_infeasible)
+        if not hot:
+            monkeypatch.setattr(ctrl, "_hot_path_applies", lambda: False)
+        u, out = pr.u0.copy(), []
+        for _ in range(8):
+            info = ctrl.step(u, pr.h(u))
+            out.append(info)
+            u = info.u_next
+        return ctrl, out
+
+    ctrl, fast = run(True)
+    assert ctrl._hot
+    ref_ctrl, slow = run(False)
+    assert not ref_ctrl._hot
+    for a, b in zip(fast, slow, strict=True):
+        assert np.array_equal(a.u_next, b.u_next)
+        assert np.array_equal(a.output_multipliers, b.output_multipliers)
+        assert a.n_kept_rows == b.n_kept_rows == 2 * 60
+    # a state whose outputs are far outside Y: the linearized output rows cannot be met
+    u = fast[-1].u_next
+    y_bad = pr.h(u) + 50.0
+    with pytest.raises(errors.InfeasibleStepError):
+        ctrl.step(u, y_bad)
+    assert not ctrl._hot  # the workspace is rebuilt by the general path ...
+    ctrl.step(u, pr.h(u))
+    ctrl.step(u, pr.h(u))
+    assert ctrl._hot  # ... which hands back to the hot path
+    relax, _ = run(True, "relax")
+    relaxed = relax.step(u, y_bad)
+    assert relaxed.relaxed and np.all(np.isfinite(relaxed.u_next))
+    monkeypatch.setattr(ctrl._qp, "_model", _ShiftedAnswers(ctrl._qp._model))
+    with pytest.raises(errors.SolverError, match="does not verify"):
+        ctrl.step(u, pr.h(u))
+
+
+class _ShiftedAnswers:
+    """A daqp.Model whose answers are moved by 1e-4 (a wrong answer with a success flag)."""
+
+    def __init__(self, model) -> None:  # noqa: ANN001
+        self.model = model
+
+    def update(self, **kw):  # noqa: ANN003, ANN202
+        return self.model.update(**kw)
+
+    def solve(self):  # noqa: ANN202
+        z, fval, flag, info = self.model.solve()
+        return np.asarray(z) + 1e-4, fval, flag, info

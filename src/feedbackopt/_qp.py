@@ -641,8 +641,44 @@ class StepQP:
                 return self._failed(flag, nb)
         z, _, flag, info = model.solve()
         if flag >= 1:
+            self._last_H, self._last_rows = H, rows  # for resolve
             return self._verified(H, f, R, lower, upper, z - shift, info["lam"], nb, update_H)
         return self._failed(flag, nb)
+
+    def can_resolve(self) -> bool:
+        """Whether :meth:`resolve` may be called (a ready least-distance DAQP workspace, compiled)."""
+        return bool(self._ldp and self._kernels and self._ready)
+
+    def resolve(self, f: FloatArray, lower: FloatArray, upper: FloatArray) -> QPSolution:
+        """:meth:`solve` again with new ``f`` and bounds, H and R as at the last call.
+
+        The lean form of ``solve(H, f, R, lower, upper, update_H=False, update_R=False)``
+        for the hot loop (:meth:`can_resolve` must be true): the same shift, DAQP calls
+        and verification, without re-examining H and R.
+        """
+        nb = self.n_vars if self.has_var_bounds else 0
+        H, rows = self._last_H, self._last_rows  # noqa: N806
+        if self._h_ident:
+            shift = f
+        else:
+            import scipy.linalg as sla
+
+            shift = sla.cho_solve(self._h_chol, f)
+        lo_s, hi_s = self._lo_s, self._hi_s
+        _kernels.shift_bounds(lower, upper, rows, shift, nb, lo_s, hi_s)
+        flag = self._model.update(bupper=hi_s, blower=lo_s)
+        if flag is not None and flag < 0:
+            return self._failed(flag, nb)
+        z, _, flag, info = self._model.solve()
+        if flag < 1:
+            return self._failed(flag, nb)
+        x = z - shift
+        lam = info["lam"]
+        hx = x if self._h_ident else np.asarray(H @ x, dtype=np.float64)
+        res = _kernels.kkt_dense(hx, f, rows, lower, upper, x, lam, nb)
+        if not (res[0] <= PRIMAL_TOL and res[1] <= DUAL_TOL and res[2] <= DUAL_TOL):
+            _raise_unverified("daqp", res)
+        return QPSolution(x, lam, nb, "optimal", "daqp")
 
     def _verified(self, H: FloatArray, f: FloatArray, R: FloatArray | None, lower: FloatArray,  # noqa: N803
                   upper: FloatArray, x: FloatArray, lam: FloatArray, nb: int,

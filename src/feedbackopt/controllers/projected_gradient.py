@@ -39,10 +39,14 @@ Screening = bool | Literal["auto"]
 
 logger = logging.getLogger(__name__)
 
-__all__ = ["ProjectedGradient", "SCREEN_MIN_ROWS"]
+__all__ = ["ProjectedGradient", "SCREEN_MIN_ENTRIES", "SCREEN_MIN_ROWS"]
 
-#: screening="auto" screens output rows when there are at least this many
+#: screening="auto" screens output rows when there are at least this many ...
 SCREEN_MIN_ROWS = 32
+#: ... and at least this many entries in the output rows (rows x inputs): below, the QP over
+#: all rows costs less than the screening (benchmarks/bench_scale.py, feeder-like problems
+#: on DAQP: screened 40 against 36 us at p = 100, 2e4 entries; 61 against 71 us at p = 150)
+SCREEN_MIN_ENTRIES = 40_000
 _DEFAULTS: dict[str, Any] = {"sensitivity": None, "metric": None, "solver": "auto"}
 
 
@@ -87,7 +91,8 @@ class ProjectedGradient(Controller):
     screening : bool or "auto"
         Leave output rows that cannot become active in this step out of the QP (exact:
         the step is unchanged; :attr:`StepInfo.n_kept_rows` counts the kept rows).
-        ``"auto"`` screens when there are at least :data:`SCREEN_MIN_ROWS` output rows.
+        ``"auto"`` screens when there are at least :data:`SCREEN_MIN_ROWS` output rows and
+        :data:`SCREEN_MIN_ENTRIES` entries in them (rows times inputs).
 
     Notes
     -----
@@ -158,7 +163,11 @@ class ProjectedGradient(Controller):
         self._n_ineq_out = int(self._out_sides.sum())
         self._n_var_bounds = p if self._input_is_box else 0
         self._in_matrix: Any = None  # U's rows as the backend takes them (see _choose_backend)
-        self._screen = (self._n_out_rows >= SCREEN_MIN_ROWS) if screening == "auto" else bool(screening)
+        if screening == "auto":
+            self._screen = (self._n_out_rows >= SCREEN_MIN_ROWS
+                            and self._n_out_rows * p >= SCREEN_MIN_ENTRIES)
+        else:
+            self._screen = bool(screening)
         # signed QP multipliers (bounds or input rows, then output rows) -> [nu; mu]
         rows_in, signs_in = inp.signed_row_map()
         gathers, signs = [rows_in], [signs_in]
@@ -192,6 +201,8 @@ class ProjectedGradient(Controller):
         self._n_projected = 0
         self._ws: WorkingSetQP | None = None  # the working-set QP of operator sensitivities
         self._eye: FloatArray | None = None
+        self._hot = False  # whether step() takes _hot_step
+        self._hot_checked = False
 
     def reset(self) -> None:
         """Forget the warm start and the row scaling."""
@@ -433,6 +444,8 @@ class ProjectedGradient(Controller):
             u = as_vector(u, "u", size=self.problem.n_inputs)
             y = as_vector(y, "y", size=self.problem.n_outputs)
         self._step_index += 1
+        if self._hot:
+            return self._hot_step(u, y)
         jac = self.sensitivity(u)
         f = self.cost_gradient(u, y, jac)
         if is_sensitivity_operator(jac):
@@ -445,6 +458,64 @@ class ProjectedGradient(Controller):
             self._init_scaling(rows)
         keep = self._screen_rows(u, rows, my)
         sol, keep = self._solve(u, f, metric, rows, my, keep)
+        if sol is not None and keep is None and not self._hot_checked:
+            self._hot_checked = True
+            self._hot = self._hot_path_applies()
+        return self._conclude(u, y, metric, f, jac, sol, keep)
+
+    def _hot_path_applies(self) -> bool:
+        """Whether every later step can take :meth:`_hot_step` (decided once, after a step).
+
+        It does when nothing in the QP but its bounds and linear term can change: a box U,
+        a constant dense sensitivity, a constant metric, DAQP's least-distance workspace over
+        all rows, the compiled kernels, and no row that screening could ever leave out.
+        """
+        qp = self._qp
+        never_screened = (not self._screen or self._n_out_rows == 0
+                          or (self._screen_cand is not None and self._screen_cand.size == 0))
+        return bool(self._kernels and self._input_is_box and self._metric_fun is None
+                    and self.has_constant_sensitivity and never_screened
+                    and qp is not None and self._qp_key is None and qp.can_resolve()
+                    and (self._out_matrix is None or not _is_sparse(self._out_matrix)))
+
+    def _hot_step(self, u: FloatArray, y: FloatArray) -> StepInfo:
+        """The step when only the QP's bounds and linear term change (see _hot_path_applies).
+
+        The same QP, solver, verification and step end as the general path, without
+        re-deciding what it decided at the first steps: the scaled rows, the workspace and
+        the metric are those of the last step.
+        """
+        jac = self._constant_jacobian
+        f = self.cost_gradient(u, y, jac)
+        my = y if self._out_matrix is None else np.asarray(self._out_matrix @ y, dtype=np.float64)
+        lo, hi = self._lo_buf, self._hi_buf
+        _kernels.offset_bounds(self._all_lower, self._all_upper, u, my, self._bound_scale, lo, hi)
+        qp = self._qp
+        assert qp is not None
+        sol = qp.resolve(f, lo, hi)
+        if sol.status != "optimal" or sol.x is None:  # as _solve: rebuild, relax or raise
+            self._qp = None
+            self._hot = False
+            self._hot_checked = False
+            if sol.status == "infeasible":
+                return self._conclude(u, y, self._metric, f, jac, None, None)
+            raise SolverError(f"the step QP solver {self._backend!r} failed ({self._where(u)})")
+        w = sol.x
+        lo_u, hi_u = self._input_box_bounds
+        u_next, mult, act, residual = _kernels.finish_box_step(
+            u, w, self.step_size, lo_u, hi_u, sol.multipliers, self._mult_gather_c, self._mult_scale)
+        if not math.isfinite(residual):
+            raise SolverError(f"the step is not finite ({self._where(u)})")
+        q = self._q
+        return make_step_info(u_next=u_next, direction=w, residual=residual,
+                              input_multipliers=mult[:q], output_multipliers=mult[q:],
+                              active_input=act[:q], active_output=act[q:], relaxed=False,
+                              slack=self._zero_slack, n_kept_rows=self._n_ineq_out)
+
+    def _conclude(self, u: FloatArray, y: FloatArray, metric: Any, f: FloatArray, jac: Any,
+                  sol: tuple[FloatArray, FloatArray] | None, keep: NDArray[np.intp] | None
+                  ) -> StepInfo:
+        """The step from the QP's answer (or, None, from the relaxed QP): eq. (6) and its record."""
         relaxed = False
         n_kept = self._n_ineq_out if keep is None else int(np.add.reduce(self._out_sides[keep]))
         if sol is not None and self._kernels and self._input_is_box:  # the compiled end
