@@ -300,12 +300,14 @@ def test_polygon_metric_and_callable_sensitivity_with_and_without_the_kernels(
         assert any(info.active_output.any() for info in fast)  # output rows bind
 
 
-@pytest.mark.parametrize("kind", ["dense", "feeder"])
-def test_the_hot_path_gives_the_general_paths_steps(kind: str, monkeypatch: pytest.MonkeyPatch) -> None:
+@pytest.mark.parametrize(("kind", "p"), [("dense", 60), ("feeder", 60), ("dense", 3)])
+def test_the_hot_path_gives_the_general_paths_steps(kind: str, p: int,
+                                                     monkeypatch: pytest.MonkeyPatch) -> None:
     """_hot_step (after the first step: only bounds and f change) against the general step,
     then an infeasible state inside the hot loop (InfeasibleStepError or a relaxed step, as
-    in the general path) and a DAQP answer that does not verify (SolverError)."""
-    pr = scale_problems.make(kind, 60)
+    in the general path) and a DAQP answer that does not verify (SolverError). p = 3 is a
+    small QP (DAQP with f, checked in plain Python), p = 60 the least-distance form."""
+    pr = scale_problems.make(kind, p)
 
     def run(hot: bool, on_infeasible: str = "raise") -> tuple[fo.ProjectedGradient, list[fo.StepInfo]]:
         ctrl = fo.ProjectedGradient(pr.problem, 0.5, sensitivity=pr.jacobian, screening=False,
@@ -320,13 +322,13 @@ def test_the_hot_path_gives_the_general_paths_steps(kind: str, monkeypatch: pyte
         return ctrl, out
 
     ctrl, fast = run(True)
-    assert ctrl._hot
+    assert ctrl._hot and ctrl._qp is not None and ctrl._qp._small == (p == 3)
     ref_ctrl, slow = run(False)
     assert not ref_ctrl._hot
     for a, b in zip(fast, slow, strict=True):
         assert np.array_equal(a.u_next, b.u_next)
         assert np.array_equal(a.output_multipliers, b.output_multipliers)
-        assert a.n_kept_rows == b.n_kept_rows == 2 * 60
+        assert a.n_kept_rows == b.n_kept_rows == 2 * p
     # a state whose outputs are far outside Y: the linearized output rows cannot be met
     u = fast[-1].u_next
     y_bad = pr.h(u) + 50.0

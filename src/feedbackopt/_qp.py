@@ -512,6 +512,8 @@ class StepQP:
         self._h_rows: Any = None
         self._h_ident: bool | None = None
         self._bufs: _Buffers | None = None
+        self._last_H: Any = None  # H and R of the last verified solve (for resolve)
+        self._last_rows: Any = None
         # least-distance form (see solve): DAQP set up without f, the shift done here
         self._ldp = self.solver == "daqp" and constant_hessian and not self._small
         self._kernels = False
@@ -588,7 +590,9 @@ class StepQP:
                 return self._failed(flag, nb)
         x, _, flag, info = model.solve()
         if flag >= 1:
-            return self._verified(H, f, R, lower, upper, x.copy(), info["lam"], nb, update_H)
+            sol = self._verified(H, f, R, lower, upper, x.copy(), info["lam"], nb, update_H)
+            self._last_H, self._last_rows = H, (R if self.n_rows else None)  # for resolve
+            return sol
         return self._failed(flag, nb)
 
     def _solve_least_distance(self, H: FloatArray, f: FloatArray, R: FloatArray | None,  # noqa: N803
@@ -646,8 +650,10 @@ class StepQP:
         return self._failed(flag, nb)
 
     def can_resolve(self) -> bool:
-        """Whether :meth:`resolve` may be called (a ready least-distance DAQP workspace, compiled)."""
-        return bool(self._ldp and self._kernels and self._ready)
+        """Whether :meth:`resolve` may be called: a ready DAQP workspace, least-distance and
+        compiled, or small (checked in plain Python)."""
+        return bool(self._ready and self.solver == "daqp"
+                    and ((self._ldp and self._kernels) or (self._small and self._last_H is not None)))
 
     def resolve(self, f: FloatArray, lower: FloatArray, upper: FloatArray) -> QPSolution:
         """:meth:`solve` again with new ``f`` and bounds, H and R as at the last call.
@@ -658,6 +664,18 @@ class StepQP:
         """
         nb = self.n_vars if self.has_var_bounds else 0
         H, rows = self._last_H, self._last_rows  # noqa: N806
+        if self._small:  # DAQP with f, as solve() does for small QPs
+            flag = self._model.update(f=f, bupper=upper, blower=lower)
+            if flag is not None and flag < 0:
+                return self._failed(flag, nb)
+            x, _, flag, info = self._model.solve()
+            if flag < 1:
+                return self._failed(flag, nb)
+            x, lam = x.copy(), info["lam"]
+            res = _verify_small(H, f, rows, lower, upper, x, lam, nb, self._h_rows)
+            if not (res[0] <= PRIMAL_TOL and res[1] <= DUAL_TOL and res[2] <= DUAL_TOL):
+                _raise_unverified("daqp", res)
+            return QPSolution(x, lam, nb, "optimal", "daqp")
         if self._h_ident:
             shift = f
         else:
