@@ -358,3 +358,45 @@ class _ShiftedAnswers:
     def solve(self):  # noqa: ANN202
         z, fval, flag, info = self.model.solve()
         return np.asarray(z) + 1e-4, fval, flag, info
+
+
+@pytest.mark.parametrize("metric", [None, "spd"])
+def test_the_hot_path_with_a_sensitivity_that_depends_on_u(metric: str | None,
+                                                           monkeypatch: pytest.MonkeyPatch) -> None:
+    """The paper's example (p = 2, a small QP) and a tanh plant with p = 12 in a box (the
+    least-distance form): new rows every step, the same steps as the general path."""
+    from feedbackopt.examples import haberle2021
+
+    rng = np.random.default_rng(8)
+    p, n = 12, 16
+    j0 = rng.normal(size=(n, p)) / np.sqrt(p)
+    u_ref = rng.normal(size=p) * 2.0
+    tanh_problem = fo.Problem(
+        fo.Cost(lambda u, y: 0.5 * float((u - u_ref) @ (u - u_ref)), lambda u, y: u - u_ref,
+                lambda u, y: np.zeros(n)),
+        fo.Box(np.full(p, -1.0), np.full(p, 1.0)), fo.Box(np.full(n, -0.4), np.full(n, 0.4)))
+    ex = haberle2021.make()
+    cases = [(ex.problem, haberle2021.h, haberle2021.jacobian, np.array([0.5, -0.5]), 0.1),
+             (tanh_problem, lambda u: np.tanh(j0 @ u),
+              lambda u: (1.0 - np.tanh(j0 @ u) ** 2)[:, None] * j0, np.zeros(p), 0.3)]
+    for problem, h, jac, u0, alpha in cases:
+        g = None if metric is None else np.diag(np.linspace(1.0, 2.0, u0.size))
+
+        def run(hot: bool) -> tuple[fo.ProjectedGradient, list[fo.StepInfo]]:
+            ctrl = fo.ProjectedGradient(problem, alpha, sensitivity=jac, metric=g)  # noqa: B023
+            if not hot:
+                monkeypatch.setattr(ctrl, "_hot_path_applies", lambda: False)
+            u, out = u0.copy(), []  # noqa: B023
+            for _ in range(15):
+                info = ctrl.step(u, h(u))  # noqa: B023
+                out.append(info)
+                u = info.u_next
+            return ctrl, out
+
+        ctrl, fast = run(True)
+        assert ctrl._hot
+        _, slow = run(False)
+        for a, b in zip(fast, slow, strict=True):
+            assert np.array_equal(a.u_next, b.u_next)
+            assert np.array_equal(a.output_multipliers, b.output_multipliers)
+        assert any(info.active_output.any() for info in fast)  # output rows bind

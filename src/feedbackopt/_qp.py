@@ -655,17 +655,23 @@ class StepQP:
         return bool(self._ready and self.solver == "daqp"
                     and ((self._ldp and self._kernels) or (self._small and self._last_H is not None)))
 
-    def resolve(self, f: FloatArray, lower: FloatArray, upper: FloatArray) -> QPSolution:
-        """:meth:`solve` again with new ``f`` and bounds, H and R as at the last call.
+    def resolve(self, f: FloatArray, lower: FloatArray, upper: FloatArray, *,
+                rows: FloatArray | None = None) -> QPSolution:
+        """:meth:`solve` again with new ``f`` and bounds (and rows), H as at the last call.
 
-        The lean form of ``solve(H, f, R, lower, upper, update_H=False, update_R=False)``
-        for the hot loop (:meth:`can_resolve` must be true): the same shift, DAQP calls
-        and verification, without re-examining H and R.
+        The lean form of ``solve(H, f, R, lower, upper, update_H=False,
+        update_R=rows is not None)`` for the hot loop (:meth:`can_resolve` must be true):
+        the same shift, DAQP calls and verification, without re-examining H. ``rows``:
+        new rows (C-contiguous, the same shape), or None to keep the last ones.
         """
         nb = self.n_vars if self.has_var_bounds else 0
-        H, rows = self._last_H, self._last_rows  # noqa: N806
+        H = self._last_H  # noqa: N806
+        if rows is None or not self.n_rows:
+            rows, new_rows = self._last_rows, None
+        else:
+            self._last_rows = new_rows = rows
         if self._small:  # DAQP with f, as solve() does for small QPs
-            flag = self._model.update(f=f, bupper=upper, blower=lower)
+            flag = self._model.update(f=f, A=new_rows, bupper=upper, blower=lower)
             if flag is not None and flag < 0:
                 return self._failed(flag, nb)
             x, _, flag, info = self._model.solve()
@@ -684,7 +690,7 @@ class StepQP:
             shift = sla.cho_solve(self._h_chol, f)
         lo_s, hi_s = self._lo_s, self._hi_s
         _kernels.shift_bounds(lower, upper, rows, shift, nb, lo_s, hi_s)
-        flag = self._model.update(bupper=hi_s, blower=lo_s)
+        flag = self._model.update(A=new_rows, bupper=hi_s, blower=lo_s)
         if flag is not None and flag < 0:
             return self._failed(flag, nb)
         z, _, flag, info = self._model.solve()

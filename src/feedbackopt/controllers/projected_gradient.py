@@ -448,6 +448,10 @@ class ProjectedGradient(Controller):
             return self._hot_step(u, y)
         jac = self.sensitivity(u)
         f = self.cost_gradient(u, y, jac)
+        return self._general_step(u, y, jac, f)
+
+    def _general_step(self, u: FloatArray, y: FloatArray, jac: Any, f: FloatArray) -> StepInfo:
+        """The step given the checked sensitivity and cost gradient at (u, y)."""
         if is_sensitivity_operator(jac):
             return self._working_set_step(u, y, jac, f)
         if self._backend is None:
@@ -466,33 +470,44 @@ class ProjectedGradient(Controller):
     def _hot_path_applies(self) -> bool:
         """Whether every later step can take :meth:`_hot_step` (decided once, after a step).
 
-        It does when nothing in the QP but its bounds and linear term can change: a box U,
-        a constant dense sensitivity, a constant metric, DAQP's least-distance workspace over
-        all rows, the compiled kernels, and no row that screening could ever leave out.
+        It does when the QP keeps its form: a box U, a dense sensitivity (constant, or a
+        callable whose rows then change), a constant metric, DAQP's workspace over all rows
+        (least-distance or small), the compiled kernels, and no row that screening could
+        ever leave out.
         """
         qp = self._qp
+        const = self.has_constant_sensitivity
         never_screened = (not self._screen or self._n_out_rows == 0
-                          or (self._screen_cand is not None and self._screen_cand.size == 0))
+                          or (const and self._screen_cand is not None and self._screen_cand.size == 0))
         return bool(self._kernels and self._input_is_box and self._metric_fun is None
-                    and self.has_constant_sensitivity and never_screened
+                    and never_screened and not self._sparse
                     and qp is not None and self._qp_key is None and qp.can_resolve()
                     and (self._out_matrix is None or not _is_sparse(self._out_matrix)))
 
     def _hot_step(self, u: FloatArray, y: FloatArray) -> StepInfo:
-        """The step when only the QP's bounds and linear term change (see _hot_path_applies).
+        """The step when the QP keeps its form (see _hot_path_applies).
 
         The same QP, solver, verification and step end as the general path, without
-        re-deciding what it decided at the first steps: the scaled rows, the workspace and
-        the metric are those of the last step.
+        re-deciding what it decided at the first steps: the row scaling, the workspace and
+        the metric are those of the last step; only the bounds, the linear term and (for a
+        sensitivity that depends on u) the rows are new.
         """
         jac = self._constant_jacobian
+        new_rows = None
+        if jac is None:  # a sensitivity that depends on u: new rows, the same scaling
+            jac = self.sensitivity(u)
+            if not isinstance(jac, np.ndarray):  # sparse or an operator now: the general path
+                self._hot = self._hot_checked = False
+                return self._general_step(u, y, jac, self.cost_gradient(u, y, jac))
+            rows = jac if self._out_matrix is None else self._out_matrix @ jac
+            new_rows = np.ascontiguousarray(rows * self._out_scale_col)
         f = self.cost_gradient(u, y, jac)
         my = y if self._out_matrix is None else np.asarray(self._out_matrix @ y, dtype=np.float64)
         lo, hi = self._lo_buf, self._hi_buf
         _kernels.offset_bounds(self._all_lower, self._all_upper, u, my, self._bound_scale, lo, hi)
         qp = self._qp
         assert qp is not None
-        sol = qp.resolve(f, lo, hi)
+        sol = qp.resolve(f, lo, hi, rows=new_rows)
         if sol.status != "optimal" or sol.x is None:  # as _solve: rebuild, relax or raise
             self._qp = None
             self._hot = False
