@@ -400,3 +400,48 @@ def test_the_hot_path_with_a_sensitivity_that_depends_on_u(metric: str | None,
             assert np.array_equal(a.u_next, b.u_next)
             assert np.array_equal(a.output_multipliers, b.output_multipliers)
         assert any(info.active_output.any() for info in fast)  # output rows bind
+
+
+def test_kernels_compile_in_memory_where_no_cache_can_be_written(monkeypatch: pytest.MonkeyPatch) -> None:
+    """A read-only install without a writable HOME: numba's cache=True raises RuntimeError
+    ("no locator available"); the kernels are then compiled without a disk cache."""
+    import numba
+
+    real = numba.njit
+    calls: list[bool] = []
+
+    def njit(*args, cache: bool = False, **kw):  # noqa: ANN002, ANN003, ANN202
+        calls.append(cache)
+        if cache:
+            raise RuntimeError("cannot cache function '_kkt_dense': no locator available for file")
+        return real(*args, cache=cache, **kw)
+
+    monkeypatch.setattr(numba, "njit", njit)
+    monkeypatch.setattr(_kernels, "_state", {})
+    H, f, R, lo, hi, k, cands = _candidates(0, True)
+    x, lam = cands[0]
+    got = _kernels.kkt_dense(H @ x, f, R, lo, hi, x, lam, k)
+    assert calls == [True, False]  # tried the cache, compiled without it
+    np.testing.assert_allclose(got, _qp._kkt_residuals(H @ x, f, R, lo, hi, x, lam, k), rtol=1e-9, atol=1e-15)
+
+
+@pytest.mark.parametrize("make", [
+    lambda pr: fo.ProjectedGradient(pr.problem, 0.5, sensitivity=pr.jacobian),
+    lambda pr: fo.PrimalDual(pr.problem, 0.5, dual_step_size=0.5, sensitivity=pr.jacobian),
+    lambda pr: fo.Penalty(pr.problem, 0.05, weight=10.0, sensitivity=pr.jacobian),
+], ids=["projected-gradient", "primal-dual", "penalty"])
+def test_non_finite_u_or_y_after_the_first_step_names_it(make) -> None:  # noqa: ANN001
+    """As at the first step: a NonFiniteError naming u or y, not a solver's or a cost's failure."""
+    pr = scale_problems.make("dense", 30)
+    ctrl = make(pr)
+    u = pr.u0.copy()
+    for _ in range(3):
+        u = ctrl.step(u, pr.h(u)).u_next
+    y = pr.h(u)
+    for bad, name, what in ((np.nan, "y", "NaN"), (np.inf, "y", "inf"), (np.nan, "u", "NaN"),
+                            (-np.inf, "u", "inf")):
+        uu, yy = u.copy(), y.copy()
+        (yy if name == "y" else uu)[4] = bad
+        with pytest.raises(errors.NonFiniteError, match=rf"^{name} .*{what}.* index 4"):
+            ctrl.step(uu, yy)
+    assert np.all(np.isfinite(ctrl.step(u, y).u_next))  # and it goes on

@@ -7,8 +7,9 @@ than the solver. These kernels do the same arithmetic in one call each. Without 
 (:func:`available` is False) :mod:`feedbackopt._qp` uses its numpy versions, which give
 the same results to round-off (``tests/test_kernels.py`` compares them).
 
-Every array argument is C-contiguous float64 (the callers make sure of it), so each kernel
-compiles once (cached on disk by numba). The dot products allow reassociation (SIMD);
+Every array argument is float64 (the callers make sure of it; C-contiguous where they can),
+so each kernel compiles once, at its first use, and is cached on disk by numba (in memory
+where no cache location is writable, see :func:`compile_kernel`). The dot products allow reassociation (SIMD);
 nothing else is relaxed: NaN and infinite values keep their IEEE meaning.
 
 This module imports nothing from feedbackopt.
@@ -21,7 +22,7 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["available", "finish_box_step", "kept_bounds", "kkt_dense", "offset_bounds",
+__all__ = ["available", "compile_kernel", "finish_box_step", "kept_bounds", "kkt_dense", "offset_bounds",
            "scatter_kept", "screen_rows", "shift_bounds", "violated_rows"]
 
 _FASTMATH = {"reassoc", "contract"}  # SIMD dot products; no "nnan"/"ninf": NaN must propagate
@@ -258,26 +259,44 @@ def _scatter_kept(lam, n_in, keep, n_out, sides):  # noqa: ANN001, ANN202
     return out, kept
 
 
+#: the kernels whose sums of products may be reassociated (SIMD); the others are elementwise
+_SIMD = frozenset({"kkt_dense", "shift_bounds", "screen_rows", "violated_rows"})
+
+
 def available() -> bool:
     """Whether the compiled kernels can be used (numba importable); imports numba once."""
     if "ok" not in _state:
         try:
-            import numba
-        except ImportError:
+            import numba  # noqa: F401
+        except Exception:  # noqa: BLE001 - any failure to load numba: the numpy code runs
             _state["ok"] = False
         else:
-            jit = numba.njit(cache=True, nogil=True, fastmath=_FASTMATH)
-            _state["kkt_dense"] = jit(_kkt_dense)
-            _state["shift_bounds"] = jit(_shift_bounds)
-            exact = numba.njit(cache=True, nogil=True)  # elementwise: numpy's results bit for bit
-            _state["offset_bounds"] = exact(_offset_bounds)
-            _state["finish_box_step"] = exact(_finish_box_step)
-            for name in ("screen_rows", "violated_rows"):  # sums of products: SIMD
-                _state[name] = jit(globals()["_" + name])
-            for name in ("kept_bounds", "scatter_kept"):
-                _state[name] = exact(globals()["_" + name])
             _state["ok"] = True
     return bool(_state["ok"])
+
+
+def compile_kernel(fn: Any, *, fastmath: bool = False) -> Any:
+    """``numba.njit(fn)``, cached on disk where numba finds a writable place, in memory if not.
+
+    numba caches next to the source file, else in the user's cache directory
+    (``NUMBA_CACHE_DIR`` sets it); an installation that can write to neither (a read-only
+    site-packages and no writable HOME) compiles in memory, once per process.
+    """
+    import numba
+
+    opts: dict[str, Any] = {"nogil": True, "fastmath": _FASTMATH if fastmath else False}
+    try:
+        return numba.njit(cache=True, **opts)(fn)
+    except RuntimeError:  # "cannot cache function ...: no locator available"
+        return numba.njit(cache=False, **opts)(fn)
+
+
+def _get(name: str) -> Any:
+    """The compiled kernel ``name`` (compiled or loaded from the cache at its first use)."""
+    kernel = _state.get(name)
+    if kernel is None:
+        kernel = _state[name] = compile_kernel(globals()["_" + name], fastmath=name in _SIMD)
+    return kernel
 
 
 def kkt_dense(hx: np.ndarray, f: np.ndarray, R: np.ndarray, lower: np.ndarray,  # noqa: N803
@@ -289,20 +308,20 @@ def kkt_dense(hx: np.ndarray, f: np.ndarray, R: np.ndarray, lower: np.ndarray,  
     ``R`` of shape (m, n) (m may be 0), ``lower``/``upper``/``lam`` of length nb + m.
     Call :func:`available` first.
     """
-    res = _state["kkt_dense"](hx, f, R, lower, upper, x, lam, nb)
+    res = _get("kkt_dense")(hx, f, R, lower, upper, x, lam, nb)
     return float(res[0]), float(res[1]), float(res[2])
 
 
 def shift_bounds(lower: np.ndarray, upper: np.ndarray, R: np.ndarray, s: np.ndarray,  # noqa: N803
                  nb: int, lo_out: np.ndarray, hi_out: np.ndarray) -> None:
     """``lo_out = lower + E s`` and ``hi_out = upper + E s`` (``E = [I; R]``), compiled."""
-    _state["shift_bounds"](lower, upper, R, s, nb, lo_out, hi_out)
+    _get("shift_bounds")(lower, upper, R, s, nb, lo_out, hi_out)
 
 
 def offset_bounds(lower: np.ndarray, upper: np.ndarray, head: np.ndarray, tail: np.ndarray,
                   scale: np.ndarray, lo_out: np.ndarray, hi_out: np.ndarray) -> None:
     """``lo_out = (lower - [head; tail]) * scale``, ``hi_out`` likewise, compiled (no concatenation)."""
-    _state["offset_bounds"](lower, upper, head, tail, scale, lo_out, hi_out)
+    _get("offset_bounds")(lower, upper, head, tail, scale, lo_out, hi_out)
 
 
 def finish_box_step(u: np.ndarray, w: np.ndarray, alpha: float, lo: np.ndarray, hi: np.ndarray,
@@ -313,7 +332,7 @@ def finish_box_step(u: np.ndarray, w: np.ndarray, alpha: float, lo: np.ndarray, 
     ``u+ = clip(u + alpha w, lo, hi)`` (Lemma 2 exactly), the residual ``|u+ - u| / alpha``,
     the multipliers ``max(lam[gather] * mult_scale, 0)`` and the mask where they are positive.
     """
-    u_next, mult, active, res = _state["finish_box_step"](u, w, alpha, lo, hi, lam, gather, mult_scale)
+    u_next, mult, active, res = _get("finish_box_step")(u, w, alpha, lo, hi, lam, gather, mult_scale)
     return u_next, mult, active, float(res)
 
 
@@ -326,7 +345,7 @@ def screen_rows(rows: np.ndarray, cand: np.ndarray, lo: np.ndarray, hi: np.ndarr
     bool mask of rows kept whatever, ``lo``/``hi`` U's box. Returns the kept rows
     (increasing), or None when U's box gives no finite bound (every row is kept).
     """
-    keep, count = _state["screen_rows"](rows, cand, lo, hi, u, my, lower, upper, always)
+    keep, count = _get("screen_rows")(rows, cand, lo, hi, u, my, lower, upper, always)
     return None if count < 0 else keep
 
 
@@ -334,19 +353,19 @@ def kept_bounds(in_lo: np.ndarray, in_hi: np.ndarray, head: np.ndarray, in_scale
                 out_lo: np.ndarray, out_hi: np.ndarray, my: np.ndarray, out_scale: np.ndarray,
                 keep: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """``(lower, upper)`` of the screened QP: input rows, then the kept output rows, compiled."""
-    lo, hi = _state["kept_bounds"](in_lo, in_hi, head, in_scale, out_lo, out_hi, my, out_scale, keep)
+    lo, hi = _get("kept_bounds")(in_lo, in_hi, head, in_scale, out_lo, out_hi, my, out_scale, keep)
     return lo, hi
 
 
 def violated_rows(rows: np.ndarray, w: np.ndarray, alpha: float, my: np.ndarray, lower: np.ndarray,
                   upper: np.ndarray, keep: np.ndarray) -> np.ndarray:
     """The rows not in ``keep`` that ``my + alpha rows w`` violates (or makes NaN), compiled."""
-    bad, _ = _state["violated_rows"](rows, w, alpha, my, lower, upper, keep)
+    bad, _ = _get("violated_rows")(rows, w, alpha, my, lower, upper, keep)
     return bad
 
 
 def scatter_kept(lam: np.ndarray, n_in: int, keep: np.ndarray, n_out: int, sides: np.ndarray
                  ) -> tuple[np.ndarray, int]:
     """The screened QP's multipliers spread over all rows, and ``sides[keep].sum()``, compiled."""
-    out, kept = _state["scatter_kept"](lam, n_in, keep, n_out, sides)
+    out, kept = _get("scatter_kept")(lam, n_in, keep, n_out, sides)
     return out, int(kept)

@@ -349,6 +349,24 @@ class Controller(ABC):
         step = self._step_index + (0 if self._checked else 1)
         return f"step {step} of {type(self).__name__}, u = {_short(u)}"
 
+    def _step_inputs(self, u: ArrayLike, y: ArrayLike) -> tuple[FloatArray, FloatArray]:
+        """``u`` and ``y`` as float arrays, checked at every step (shape, finite).
+
+        The first step checks everything (:meth:`_check_first`); later steps test the shapes
+        and finiteness cheaply and, when a test fails, raise the same error naming ``u`` or
+        ``y`` (:class:`~feedbackopt.errors.ShapeError`, :class:`~feedbackopt.errors.NonFiniteError`)
+        instead of letting a NaN surface later as a solver's or a model's failure.
+        """
+        u = np.asarray(u, dtype=np.float64)
+        y = np.asarray(y, dtype=np.float64)
+        if not self._checked:
+            self._check_first(u, y)
+        elif (u.shape != self._grad_u_shape or y.shape != self._grad_y_shape
+              or not (_all_finite(u) and _all_finite(y))):
+            u = as_vector(u, "u", size=self.problem.n_inputs)
+            y = as_vector(y, "y", size=self.problem.n_outputs)
+        return u, y
+
     # -- checks done once ----------------------------------------------------------------------
     def _check_first(self, u: FloatArray, y: FloatArray) -> None:
         p, n = self.problem.n_inputs, self.problem.n_outputs

@@ -85,10 +85,7 @@ class Penalty(Controller):
         ModelError
             If the sensitivity or a cost gradient fails its check.
         """
-        u = np.asarray(u, dtype=np.float64)
-        y = np.asarray(y, dtype=np.float64)
-        if not self._checked:
-            self._check_first(u, y)
+        u, y = self._step_inputs(u, y)
         self._step_index += 1
         u_next, g_rows = penalized_primal_step(self, u, y, self._c, self._d, self._weight)
         residual = float(np.linalg.norm(u_next - u)) / self.step_size

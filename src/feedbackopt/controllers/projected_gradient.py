@@ -12,7 +12,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from .. import _kernels
 from .._qp import PRIMAL_TOL, StepQP, project_onto, resolve_solver, solve_qp_once
-from .._validation import as_matrix, as_vector, check_positive, check_spd
+from .._validation import as_matrix, check_positive, check_spd
 from ..errors import (
     InfeasibleStepError,
     InvalidArgumentError,
@@ -434,15 +434,9 @@ class ProjectedGradient(Controller):
         SolverError
             If the QP solver fails or its answer does not verify.
         """
-        u = np.asarray(u, dtype=np.float64)
-        y = np.asarray(y, dtype=np.float64)
-        if not self._checked:
-            self._check_first(u, y)
-        elif u.shape != self._grad_u_shape or y.shape != self._grad_y_shape:
-            # every step: the compiled passes index by the problem's sizes, so a mis-sized
-            # u or y must stop here (a ShapeError naming it), not reach them
-            u = as_vector(u, "u", size=self.problem.n_inputs)
-            y = as_vector(y, "y", size=self.problem.n_outputs)
+        # every step: the compiled passes index by the problem's sizes, so a mis-sized u or
+        # y must stop here (a ShapeError naming it), not reach them
+        u, y = self._step_inputs(u, y)
         self._step_index += 1
         if self._hot:
             return self._hot_step(u, y)

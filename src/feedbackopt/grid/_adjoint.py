@@ -20,12 +20,9 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-FloatArray = NDArray[np.float64]
+from .. import _kernels as _compiled
 
-try:  # numba is in the grid extra; this module is imported only when rows are asked for
-    import numba
-except ImportError:  # pragma: no cover
-    numba = None  # type: ignore[assignment]
+FloatArray = NDArray[np.float64]
 
 
 def _upper_t_solve(indptr, indices, data, y):  # noqa: ANN001, ANN202
@@ -57,15 +54,15 @@ def _unit_lower_t_solve(indptr, indices, data, y):  # noqa: ANN001, ANN202
                     y[j, c] -= v * y[i, c]
 
 
-if numba is not None:
-    _KERNELS: Any = (numba.njit(cache=True, nogil=True)(_upper_t_solve),
-                     numba.njit(cache=True, nogil=True)(_unit_lower_t_solve))
-else:  # pragma: no cover
-    _KERNELS = None
+_KERNELS: Any = None  # the compiled sweeps, made at the first use (None without numba)
 
 
 def _kernels() -> Any:
     """The compiled triangular solves (None without numba)."""
+    global _KERNELS
+    if _KERNELS is None and _compiled.available():
+        _KERNELS = (_compiled.compile_kernel(_upper_t_solve),
+                    _compiled.compile_kernel(_unit_lower_t_solve))
     return _KERNELS
 
 
@@ -87,7 +84,7 @@ class AdjointSolver:
 
     def is_fast(self, k: int) -> bool:
         """Whether ``k`` right-hand sides go through the compiled solves."""
-        return _KERNELS is not None and k >= self.MIN_RHS
+        return k >= self.MIN_RHS and _kernels() is not None
 
     @property
     def perm_c(self) -> NDArray[np.int64]:
@@ -109,7 +106,7 @@ class AdjointSolver:
 
         ``z`` (n, k), C-ordered, is overwritten.
         """
-        upper_t_solve, unit_lower_t_solve = _KERNELS
+        upper_t_solve, unit_lower_t_solve = _kernels()
         lp, li, lx, up, ui, ux = self._prepare()
         upper_t_solve(up, ui, ux, z)
         unit_lower_t_solve(lp, li, lx, z)
