@@ -23,7 +23,7 @@ three alike. The figures are medians over the states.
 Targets (issue 8): step <= 1.5x the floor for p >= 100; the feeder-like p = 3000 under 50 ms
 per step; memory linear in the nonzeros on the sparse path.
 
-Run (about 4 min on 2 cores; ``--quick``: p = 10, 100, 300, under a minute)::
+Run (about 30 s on 2 cores; ``--quick``: p = 10, 100, 300, about 20 s)::
 
     PYTHONPATH=src python benchmarks/bench_scale.py --out out/bench_scale
 
