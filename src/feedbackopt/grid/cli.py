@@ -630,7 +630,8 @@ def run_network(network: Any, *, algorithm: str = "projected-gradient", step_siz
         status, message, iterations, cost (in the set-point units of
         :meth:`Result.summary <feedbackopt.Result.summary>`, kW-based), cost_units,
         cost_peer_w2 (grid-feedback-optimizer's W^2 number of the same cost), v_min,
-        v_max, max_line_loading, max_trafo_loading, max_violation, ms_per_iteration and
+        v_max, max_line_loading, max_trafo_loading, max_violation, ms_per_iteration (the
+        loop's wall time over its iterations, one-off costs of the first step included) and
         more (None where a run ended without a finite measurement); ``"_result"`` and
         ``"_plant"`` hold the :class:`~feedbackopt.Result` and the plant.
 
