@@ -445,3 +445,18 @@ def test_non_finite_u_or_y_after_the_first_step_names_it(make) -> None:  # noqa:
         with pytest.raises(errors.NonFiniteError, match=rf"^{name} .*{what}.* index 4"):
             ctrl.step(uu, yy)
     assert np.all(np.isfinite(ctrl.step(u, y).u_next))  # and it goes on
+
+
+def test_an_infeasible_step_from_a_u_outside_u_says_so() -> None:
+    pr = scale_problems.make("dense", 30)
+    ctrl = fo.ProjectedGradient(pr.problem, 0.5, sensitivity=pr.jacobian)
+    u = pr.u0.copy()
+    for _ in range(3):
+        u = ctrl.step(u, pr.h(u)).u_next
+    far = np.full(30, 5.0)  # U is the box [-1, 1]
+    with pytest.raises(errors.InfeasibleStepError, match=r"u itself is outside U \(by 4\)"):
+        ctrl.step(far, pr.h(far) + 50.0)
+    y_bad = pr.h(u) + 50.0
+    with pytest.raises(errors.InfeasibleStepError) as caught:
+        ctrl.step(u, y_bad)
+    assert "outside U" not in str(caught.value)  # u in U: no such note

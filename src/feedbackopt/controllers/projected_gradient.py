@@ -791,11 +791,14 @@ class ProjectedGradient(Controller):
             coeffs = " + ".join(f"{ci[j]:g}*y[{j}]" for j in np.flatnonzero(ci)[:8])
             parts.append(f"row {int(i)} ({coeffs} <= {d[i]:g}; needs relaxing by {slack[i]:.3g})")
         more = f" and {rows.size - 10} more" if rows.size > 10 else ""
+        off = self.problem.input_set.violation(u)
+        outside = (f" Note that u itself is outside U (by {off:.3g}): the controller keeps its "
+                   "own inputs in U (Lemma 2); this u came from elsewhere." if off > 1e-9 else "")
         return (
             f"step QP is infeasible (Assumption 2 fails) at u = {_brief(u)}: the linearized "
             "output constraints " + ", ".join(parts) + more
             + " cannot be met together with the input constraints. "
-            "Pass on_infeasible='relax' to continue with relaxed output rows."
+            "Pass on_infeasible='relax' to continue with relaxed output rows." + outside
         )
 
     def _relaxed_step(self, u: FloatArray, y: FloatArray, metric: Any, f: FloatArray,
