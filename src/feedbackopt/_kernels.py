@@ -1,16 +1,24 @@
-"""Compiled kernels of the hot loop (numba): the verification of a dense QP answer and the
-shift of a QP into DAQP's least-distance form, each one pass over the rows.
+"""Compiled kernels of the hot loop (numba), each one pass over the rows or entries.
+
+* :func:`kkt_dense`: the verification of a dense QP answer (:func:`feedbackopt._qp.verify_solution`);
+* :func:`shift_bounds`: the shift of a QP into DAQP's least-distance form (:class:`~feedbackopt._qp.StepQP`);
+* :func:`offset_bounds`, :func:`kept_bounds`: the bounds of the step QP, eq. (11);
+* :func:`finish_box_step`: the end of a step with a box U (the clip of Lemma 2, the residual,
+  the multiplier maps);
+* :func:`screen_rows`, :func:`violated_rows`, :func:`scatter_kept`: the output-row screening
+  of :class:`~feedbackopt.ProjectedGradient` and its check.
 
 A step of a dense problem with a hundred inputs spends about 11 µs in DAQP; the numpy code
 around it (two dozen calls of about half a microsecond each, whatever the size) cost more
 than the solver. These kernels do the same arithmetic in one call each. Without numba
-(:func:`available` is False) :mod:`feedbackopt._qp` uses its numpy versions, which give
-the same results to round-off (``tests/test_kernels.py`` compares them).
+(:func:`available` is False) the callers use their numpy versions, which give the same
+results to round-off (``tests/test_kernels.py`` compares them).
 
 Every array argument is float64 (the callers make sure of it; C-contiguous where they can),
 so each kernel compiles once, at its first use, and is cached on disk by numba (in memory
-where no cache location is writable, see :func:`compile_kernel`). The dot products allow reassociation (SIMD);
-nothing else is relaxed: NaN and infinite values keep their IEEE meaning.
+where no cache location is writable, see :func:`compile_kernel`). The dot products allow
+reassociation (SIMD); nothing else is relaxed: NaN and infinite values keep their IEEE
+meaning.
 
 This module imports nothing from feedbackopt.
 """
@@ -22,8 +30,8 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["available", "compile_kernel", "finish_box_step", "kept_bounds", "kkt_dense", "offset_bounds",
-           "scatter_kept", "screen_rows", "shift_bounds", "violated_rows"]
+__all__ = ["available", "compile_kernel", "finish_box_step", "kept_bounds", "kkt_dense",
+           "offset_bounds", "scatter_kept", "screen_rows", "shift_bounds", "violated_rows"]
 
 _FASTMATH = {"reassoc", "contract"}  # SIMD dot products; no "nnan"/"ninf": NaN must propagate
 _state: dict[str, Any] = {}
