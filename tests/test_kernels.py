@@ -21,6 +21,20 @@ import scale_problems  # noqa: E402
 pytestmark = pytest.mark.skipif(not _kernels.available(), reason="numba not installed")
 
 
+class _ShiftedAnswers:
+    """A daqp.Model whose answers are moved by 1e-4 (a wrong answer with a success flag)."""
+
+    def __init__(self, model) -> None:  # noqa: ANN001
+        self.model = model
+
+    def update(self, **kw):  # noqa: ANN003, ANN202
+        return self.model.update(**kw)
+
+    def solve(self):  # noqa: ANN202
+        z, fval, flag, info = self.model.solve()
+        return np.asarray(z) + 1e-4, fval, flag, info
+
+
 def _qp_data(seed: int, n: int = 40, m: int = 60, nb: bool = True):  # noqa: ANN202
     rng = np.random.default_rng(seed)
     a = rng.normal(size=(n, n))
@@ -146,18 +160,7 @@ def test_least_distance_form_gives_the_qps_answer_and_multipliers(metric: str) -
                                                                                            "failed")
     assert ldp.solve(H, f, R, lo, hi, update_H=False, update_R=False).status == "optimal"  # rebuilt
 
-    class Lying:
-        def __init__(self, model) -> None:  # noqa: ANN001
-            self.model = model
-
-        def update(self, **kw):  # noqa: ANN003, ANN202
-            return self.model.update(**kw)
-
-        def solve(self):  # noqa: ANN202
-            z, fval, flag, info = self.model.solve()
-            return np.asarray(z) + 1e-4, fval, flag, info
-
-    ldp._model = Lying(ldp._model)
+    ldp._model = _ShiftedAnswers(ldp._model)
     with pytest.raises(errors.SolverError, match="does not verify"):
         ldp.solve(H, f, R, lo, hi, update_H=False, update_R=False)
 
@@ -344,20 +347,6 @@ def test_the_hot_path_gives_the_general_paths_steps(kind: str, p: int,
     monkeypatch.setattr(ctrl._qp, "_model", _ShiftedAnswers(ctrl._qp._model))
     with pytest.raises(errors.SolverError, match="does not verify"):
         ctrl.step(u, pr.h(u))
-
-
-class _ShiftedAnswers:
-    """A daqp.Model whose answers are moved by 1e-4 (a wrong answer with a success flag)."""
-
-    def __init__(self, model) -> None:  # noqa: ANN001
-        self.model = model
-
-    def update(self, **kw):  # noqa: ANN003, ANN202
-        return self.model.update(**kw)
-
-    def solve(self):  # noqa: ANN202
-        z, fval, flag, info = self.model.solve()
-        return np.asarray(z) + 1e-4, fval, flag, info
 
 
 @pytest.mark.parametrize("metric", [None, "spd"])

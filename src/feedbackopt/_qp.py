@@ -650,59 +650,20 @@ class StepQP:
         return self._failed(flag, nb)
 
     def can_resolve(self) -> bool:
-        """Whether :meth:`resolve` may be called: a ready DAQP workspace, least-distance and
-        compiled, or small (checked in plain Python)."""
-        return bool(self._ready and self.solver == "daqp"
-                    and ((self._ldp and self._kernels) or (self._small and self._last_H is not None)))
+        """Whether :meth:`resolve` may be called: a ready DAQP workspace with a verified solve."""
+        return bool(self._ready and self.solver == "daqp" and self._last_H is not None)
 
     def resolve(self, f: FloatArray, lower: FloatArray, upper: FloatArray, *,
                 rows: FloatArray | None = None) -> QPSolution:
         """:meth:`solve` again with new ``f`` and bounds (and rows), H as at the last call.
 
-        The lean form of ``solve(H, f, R, lower, upper, update_H=False,
-        update_R=rows is not None)`` for the hot loop (:meth:`can_resolve` must be true):
-        the same shift, DAQP calls and verification, without re-examining H. ``rows``:
-        new rows (C-contiguous, the same shape), or None to keep the last ones.
+        ``solve(H, f, R, lower, upper, update_H=False, update_R=rows is not None)`` with
+        the H and R of the last verified solve, for the hot loop (:meth:`can_resolve` must
+        be true). ``rows``: new rows (the same shape), or None to keep the last ones.
         """
-        nb = self.n_vars if self.has_var_bounds else 0
-        H = self._last_H  # noqa: N806
-        if rows is None or not self.n_rows:
-            rows, new_rows = self._last_rows, None
-        else:
-            self._last_rows = new_rows = rows
-        if self._small:  # DAQP with f, as solve() does for small QPs
-            flag = self._model.update(f=f, A=new_rows, bupper=upper, blower=lower)
-            if flag is not None and flag < 0:
-                return self._failed(flag, nb)
-            x, _, flag, info = self._model.solve()
-            if flag < 1:
-                return self._failed(flag, nb)
-            x, lam = x.copy(), info["lam"]
-            res = _verify_small(H, f, rows, lower, upper, x, lam, nb, self._h_rows)
-            if not (res[0] <= PRIMAL_TOL and res[1] <= DUAL_TOL and res[2] <= DUAL_TOL):
-                _raise_unverified("daqp", res)
-            return QPSolution(x, lam, nb, "optimal", "daqp")
-        if self._h_ident:
-            shift = f
-        else:
-            import scipy.linalg as sla
-
-            shift = sla.cho_solve(self._h_chol, f)
-        lo_s, hi_s = self._lo_s, self._hi_s
-        _kernels.shift_bounds(lower, upper, rows, shift, nb, lo_s, hi_s)
-        flag = self._model.update(A=new_rows, bupper=hi_s, blower=lo_s)
-        if flag is not None and flag < 0:
-            return self._failed(flag, nb)
-        z, _, flag, info = self._model.solve()
-        if flag < 1:
-            return self._failed(flag, nb)
-        x = z - shift
-        lam = info["lam"]
-        hx = x if self._h_ident else np.asarray(H @ x, dtype=np.float64)
-        res = _kernels.kkt_dense(hx, f, rows, lower, upper, x, lam, nb)
-        if not (res[0] <= PRIMAL_TOL and res[1] <= DUAL_TOL and res[2] <= DUAL_TOL):
-            _raise_unverified("daqp", res)
-        return QPSolution(x, lam, nb, "optimal", "daqp")
+        new = rows is not None and self.n_rows > 0
+        return self.solve(self._last_H, f, rows if new else self._last_rows, lower, upper,
+                          update_H=False, update_R=new)
 
     def _verified(self, H: FloatArray, f: FloatArray, R: FloatArray | None, lower: FloatArray,  # noqa: N803
                   upper: FloatArray, x: FloatArray, lam: FloatArray, nb: int,

@@ -509,17 +509,22 @@ class ProjectedGradient(Controller):
             if sol.status == "infeasible":
                 return self._conclude(u, y, self._metric, f, jac, None, None)
             raise SolverError(f"the step QP solver {self._backend!r} failed ({self._where(u)})")
-        w = sol.x
+        return self._compiled_box_end(u, sol.x, sol.multipliers, self._n_ineq_out)
+
+    def _compiled_box_end(self, u: FloatArray, w: FloatArray, signed: FloatArray,
+                          n_kept: int) -> StepInfo:
+        """Eq. (6) with a box U and its record, compiled: the clip (Lemma 2), the residual
+        and the multiplier maps from the QP's signed multipliers."""
         lo_u, hi_u = self._input_box_bounds
         u_next, mult, act, residual = _kernels.finish_box_step(
-            u, w, self.step_size, lo_u, hi_u, sol.multipliers, self._mult_gather_c, self._mult_scale)
+            u, w, self.step_size, lo_u, hi_u, signed, self._mult_gather_c, self._mult_scale)
         if not math.isfinite(residual):
             raise SolverError(f"the step is not finite ({self._where(u)})")
         q = self._q
         return make_step_info(u_next=u_next, direction=w, residual=residual,
                               input_multipliers=mult[:q], output_multipliers=mult[q:],
                               active_input=act[:q], active_output=act[q:], relaxed=False,
-                              slack=self._zero_slack, n_kept_rows=self._n_ineq_out)
+                              slack=self._zero_slack, n_kept_rows=n_kept)
 
     def _conclude(self, u: FloatArray, y: FloatArray, metric: Any, f: FloatArray, jac: Any,
                   sol: tuple[FloatArray, FloatArray] | None, keep: NDArray[np.intp] | None
@@ -527,18 +532,8 @@ class ProjectedGradient(Controller):
         """The step from the QP's answer (or, None, from the relaxed QP): eq. (6) and its record."""
         relaxed = False
         n_kept = self._n_ineq_out if keep is None else int(np.add.reduce(self._out_sides[keep]))
-        if sol is not None and self._kernels and self._input_is_box:  # the compiled end
-            w = sol[0]
-            lo_u, hi_u = self._input_box_bounds
-            u_next, mult, act, residual = _kernels.finish_box_step(
-                u, w, self.step_size, lo_u, hi_u, sol[1], self._mult_gather_c, self._mult_scale)
-            if not math.isfinite(residual):
-                raise SolverError(f"the step is not finite ({self._where(u)})")
-            q = self._q
-            return make_step_info(u_next=u_next, direction=w, residual=residual,
-                                  input_multipliers=mult[:q], output_multipliers=mult[q:],
-                                  active_input=act[:q], active_output=act[q:], relaxed=False,
-                                  slack=self._zero_slack, n_kept_rows=n_kept)
+        if sol is not None and self._kernels and self._input_is_box:
+            return self._compiled_box_end(u, sol[0], sol[1], n_kept)
         if sol is not None:
             w = sol[0]
             mult = np.maximum(sol[1][self._mult_gather] * self._mult_scale, 0.0)
