@@ -288,11 +288,14 @@ def parts(p: int, n_steps: int = 30) -> dict[str, float]:
     After ``n_steps`` closed-loop steps (DAQP then solves in one or two iterations), at one
     state: the whole ``ProjectedGradient.step``; the floor (a ``daqp.Model`` on the QP as
     written, eq. (11): ``update(f=..., bupper=..., blower=...)`` and ``solve()``); the step's
-    own DAQP calls (its model holds the least-distance form, so ``update`` only copies the
-    bounds); the shift of the bounds into that form; the verification of the answer; the
-    checked cost gradient and the QP bounds; "rest" is what the step spends besides
-    (multiplier maps, the clip into U, the residual, the step record, the calls between).
-    Least of 7 repeats.
+    own DAQP calls (its workspace holds the least-distance form, so the update only copies
+    the bounds; with DAQP's C workspace timed here through ctypes, which the step calls from
+    compiled code); the shift of the bounds into that form; the verification of the answer;
+    the checked cost gradient and the QP bounds. With the lean step (one compiled call for
+    the bounds, the shift, DAQP, the verification and the step end) also that call alone and
+    the two gradient callables with their checks; "rest" is then the step less these two
+    (the input checks, the step record, the calls between); without it, the step less the
+    pieces. Least of 7 repeats.
     """
     import timeit
 
@@ -330,9 +333,15 @@ def parts(p: int, n_steps: int = 30) -> dict[str, float]:
         f_model.update(f=f_grad, bupper=bu, blower=bl)
         f_model.solve()
 
+    ws = qp._ws
+
     def own_solve() -> None:
-        model.update(bupper=hi_s, blower=lo_s)
-        model.solve()
+        if ws is not None:  # DAQP's C workspace (here through ctypes; the step calls it compiled)
+            ws.update_bounds()
+            ws.solve()
+        else:
+            model.update(bupper=hi_s, blower=lo_s)
+            model.solve()
 
     if _kernels.available():
         def verify() -> None:
@@ -349,6 +358,21 @@ def parts(p: int, n_steps: int = 30) -> dict[str, float]:
             np.add(lower, es, out=lo_s)
             np.add(upper, es, out=hi_s)
 
+    lean: dict[str, Any] = {}
+    if ctrl._lean:
+        from feedbackopt.controllers.base import _call_model
+
+        cost = pr.problem.cost
+        gu, gy = cost.grad_u(u, y), cost.grad_y(u, y)
+
+        def lean_call() -> None:
+            qp.lean_box_step(u, y, gu, gy, ctrl._lean_jac)
+
+        def callables() -> None:
+            _call_model(cost.grad_u, u, y, "cost.grad_u", ctrl._grad_u_shape, ctrl._where)
+            _call_model(cost.grad_y, u, y, "cost.grad_y", ctrl._grad_y_shape, ctrl._where)
+
+        lean = {"the lean step's compiled call": lean_call, "gradient callables (checked)": callables}
     pieces = {
         "step": lambda: ctrl.step(u, y),
         "floor: daqp update + solve": floor_solve,
@@ -358,9 +382,14 @@ def parts(p: int, n_steps: int = 30) -> dict[str, float]:
         "cost gradient (checked)": lambda: ctrl.cost_gradient(u, y, pr.jacobian),
         "QP bounds": lambda: ctrl._qp_bounds(u, y, None),
     }
+    pieces.update(lean)
     number = max(20, 200000 // (p * p))
     out = {k: 1e6 * min(timeit.repeat(fn, number=number, repeat=7)) / number for k, fn in pieces.items()}
-    out["rest"] = out["step"] - sum(v for k, v in out.items() if k not in ("step", "floor: daqp update + solve"))
+    if lean:
+        out["rest"] = out["step"] - sum(out[k] for k in lean)
+    else:
+        out["rest"] = out["step"] - sum(v for k, v in out.items()
+                                        if k not in ("step", "floor: daqp update + solve"))
     return out
 
 

@@ -275,10 +275,12 @@ def build_net(name: str) -> Any:
 STEPS = {"small": 200, "large": 2}
 TOL = 1e-6
 STEP_SIZE = 0.5
-#: tight power flows, so that finite differences through the engine resolve 1e-4; not
-#: tighter: 1e-11 MVA is at the rounding floor of the MV nets (on mv_oberrhein Newton
+#: tight power flows, so that finite differences through the engine resolve 1e-4 (at
+#: power-grid-model's default 1e-8 pu a transformer loading of 1-MV-rural--0-sw moves by
+#: 2e-3 of itself from run to run); not tighter: 1e-11 MVA is at the rounding floor of the MV nets (on mv_oberrhein Newton
 #: stalls above 1e-12 from any start and misses 1e-11 from some)
-ENGINE_OPTIONS: dict[str, dict[str, Any]] = {"pandapower": {"tolerance_mva": 1e-10}}
+ENGINE_OPTIONS: dict[str, dict[str, Any]] = {"pandapower": {"tolerance_mva": 1e-10},
+                                             "power-grid-model": {"tolerance": 1e-9}}
 
 
 @dataclass

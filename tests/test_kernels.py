@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 import feedbackopt as fo
-from feedbackopt import _kernels, _qp, errors
+from feedbackopt import _daqp_c, _kernels, _qp, errors
 
 sys.path.insert(0, str(__import__("pathlib").Path(__file__).resolve().parent.parent / "benchmarks"))
 import scale_problems  # noqa: E402
@@ -33,6 +33,32 @@ class _ShiftedAnswers:
     def solve(self):  # noqa: ANN202
         z, fval, flag, info = self.model.solve()
         return np.asarray(z) + 1e-4, fval, flag, info
+
+
+@pytest.fixture(params=["c", "model"])
+def daqp_path(request: pytest.FixtureRequest, monkeypatch: pytest.MonkeyPatch) -> str:
+    """DAQP through its C workspace (feedbackopt._daqp_c) or through daqp.Model."""
+    if request.param == "c":
+        if not _daqp_c.available():
+            pytest.skip("DAQP's C workspace is not usable with this daqp")
+    else:
+        monkeypatch.setitem(_daqp_c._state, "ok", False)
+    return str(request.param)
+
+
+def _make_daqp_lie(qp: _qp.StepQP, monkeypatch: pytest.MonkeyPatch) -> None:
+    """Make DAQP report success on answers that are not the QP's: through the C workspace,
+    DAQP keeps rows 5% larger than those the answer is checked against; through daqp.Model,
+    answers moved by 1e-4."""
+    ws = qp._ws
+    if ws is not None:
+        rows = ws.A
+        ws.set_rows(1.05 * rows)
+        assert ws.update_bounds(rows_changed=True) >= 0
+        ws.A = rows  # what the step and its check use; DAQP's factor stays on 1.05 * rows
+        ws.problem.A = rows.ctypes.data
+    else:
+        monkeypatch.setattr(qp, "_model", _ShiftedAnswers(qp._model))
 
 
 def _qp_data(seed: int, n: int = 40, m: int = 60, nb: bool = True):  # noqa: ANN202
@@ -131,7 +157,8 @@ def test_the_elementwise_kernels_are_numpys_bit_for_bit() -> None:
 
 
 @pytest.mark.parametrize("metric", ["identity", "spd"])
-def test_least_distance_form_gives_the_qps_answer_and_multipliers(metric: str) -> None:
+def test_least_distance_form_gives_the_qps_answer_and_multipliers(
+        metric: str, daqp_path: str, monkeypatch: pytest.MonkeyPatch) -> None:
     """StepQP with constant_hessian=True (DAQP without f, the shift done by us) against the
     QP as written, over a warm-started sequence; then an infeasible QP and a lying DAQP."""
     rng = np.random.default_rng(11)
@@ -141,6 +168,7 @@ def test_least_distance_form_gives_the_qps_answer_and_multipliers(metric: str) -
     plain = _qp.StepQP(n, m, has_var_bounds=True, solver="daqp")
     ldp = _qp.StepQP(n, m, has_var_bounds=True, solver="daqp", constant_hessian=True)
     assert ldp._ldp and not plain._ldp
+    assert ldp._direct == (daqp_path == "c") and not plain._direct
     for k in range(6):
         f = rng.normal(size=n) * 4.0
         lo = np.concatenate((np.full(n, -1.0), np.full(m, -1.5 - 0.1 * k)))
@@ -160,7 +188,8 @@ def test_least_distance_form_gives_the_qps_answer_and_multipliers(metric: str) -
                                                                                            "failed")
     assert ldp.solve(H, f, R, lo, hi, update_H=False, update_R=False).status == "optimal"  # rebuilt
 
-    ldp._model = _ShiftedAnswers(ldp._model)
+    assert (ldp._ws is not None) == (daqp_path == "c")
+    _make_daqp_lie(ldp, monkeypatch)
     with pytest.raises(errors.SolverError, match="does not verify"):
         ldp.solve(H, f, R, lo, hi, update_H=False, update_R=False)
 
@@ -304,7 +333,7 @@ def test_polygon_metric_and_callable_sensitivity_with_and_without_the_kernels(
 
 
 @pytest.mark.parametrize(("kind", "p"), [("dense", 60), ("feeder", 60), ("dense", 3)])
-def test_the_hot_path_gives_the_general_paths_steps(kind: str, p: int,
+def test_the_hot_path_gives_the_general_paths_steps(kind: str, p: int, daqp_path: str,
                                                      monkeypatch: pytest.MonkeyPatch) -> None:
     """_hot_step (after the first step: only bounds and f change) against the general step,
     then an infeasible state inside the hot loop (InfeasibleStepError or a relaxed step, as
@@ -326,6 +355,7 @@ def test_the_hot_path_gives_the_general_paths_steps(kind: str, p: int,
 
     ctrl, fast = run(True)
     assert ctrl._hot and ctrl._qp is not None and ctrl._qp._small == (p == 3)
+    assert ctrl._lean == (daqp_path == "c" and p != 3)  # one compiled call with DAQP's C
     ref_ctrl, slow = run(False)
     assert not ref_ctrl._hot
     for a, b in zip(fast, slow, strict=True):
@@ -344,13 +374,14 @@ def test_the_hot_path_gives_the_general_paths_steps(kind: str, p: int,
     relax, _ = run(True, "relax")
     relaxed = relax.step(u, y_bad)
     assert relaxed.relaxed and np.all(np.isfinite(relaxed.u_next))
-    monkeypatch.setattr(ctrl._qp, "_model", _ShiftedAnswers(ctrl._qp._model))
+    assert ctrl._hot and ctrl._lean == (daqp_path == "c" and p != 3)
+    _make_daqp_lie(ctrl._qp, monkeypatch)
     with pytest.raises(errors.SolverError, match="does not verify"):
         ctrl.step(u, pr.h(u))
 
 
 @pytest.mark.parametrize("metric", [None, "spd"])
-def test_the_hot_path_with_a_sensitivity_that_depends_on_u(metric: str | None,
+def test_the_hot_path_with_a_sensitivity_that_depends_on_u(metric: str | None, daqp_path: str,
                                                            monkeypatch: pytest.MonkeyPatch) -> None:
     """The paper's example (p = 2, a small QP) and a tanh plant with p = 12 in a box (the
     least-distance form): new rows every step, the same steps as the general path."""
@@ -383,7 +414,7 @@ def test_the_hot_path_with_a_sensitivity_that_depends_on_u(metric: str | None,
             return ctrl, out
 
         ctrl, fast = run(True)
-        assert ctrl._hot
+        assert ctrl._hot and ctrl._lean == (daqp_path == "c" and u0.size > 2 and metric is None)
         _, slow = run(False)
         for a, b in zip(fast, slow, strict=True):
             assert np.array_equal(a.u_next, b.u_next)
@@ -449,3 +480,55 @@ def test_an_infeasible_step_from_a_u_outside_u_says_so() -> None:
     with pytest.raises(errors.InfeasibleStepError) as caught:
         ctrl.step(u, y_bad)
     assert "outside U" not in str(caught.value)  # u in U: no such note
+
+
+def test_the_lean_step_reports_what_the_general_step_reports(daqp_path: str) -> None:
+    """The lean step (one compiled call with DAQP's C workspace) forms and checks eq. (7)'s
+    gradient itself: a non-finite cost gradient, an overflowing J^T grad_y, a NaN y passed
+    to a cost that raises on it, and a mis-sized u are the general path's errors."""
+    pr = scale_problems.make("dense", 30)
+    p = pr.u0.size
+    state = {"gu": None, "gy": None, "raise": False}
+    u_ref = np.linspace(-2.0, 2.0, p)
+
+    def grad_u(u, y):  # noqa: ANN001, ANN202
+        if state["raise"] and not np.isfinite(y).all():
+            raise ValueError("NaN in y")
+        return u - u_ref if state["gu"] is None else state["gu"]
+
+    def grad_y(u, y):  # noqa: ANN001, ANN202
+        return np.zeros(p) if state["gy"] is None else state["gy"]
+
+    problem = fo.Problem(fo.Cost(lambda u, y: 0.0, grad_u, grad_y), pr.problem.input_set,
+                         pr.problem.output_set)
+    ctrl = fo.ProjectedGradient(problem, 0.5, sensitivity=pr.jacobian)
+    ref = fo.ProjectedGradient(problem, 0.5, sensitivity=pr.jacobian)
+    ref._bind_lean_step = lambda: False  # the hot step on StepQP.resolve
+    u = v = pr.u0.copy()
+    for k in range(6):
+        state["gy"] = None if k < 3 else np.full(p, 0.01 * k)  # grad_y != 0: J^T grad_y formed
+        a, b = ctrl.step(u, pr.h(u)), ref.step(v, pr.h(v))
+        np.testing.assert_allclose(a.u_next, b.u_next, rtol=0, atol=1e-13)
+        u, v = a.u_next, b.u_next
+    assert ctrl._lean == (daqp_path == "c") and ref._hot and not ref._lean
+    y = pr.h(u)
+    for key, value, culprit, match in (
+            ("gu", np.full(p, np.nan), "cost.grad_u", "non-finite"),
+            ("gy", np.full(p, np.inf), "cost.grad_y", "non-finite"),
+            ("gy", np.full(p, 1e308), "cost.grad_y", "overflowed")):
+        state[key] = value
+        for c in (ctrl, ref):
+            with pytest.raises(errors.ModelError, match=match) as err:
+                c.step(u, y)
+            assert err.value.culprit == culprit
+        state[key] = None
+    state["raise"] = True
+    y_bad = y.copy()
+    y_bad[2] = np.nan
+    for c in (ctrl, ref):
+        with pytest.raises(errors.NonFiniteError, match=r"^y .*NaN.* index 2"):
+            c.step(u, y_bad)
+        with pytest.raises(errors.ShapeError, match="u"):
+            c.step(u[:-1], y)
+    assert ctrl._lean == (daqp_path == "c")  # errors of the input leave the workspace as it was
+    np.testing.assert_allclose(ctrl.step(u, y).u_next, ref.step(u, y).u_next, rtol=0, atol=1e-13)

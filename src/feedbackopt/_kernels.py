@@ -6,7 +6,10 @@
 * :func:`finish_box_step`: the end of a step with a box U (the clip of Lemma 2, the residual,
   the multiplier maps);
 * :func:`screen_rows`, :func:`violated_rows`, :func:`scatter_kept`: the output-row screening
-  of :class:`~feedbackopt.ProjectedGradient` and its check.
+  of :class:`~feedbackopt.ProjectedGradient` and its check;
+* :func:`lean_ldp_step`: a whole lean step (bounds, shift, DAQP's C solve, verification,
+  step end) in one call, for DAQP's own workspace (:mod:`feedbackopt._daqp_c`,
+  :func:`bind_daqp`).
 
 A step of a dense problem with a hundred inputs spends about 11 µs in DAQP; the numpy code
 around it (two dozen calls of about half a microsecond each, whatever the size) cost more
@@ -20,7 +23,8 @@ where no cache location is writable, see :func:`compile_kernel`). The dot produc
 reassociation (SIMD); nothing else is relaxed: NaN and infinite values keep their IEEE
 meaning.
 
-This module imports nothing from feedbackopt.
+This module imports nothing from feedbackopt (DAQP's functions are bound by name, see
+:func:`bind_daqp`).
 """
 
 from __future__ import annotations
@@ -30,11 +34,19 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["available", "compile_kernel", "finish_box_step", "kept_bounds", "kkt_dense",
-           "offset_bounds", "scatter_kept", "screen_rows", "shift_bounds", "violated_rows"]
+__all__ = ["available", "bind_daqp", "compile_kernel", "finish_box_step", "kept_bounds",
+           "kkt_dense", "lean_ldp_step", "offset_bounds", "scatter_kept", "screen_rows",
+           "shift_bounds", "violated_rows"]
 
 _FASTMATH = {"reassoc", "contract"}  # SIMD dot products; no "nnan"/"ninf": NaN must propagate
 _state: dict[str, Any] = {}
+# set by _get (the kernels a kernel calls) and bind_daqp (DAQP's C functions) before compiling
+_offset_bounds_c: Any = None
+_shift_bounds_c: Any = None
+_kkt_dense_c: Any = None
+_finish_box_step_c: Any = None
+_daqp_update_ldp: Any = None
+_daqp_solve: Any = None
 
 
 def _kkt_dense(hx, f, R, lower, upper, x, lam, nb):  # noqa: ANN001, ANN202, N803, C901
@@ -267,8 +279,51 @@ def _scatter_kept(lam, n_in, keep, n_out, sides):  # noqa: ANN001, ANN202
     return out, kept
 
 
+def _lean_ldp_step(u, my, gu, gy, jac, bnd, bufs, rows, xl, resi, box, gather, mult_scale,  # noqa: ANN001, ANN202, C901
+                   ints, alpha):
+    """One whole lean step of ProjectedGradient on DAQP's C workspace (see :func:`lean_ldp_step`)."""
+    n = u.size
+    nan = math.nan
+    e = np.empty(0)
+    for k, v in enumerate((u, my, gu, gy)):  # which input is not finite: codes -101 .. -104
+        t = 0.0
+        for j in range(v.size):
+            t += v[j] * 0.0  # NaN for a NaN or an infinity
+        if t != t:
+            return -101 - k, nan, nan, nan, e, e, e, np.empty(0, dtype=np.bool_), nan
+    f = gu.copy()  # eq. (7): grad_u + J^T grad_y (J^T 0 = 0 is not formed)
+    for i in range(gy.size):
+        g = gy[i]
+        if g != 0.0:
+            row = jac[i]
+            for j in range(n):
+                f[j] += row[j] * g
+    for j in range(n):
+        if not math.isfinite(f[j]):
+            return -105, nan, nan, nan, e, e, e, np.empty(0, dtype=np.bool_), nan
+    nb, work, problem, result, mask = ints[0], ints[1], ints[2], ints[3], ints[4]
+    lo, hi, lo_s, hi_s = bufs[0], bufs[1], bufs[2], bufs[3]
+    _offset_bounds_c(bnd[0], bnd[1], u, my, bnd[2], lo, hi)
+    _shift_bounds_c(lo, hi, rows, f, nb, lo_s, hi_s)  # H = I: z = x + f
+    flag = _daqp_update_ldp(np.int32(mask), work, problem)
+    if flag >= 0:
+        _daqp_solve(result, work)
+        flag = resi[8]
+    if flag < 1:
+        return flag, nan, nan, nan, e, e, e, np.empty(0, dtype=np.bool_), nan
+    x = np.empty(n)
+    for j in range(n):
+        x[j] = xl[j] - f[j]
+    lam = xl[n:]
+    prim, dual, comp = _kkt_dense_c(x, f, rows, lo, hi, x, lam, nb)
+    u_next, mult, act, res = _finish_box_step_c(u, x, alpha, box[0], box[1], lam, gather, mult_scale)
+    return flag, prim, dual, comp, x, u_next, mult, act, res
+
+
 #: the kernels whose sums of products may be reassociated (SIMD); the others are elementwise
-_SIMD = frozenset({"kkt_dense", "shift_bounds", "screen_rows", "violated_rows"})
+_SIMD = frozenset({"kkt_dense", "shift_bounds", "screen_rows", "violated_rows", "lean_ldp_step"})
+#: kernels that call other kernels: compiled after them (they are globals of this module)
+_CALLS = {"lean_ldp_step": ("offset_bounds", "shift_bounds", "kkt_dense", "finish_box_step")}
 
 
 def available() -> bool:
@@ -303,6 +358,8 @@ def _get(name: str) -> Any:
     """The compiled kernel ``name`` (compiled or loaded from the cache at its first use)."""
     kernel = _state.get(name)
     if kernel is None:
+        for callee in _CALLS.get(name, ()):
+            globals()[f"_{callee}_c"] = _get(callee)
         kernel = _state[name] = compile_kernel(globals()["_" + name], fastmath=name in _SIMD)
     return kernel
 
@@ -377,3 +434,46 @@ def scatter_kept(lam: np.ndarray, n_in: int, keep: np.ndarray, n_out: int, sides
     """The screened QP's multipliers spread over all rows, and ``sides[keep].sum()``, compiled."""
     out, kept = _get("scatter_kept")(lam, n_in, keep, n_out, sides)
     return out, int(kept)
+
+
+def bind_daqp(library: str) -> None:
+    """Make DAQP's C functions callable from :func:`lean_ldp_step` (once per process).
+
+    ``library`` is the path of the installed daqp module, whose shared object exports
+    ``daqp_update_ldp`` and ``daqp_solve``; it is loaded into the process' symbol table
+    and the two are declared to numba by name (so the compiled step stays cacheable).
+    """
+    if "daqp" in _state:
+        return
+    import llvmlite.binding as llvm
+    from numba import types
+
+    llvm.load_library_permanently(library)
+    i32, i64 = types.int32, types.int64  # pointers passed as addresses (int64)
+    globals()["_daqp_update_ldp"] = types.ExternalFunction("daqp_update_ldp", i32(i32, i64, i64))
+    globals()["_daqp_solve"] = types.ExternalFunction("daqp_solve", types.void(i64, i64))
+    _state["daqp"] = library
+
+
+def lean_ldp_step(u: np.ndarray, my: np.ndarray, gu: np.ndarray, gy: np.ndarray, jac: np.ndarray,
+                  bnd: np.ndarray, bufs: np.ndarray, rows: np.ndarray, xl: np.ndarray,
+                  resi: np.ndarray, box: np.ndarray, gather: np.ndarray, mult_scale: np.ndarray,
+                  ints: np.ndarray, alpha: float) -> tuple[Any, ...]:
+    """The QP of eq. (11) with H = I, DAQP, the verification and eq. (6), in one compiled call.
+
+    For a box U and a QP in DAQP's least-distance form (:class:`feedbackopt._qp.StepQP`
+    on a :class:`feedbackopt._daqp_c.Workspace`): the finiteness of ``u``, ``my``, ``gu``
+    and ``gy`` (a failure returns the code -101, -102, -103 or -104 first), the linear term
+    ``f = gu + jac^T gy`` of eq. (7) (-105 if it overflows), the bounds
+    ``(bnd[0|1] - [u; my]) * bnd[2]`` into ``bufs[0|1]`` (:func:`offset_bounds`), their
+    shift by ``E f`` into ``bufs[2|3]``, which the workspace reads (:func:`shift_bounds`),
+    DAQP's update (``ints``: ``nb``, the workspace, problem and result addresses, the
+    ``daqp_update_ldp`` mask) and warm solve, ``x = z - f``, the residuals of
+    :func:`kkt_dense` and :func:`finish_box_step` with U's box ``box[0|1]``.
+
+    Returns ``(code, primal, dual, complementarity, x, u+, multipliers, active, residual)``:
+    ``code`` is DAQP's exit flag (>= 1 solved) or one of the codes above; when it is
+    below 1 the arrays are empty. Call :func:`bind_daqp` first.
+    """
+    return _get("lean_ldp_step")(u, my, gu, gy, jac, bnd, bufs, rows, xl, resi, box, gather,
+                                 mult_scale, ints, alpha)

@@ -33,7 +33,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from . import _kernels
+from . import _daqp_c, _kernels
 from .errors import InvalidArgumentError, InvalidTypeError, MissingDependencyError, SolverError
 
 FloatArray = NDArray[np.float64]
@@ -56,6 +56,7 @@ __all__ = [
 ]
 
 _isfinite = math.isfinite
+_LEAN_NONFINITE = ("u", "y", "grad_u", "grad_y", "f")  # the codes -101 .. -105 of lean_ldp_step
 _DAQP_SETTINGS = {"primal_tol": 1e-10, "dual_tol": 1e-12, "iter_limit": 2000}
 
 #: settings passed to the qpsolvers backends: tight, so that polishing finds the active set
@@ -517,6 +518,7 @@ class StepQP:
         # least-distance form (see solve): DAQP set up without f, the shift done here
         self._ldp = self.solver == "daqp" and constant_hessian and not self._small
         self._kernels = False
+        self._direct = False
         if self.solver == "daqp":
             self._daqp = _import_daqp()
             self._model = self._daqp.Model()
@@ -526,8 +528,14 @@ class StepQP:
                 self._kernels = _kernels.available()
                 self._no_rows = np.zeros((0, n_vars))
                 if self._ldp:
-                    self._lo_s, self._hi_s = np.empty(nv), np.empty(nv)
+                    # the QP's bounds and the shifted ones, in one array for the lean step
+                    self._bounds4 = np.empty((4, nv))
+                    self._lo_s, self._hi_s = self._bounds4[2], self._bounds4[3]
                     self._h_chol: Any = None  # Cholesky factor of a constant H that is not I
+                    # DAQP's C workspace, driven without the Python wrapper (see _daqp_c)
+                    self._direct = self._kernels and _daqp_c.available()
+        self._ws: _daqp_c.Workspace | None = None
+        self._lean: tuple[Any, ...] | None = None  # bind_box_step's constants
 
     def solve(
         self,
@@ -631,23 +639,119 @@ class StepQP:
             es = np.concatenate((shift[:nb], rows @ shift))
             np.add(lower, es, out=lo_s)
             np.add(upper, es, out=hi_s)
-        model = self._model
-        if not self._ready:
-            flag, _ = model.setup(H, None, rows, hi_s, lo_s)
+        if self._direct:
+            flag = self._direct_update(H, rows, update_H, update_R)
             if flag < 0:
                 return self._failed(flag, nb)
-            model.settings = _DAQP_SETTINGS
-            self._ready = True
+            ws = self._ws
+            assert ws is not None
+            flag = ws.solve()
+            z, lam = ws.x.copy(), ws.lam.copy()
         else:
-            flag = model.update(H=H if update_H else None, A=rows if (update_R and self.n_rows) else None,
-                                bupper=hi_s, blower=lo_s)
-            if flag is not None and flag < 0:
-                return self._failed(flag, nb)
-        z, _, flag, info = model.solve()
+            model = self._model
+            if not self._ready:
+                flag, _ = model.setup(H, None, rows, hi_s, lo_s)
+                if flag < 0:
+                    return self._failed(flag, nb)
+                model.settings = _DAQP_SETTINGS
+                self._ready = True
+            else:
+                flag = model.update(H=H if update_H else None,
+                                    A=rows if (update_R and self.n_rows) else None,
+                                    bupper=hi_s, blower=lo_s)
+                if flag is not None and flag < 0:
+                    return self._failed(flag, nb)
+            z, _, flag, info = model.solve()
+            lam = info["lam"]
         if flag >= 1:
             self._last_H, self._last_rows = H, rows  # for resolve
-            return self._verified(H, f, R, lower, upper, z - shift, info["lam"], nb, update_H)
+            return self._verified(H, f, R, lower, upper, z - shift, lam, nb, update_H)
         return self._failed(flag, nb)
+
+    def _direct_update(self, H: FloatArray, rows: FloatArray, update_H: bool,  # noqa: N803
+                       update_R: bool) -> int:  # noqa: N803
+        """Set up DAQP's C workspace on the shifted bounds, or update it: DAQP's flag."""
+        nb = self.n_vars if self.has_var_bounds else 0
+        if not self._ready:
+            fresh = _daqp_c.Workspace(H, None, rows, self._lo_s, self._hi_s, nb, _DAQP_SETTINGS)
+            if fresh.setup_flag < 0:
+                return fresh.setup_flag
+            self._ws, self._ready = fresh, True
+            return fresh.setup_flag
+        ws = self._ws
+        assert ws is not None
+        if update_H:
+            ws.set_hessian(H)
+        new_rows = update_R and self.n_rows > 0
+        if new_rows:
+            ws.set_rows(rows)
+        return ws.update_bounds(rows_changed=new_rows, hessian_changed=update_H)
+
+    def bind_box_step(self, *, lower: FloatArray, upper: FloatArray, scale: FloatArray,
+                      step_size: float, box_lower: FloatArray, box_upper: FloatArray,
+                      gather: NDArray[np.intp], mult_scale: FloatArray) -> bool:
+        """Prepare :meth:`lean_box_step` (a box U, H = I): False where it cannot be taken.
+
+        ``lower``/``upper``/``scale``: the QP's bounds are ``(lower - [u; C y]) * scale``
+        (eq. (11)); ``box_lower``/``box_upper``: U; ``gather``/``mult_scale``: the map of
+        the QP's multipliers to the problem's (:func:`feedbackopt._kernels.finish_box_step`).
+        """
+        self._lean = None
+        ws = self._ws
+        if not (self._ldp and self._direct and self._ready and self.has_var_bounds
+                and ws is not None and self._h_ident):
+            return False
+        addresses = [self.n_vars, ws.work_address, ws.problem_address, ws.result_address]
+        self._lean = (np.ascontiguousarray(np.vstack((lower, upper, scale)), dtype=np.float64),
+                      np.ascontiguousarray(np.vstack((box_lower, box_upper)), dtype=np.float64),
+                      np.ascontiguousarray(gather, dtype=np.intp),
+                      np.ascontiguousarray(mult_scale, dtype=np.float64), float(step_size),
+                      np.array(addresses + [_daqp_c.UPDATE_BOUNDS], dtype=np.int64),
+                      np.array(addresses + [_daqp_c.UPDATE_BOUNDS | _daqp_c.UPDATE_ROWS],
+                               dtype=np.int64))
+        return True
+
+    def lean_box_step(self, u: FloatArray, my: FloatArray, grad_u: FloatArray, grad_y: FloatArray,
+                      jac: FloatArray, *, rows: FloatArray | None = None) -> tuple[Any, ...]:
+        """The step QP at ``(u, my)`` and eq. (6) with its box U, in one compiled call.
+
+        The same QP, DAQP solve, verification and step end as :meth:`resolve` followed by
+        :func:`feedbackopt._kernels.finish_box_step` (after :meth:`bind_box_step`), with
+        DAQP's C workspace called from the compiled code (:func:`feedbackopt._kernels.lean_ldp_step`);
+        its linear term ``f = grad_u + jac^T grad_y`` (eq. (7)) is formed there too.
+        ``rows``: new rows (a sensitivity that depends on u), or None.
+
+        Returns
+        -------
+        tuple
+            ``(status, w, u+, multipliers, active, residual)``. ``status`` is "optimal"
+            (verified); "infeasible" or "failed" (the rest None; the workspace is rebuilt
+            at the next :meth:`solve`); or "nonfinite" followed by the name of the first
+            input that is not finite ("u", "y", "grad_u", "grad_y" or "f").
+
+        Raises
+        ------
+        SolverError
+            If DAQP's answer does not verify.
+        """
+        ws = self._ws
+        assert ws is not None and self._lean is not None
+        bnd, box, gather, mult_scale, alpha, ints, ints_rows = self._lean
+        if rows is not None and self.n_rows:
+            ws.set_rows(rows)
+            self._last_rows = ws.A
+            ints = ints_rows
+        out = _kernels.lean_ldp_step(u, my, grad_u, grad_y, jac, bnd, self._bounds4,
+                                     ws.A if self.n_rows else self._no_rows, ws.xl, ws.result_ints,
+                                     box, gather, mult_scale, ints, alpha)
+        code = int(out[0])
+        if code < 1:
+            if code <= -101:
+                return "nonfinite", _LEAN_NONFINITE[-101 - code], None, None, None, None
+            return self._failed(code, self.n_vars).status, None, None, None, None, None
+        if not (out[1] <= PRIMAL_TOL and out[2] <= DUAL_TOL and out[3] <= DUAL_TOL):
+            _raise_unverified("daqp", (float(out[1]), float(out[2]), float(out[3])))
+        return "optimal", out[4], out[5], out[6], out[7], float(out[8])
 
     def can_resolve(self) -> bool:
         """Whether :meth:`resolve` may be called: a ready DAQP workspace with a verified solve."""
@@ -712,6 +816,8 @@ class StepQP:
         """Report a failed solve; rebuild the workspace from scratch on the next call."""
         self._ready = False
         self._model = self._daqp.Model()
+        self._ws = None
+        self._lean = None
         status = "infeasible" if flag == -1 else "failed"
         return QPSolution(None, np.zeros(nb + self.n_rows), nb, status, "daqp")
 

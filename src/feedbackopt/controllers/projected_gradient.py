@@ -17,6 +17,7 @@ from ..errors import (
     InfeasibleStepError,
     InvalidArgumentError,
     ModelError,
+    NonFiniteError,
     SolverError,
 )
 from ..problem import Problem
@@ -27,6 +28,7 @@ from .base import (
     OnInfeasible,
     SensitivityLike,
     StepInfo,
+    _call_model,
     _is_sparse,
     make_step_info,
     take_deprecated_positional,
@@ -203,6 +205,7 @@ class ProjectedGradient(Controller):
         self._eye: FloatArray | None = None
         self._hot = False  # whether step() takes _hot_step
         self._hot_checked = False
+        self._lean = False  # whether _hot_step is one compiled call (StepQP.lean_box_step)
 
     def reset(self) -> None:
         """Forget the warm start and the row scaling."""
@@ -434,6 +437,8 @@ class ProjectedGradient(Controller):
         SolverError
             If the QP solver fails or its answer does not verify.
         """
+        if self._lean:
+            return self._lean_step(u, y)
         # every step: the compiled passes index by the problem's sizes, so a mis-sized u or
         # y must stop here (a ShapeError naming it), not reach them
         u, y = self._step_inputs(u, y)
@@ -459,6 +464,7 @@ class ProjectedGradient(Controller):
         if sol is not None and keep is None and not self._hot_checked:
             self._hot_checked = True
             self._hot = self._hot_path_applies()
+            self._lean = self._hot and self._bind_lean_step()
         return self._conclude(u, y, metric, f, jac, sol, keep)
 
     def _hot_path_applies(self) -> bool:
@@ -478,6 +484,76 @@ class ProjectedGradient(Controller):
                     and qp is not None and self._qp_key is None and qp.can_resolve()
                     and (self._out_matrix is None or not _is_sparse(self._out_matrix)))
 
+    def _bind_lean_step(self) -> bool:
+        """Give the QP what the lean step needs (eq. (11)'s bounds, U, the multiplier maps).
+
+        The lean step (:meth:`_lean_step`) is the hot step with the identity metric and
+        a box Y (no output matrix), in one compiled call with DAQP's C workspace.
+        """
+        qp = self._qp
+        assert qp is not None
+        if self._out_matrix is not None:
+            return False
+        jac: Any = self._constant_jacobian
+        if jac is not None and _is_sparse(jac):
+            jac = jac.toarray()
+        self._lean_jac = None if jac is None else np.ascontiguousarray(jac, dtype=np.float64)
+        lo_u, hi_u = self._input_box_bounds
+        return qp.bind_box_step(lower=self._all_lower, upper=self._all_upper, scale=self._bound_scale,
+                                step_size=self.step_size, box_lower=lo_u, box_upper=hi_u,
+                                gather=self._mult_gather_c, mult_scale=self._mult_scale)
+
+    def _lean_step(self, u_in: ArrayLike, y_in: ArrayLike) -> StepInfo:
+        """:meth:`_hot_step` in one compiled call (StepQP.lean_box_step): the same QP, DAQP,
+        verification and step end, and the same errors for the same bad inputs."""
+        u = np.asarray(u_in, dtype=np.float64)
+        y = np.asarray(y_in, dtype=np.float64)
+        jac = self._lean_jac
+        if jac is None or u.shape != self._grad_u_shape or y.shape != self._grad_y_shape:
+            u, y = self._step_inputs(u, y)  # a ShapeError; with a sensitivity callable, the
+            # finiteness of u and y is checked before it is called
+        self._step_index += 1
+        new_rows = None
+        if jac is None:  # a sensitivity that depends on u: new rows, the same scaling
+            jac = self.sensitivity(u)
+            if not isinstance(jac, np.ndarray):  # sparse or an operator now: the general path
+                self._hot = self._hot_checked = self._lean = False
+                return self._general_step(u, y, jac, self.cost_gradient(u, y, jac))
+            jac = np.ascontiguousarray(jac, dtype=np.float64)
+            new_rows = np.ascontiguousarray(jac * self._out_scale_col)
+        cost = self.problem.cost
+        try:
+            gu = _call_model(cost.grad_u, u, y, "cost.grad_u", self._grad_u_shape, self._where)
+            gy = _call_model(cost.grad_y, u, y, "cost.grad_y", self._grad_y_shape, self._where)
+        except ModelError:
+            self._step_inputs(u, y)  # a u or y that is not finite is named first
+            raise
+        qp = self._qp
+        assert qp is not None
+        status, w, u_next, mult, act, residual = qp.lean_box_step(u, y, gu, gy, jac, rows=new_rows)
+        if status == "nonfinite":
+            self._lean_nonfinite(u, y, w)
+        if status != "optimal":
+            return self._hot_failed(u, y, self.cost_gradient(u, y, jac), jac, status)
+        if not math.isfinite(residual):
+            raise SolverError(f"the step is not finite ({self._where(u)})")
+        q = self._q
+        return make_step_info(u_next=u_next, direction=w, residual=residual,
+                              input_multipliers=mult[:q], output_multipliers=mult[q:],
+                              active_input=act[:q], active_output=act[q:], relaxed=False,
+                              slack=self._zero_slack, n_kept_rows=self._n_ineq_out)
+
+    def _lean_nonfinite(self, u: FloatArray, y: FloatArray, name: str) -> None:
+        """Raise the error of the general path for what the lean step found not finite."""
+        if name in ("u", "y"):
+            self._step_inputs(u, y)  # NonFiniteError naming u or y
+            raise NonFiniteError(f"{name} must be finite")  # pragma: no cover - raised above
+        if name != "f":
+            raise ModelError(f"cost.{name}(u, y) returned non-finite entries ({self._where(u)})",
+                             culprit=f"cost.{name}")
+        raise ModelError("the total gradient grad_u + J^T grad_y overflowed "
+                         f"({self._where(u)})", culprit="cost.grad_y")
+
     def _hot_step(self, u: FloatArray, y: FloatArray) -> StepInfo:
         """The step when the QP keeps its form (see _hot_path_applies).
 
@@ -491,25 +567,30 @@ class ProjectedGradient(Controller):
         if jac is None:  # a sensitivity that depends on u: new rows, the same scaling
             jac = self.sensitivity(u)
             if not isinstance(jac, np.ndarray):  # sparse or an operator now: the general path
-                self._hot = self._hot_checked = False
+                self._hot = self._hot_checked = self._lean = False
                 return self._general_step(u, y, jac, self.cost_gradient(u, y, jac))
             rows = jac if self._out_matrix is None else self._out_matrix @ jac
             new_rows = np.ascontiguousarray(rows * self._out_scale_col)
         f = self.cost_gradient(u, y, jac)
         my = y if self._out_matrix is None else np.asarray(self._out_matrix @ y, dtype=np.float64)
-        lo, hi = self._lo_buf, self._hi_buf
-        _kernels.offset_bounds(self._all_lower, self._all_upper, u, my, self._bound_scale, lo, hi)
         qp = self._qp
         assert qp is not None
+        lo, hi = self._lo_buf, self._hi_buf
+        _kernels.offset_bounds(self._all_lower, self._all_upper, u, my, self._bound_scale, lo, hi)
         sol = qp.resolve(f, lo, hi, rows=new_rows)
-        if sol.status != "optimal" or sol.x is None:  # as _solve: rebuild, relax or raise
-            self._qp = None
-            self._hot = False
-            self._hot_checked = False
-            if sol.status == "infeasible":
-                return self._conclude(u, y, self._metric, f, jac, None, None)
-            raise SolverError(f"the step QP solver {self._backend!r} failed ({self._where(u)})")
+        if sol.status != "optimal" or sol.x is None:
+            return self._hot_failed(u, y, f, jac, sol.status)
         return self._compiled_box_end(u, sol.x, sol.multipliers, self._n_ineq_out)
+
+    def _hot_failed(self, u: FloatArray, y: FloatArray, f: FloatArray, jac: Any, status: str
+                    ) -> StepInfo:
+        """A hot step's QP did not solve: as :meth:`_solve`, rebuild, then relax or raise."""
+        self._qp = None
+        self._hot = self._lean = False
+        self._hot_checked = False
+        if status == "infeasible":
+            return self._conclude(u, y, self._metric, f, jac, None, None)
+        raise SolverError(f"the step QP solver {self._backend!r} failed ({self._where(u)})")
 
     def _compiled_box_end(self, u: FloatArray, w: FloatArray, signed: FloatArray,
                           n_kept: int) -> StepInfo:
