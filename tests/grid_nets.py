@@ -280,7 +280,10 @@ STEP_SIZE = 0.5
 #: 2e-3 of itself from run to run); not tighter: 1e-11 MVA is at the rounding floor of the MV nets (on mv_oberrhein Newton
 #: stalls above 1e-12 from any start and misses 1e-11 from some)
 ENGINE_OPTIONS: dict[str, dict[str, Any]] = {"pandapower": {"tolerance_mva": 1e-10},
-                                             "power-grid-model": {"tolerance": 1e-9}}
+                                             "power-grid-model": {"tolerance": 1e-10}}
+#: nets whose power-grid-model power flow stalls above 1e-10 pu (1-MVLV-urban-6.309-0-sw:
+#: 2.7e-10 after 30 iterations at some finite-difference points): the tightest it reaches
+PGM_TOLERANCE = {"1-MVLV-urban-6.309-0-sw": 1e-9}
 
 
 @dataclass
@@ -337,7 +340,10 @@ def closed_loop(name: str, engine: str, *, n_steps: int | None = None) -> WalkRu
     t0 = time.perf_counter()
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", UserWarning)
-        plant = grid.GridPlant(net, engine=engine, **ENGINE_OPTIONS.get(engine, {}))
+        options = dict(ENGINE_OPTIONS.get(engine, {}))
+        if engine == "power-grid-model" and name in PGM_TOLERANCE:
+            options["tolerance"] = PGM_TOLERANCE[name]
+        plant = grid.GridPlant(net, engine=engine, **options)
         problem = grid.grid_problem(plant) if steps else None
     t1 = time.perf_counter()
     if steps == 0:  # the plant only (the walk's light check of the large nets)

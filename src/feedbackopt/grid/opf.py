@@ -72,7 +72,7 @@ def _violation(problem: Problem, u: FloatArray, y: FloatArray) -> float:
     return max(problem.input_set.violation(u), problem.output_violation(y))
 
 
-def reference_optimum(plant: GridPlant, problem: Problem, u0: Any, *, tol: float = 1e-12,
+def reference_optimum(plant: GridPlant, problem: Problem, u0: Any, *, tol: float = 1e-11,
                       max_iter: int = 500) -> OPFResult:
     """The AC OPF of ``problem`` on ``plant``, by SLSQP in the space of set-points.
 
@@ -85,7 +85,9 @@ def reference_optimum(plant: GridPlant, problem: Problem, u0: Any, *, tol: float
     u0 : array_like
         Starting set-points (e.g. the controller's steady state, or ``plant.initial_input()``).
     tol : float
-        SLSQP's ``ftol``.
+        SLSQP's ``ftol`` (1e-11: on lv_97bus, whose cost is about 1.3e3, SciPy 1.17's SLSQP
+        stops at 1e-12 with "positive directional derivative" at the point it reaches with
+        1e-11, the cost's rounding floor).
     max_iter : int
         SLSQP's iteration limit.
 
