@@ -701,6 +701,9 @@ class StepQP:
         if not (self._ldp and self._direct and self._ready and self.has_var_bounds
                 and ws is not None and self._h_ident):
             return False
+        # the compiled step writes the shifted bounds where DAQP reads them
+        assert ws.lower.ctypes.data == self._lo_s.ctypes.data
+        assert ws.upper.ctypes.data == self._hi_s.ctypes.data
         addresses = [self.n_vars, ws.work_address, ws.problem_address, ws.result_address]
         self._lean = (np.ascontiguousarray(np.vstack((lower, upper, scale)), dtype=np.float64),
                       np.ascontiguousarray(np.vstack((box_lower, box_upper)), dtype=np.float64),
