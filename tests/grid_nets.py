@@ -277,10 +277,13 @@ TOL = 1e-6
 STEP_SIZE = 0.5
 #: tight power flows, so that finite differences through the engine resolve 1e-4 (at
 #: power-grid-model's default 1e-8 pu a transformer loading of 1-MV-rural--0-sw moves by
-#: 2e-3 of itself from run to run); not tighter: 1e-11 MVA is at the rounding floor of the MV nets (on mv_oberrhein Newton
-#: stalls above 1e-12 from any start and misses 1e-11 from some)
-ENGINE_OPTIONS: dict[str, dict[str, Any]] = {"pandapower": {"tolerance_mva": 1e-10},
-                                             "power-grid-model": {"tolerance": 1e-10}}
+#: 2e-3 of itself from run to run); not tighter: 1e-11 MVA is at the rounding floor of the
+#: MV nets (on mv_oberrhein Newton stalls above 1e-12 from any start and misses 1e-11 from
+#: some)
+ENGINE_OPTIONS: dict[str, dict[str, Any]] = {
+    "pandapower": {"tolerance_mva": 1e-10},
+    "power-grid-model": {"tolerance": 1e-10},
+}
 #: nets whose power-grid-model power flow stalls above 1e-10 pu (1-MVLV-urban-6.309-0-sw:
 #: 2.7e-10 after 30 iterations at some finite-difference points): the tightest it reaches
 PGM_TOLERANCE = {"1-MVLV-urban-6.309-0-sw": 1e-9}

@@ -532,3 +532,22 @@ def test_the_lean_step_reports_what_the_general_step_reports(daqp_path: str) -> 
             c.step(u[:-1], y)
     assert ctrl._lean == (daqp_path == "c")  # errors of the input leave the workspace as it was
     np.testing.assert_allclose(ctrl.step(u, y).u_next, ref.step(u, y).u_next, rtol=0, atol=1e-13)
+
+
+def test_a_daqp_c_workspace_refuses_to_be_copied() -> None:
+    """A byte copy would share DAQP's allocations and free them twice: TypeError instead."""
+    import copy
+    import pickle
+
+    if not _daqp_c.available():
+        pytest.skip("DAQP's C workspace is not usable with this daqp")
+    pr = scale_problems.make("dense", 30)
+    ctrl = fo.ProjectedGradient(pr.problem, 0.5, sensitivity=pr.jacobian)
+    u = pr.u0
+    for _ in range(3):
+        u = ctrl.step(u, pr.h(u)).u_next
+    assert ctrl._lean and ctrl._qp is not None and ctrl._qp._ws is not None
+    for copier in (copy.deepcopy, copy.copy, pickle.dumps):
+        with pytest.raises(TypeError, match="cannot be copied"):
+            copier(ctrl._qp._ws)
+    assert np.all(np.isfinite(ctrl.step(u, pr.h(u)).u_next))

@@ -208,6 +208,14 @@ class Workspace:
         if self.setup_flag >= 0:  # (a failed setup has freed what it allocated)
             weakref.finalize(self, _free, lib, self.work)
 
+    def __reduce__(self) -> Any:
+        # a byte copy would share DAQP's allocations (freed twice): refuse, as daqp.Model does
+        raise TypeError("a DAQP workspace cannot be copied or pickled; build the controller anew "
+                        "(its QP workspace is set up at its first step)")
+
+    def __deepcopy__(self, memo: Any) -> Any:
+        return self.__reduce__()
+
     def set_settings(self, settings: dict[str, float]) -> None:
         """Change DAQP's settings (``primal_tol``, ``dual_tol``, ``zero_tol``, ``pivot_tol``,
         ``progress_tol``, ``cycle_tol``, ``iter_limit``); the others keep their values."""
