@@ -551,3 +551,32 @@ def test_a_daqp_c_workspace_refuses_to_be_copied() -> None:
         with pytest.raises(TypeError, match="cannot be copied"):
             copier(ctrl._qp._ws)
     assert np.all(np.isfinite(ctrl.step(u, pr.h(u)).u_next))
+
+
+def test_daqp_c_is_used_only_for_the_declared_daqp_versions(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Another daqp version (or FEEDBACKOPT_DAQP_DIRECT=0): daqp.Model, the same steps."""
+    pr = scale_problems.make("dense", 40)
+
+    def run() -> tuple[bool, list[np.ndarray]]:
+        ctrl = fo.ProjectedGradient(pr.problem, 0.5, sensitivity=pr.jacobian)
+        u, out = pr.u0.copy(), []
+        for _ in range(6):
+            u = ctrl.step(u, pr.h(u)).u_next
+            out.append(u)
+        assert ctrl._qp is not None
+        return ctrl._qp._ws is not None, out
+
+    direct, ref = run()
+    for patch in ("version", "env"):
+        with monkeypatch.context() as m:
+            m.setattr(_daqp_c, "_state", {})
+            if patch == "version":
+                m.setattr(_daqp_c, "TESTED_VERSIONS", frozenset({"0.0.0"}))
+            else:
+                m.setenv("FEEDBACKOPT_DAQP_DIRECT", "0")
+            assert not _daqp_c.available()
+            used, got = run()
+            assert not used
+            for a, b in zip(ref, got, strict=True):
+                assert np.array_equal(a, b)
+    assert direct == _daqp_c.available()
