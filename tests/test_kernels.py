@@ -580,3 +580,81 @@ def test_daqp_c_is_used_only_for_the_declared_daqp_versions(monkeypatch: pytest.
             for a, b in zip(ref, got, strict=True):
                 assert np.array_equal(a, b)
     assert direct == _daqp_c.available()
+
+
+def test_the_lean_step_takes_strided_and_read_only_arrays() -> None:
+    """u as a strided view, y read-only, a gradient returned as a column of a matrix: the
+    compiled step takes any layout (numba compiles it once for that layout), the same steps
+    as the hot step without it."""
+    pr = scale_problems.make("dense", 30)
+    p = pr.u0.size
+    u_ref = np.linspace(-2.0, 2.0, p)
+    store = np.zeros((p, 3))
+
+    def grad_u(u, y):  # noqa: ANN001, ANN202
+        store[:, 1] = u - u_ref
+        return store[:, 1]  # a strided view
+
+    problem = fo.Problem(fo.Cost(lambda u, y: 0.0, grad_u, lambda u, y: np.zeros(p)),
+                         pr.problem.input_set, pr.problem.output_set)
+    ctrl = fo.ProjectedGradient(problem, 0.5, sensitivity=pr.jacobian)
+    ref = fo.ProjectedGradient(problem, 0.5, sensitivity=pr.jacobian)
+    ref._bind_lean_step = lambda: False
+    u = pr.u0.copy()
+    for k in range(6):
+        y = pr.h(u)
+        uu = np.repeat(u, 2)[::2] if k % 2 else u  # strided
+        yy = y.copy()
+        yy.setflags(write=False)
+        a, b = ctrl.step(uu, yy), ref.step(u, y)
+        # (to round-off: a strided gradient changes the order of the SIMD sums)
+        np.testing.assert_allclose(a.u_next, b.u_next, rtol=0, atol=1e-13)
+        u = a.u_next
+    assert ctrl._lean == _daqp_c.available()
+
+
+@pytest.mark.parametrize("p", [10, 60])
+def test_a_sensitivity_callable_that_turns_sparse_mid_run(p: int) -> None:
+    """A callable that returns an ndarray, then a scipy.sparse matrix: the step leaves the
+    hot path for that step (the rows densified, as for any sparse sensitivity on dense
+    DAQP), with the steps of a callable that stays dense."""
+    import scipy.sparse as sp
+
+    pr = scale_problems.make("dense", p)
+    calls = {"n": 0}
+
+    def turning(u):  # noqa: ANN001, ANN202
+        calls["n"] += 1
+        return sp.csr_matrix(pr.jacobian) if calls["n"] > 4 else pr.jacobian
+
+    a = fo.ProjectedGradient(pr.problem, 0.5, sensitivity=turning)
+    b = fo.ProjectedGradient(pr.problem, 0.5, sensitivity=lambda u: pr.jacobian)
+    u = v = pr.u0.copy()
+    for _ in range(10):
+        sa, sb = a.step(u, pr.h(u)), b.step(v, pr.h(v))
+        np.testing.assert_allclose(sa.u_next, sb.u_next, rtol=0, atol=1e-12)
+        u, v = sa.u_next, sb.u_next
+    assert calls["n"] > 6
+
+
+@pytest.mark.parametrize("on_infeasible", ["raise", "relax"])
+def test_a_huge_finite_measurement_is_named_when_the_qp_fails(on_infeasible: str) -> None:
+    """y[7] = 1e150 (finite, beyond any QP tolerance): the SolverError names y[7], it does
+    not blame U (a box, never empty); a large but workable y is an infeasible step."""
+    pr = scale_problems.make("dense", 30)
+    ctrl = fo.ProjectedGradient(pr.problem, 0.5, sensitivity=pr.jacobian, on_infeasible=on_infeasible)
+    u = pr.u0
+    for _ in range(5):
+        u = ctrl.step(u, pr.h(u)).u_next
+    y = pr.h(u)
+    y[7] = 1e150
+    with pytest.raises(errors.SolverError, match=r"y\[7\] = 1e\+150") as err:
+        ctrl.step(u, y)
+    assert "input constraints alone" not in str(err.value)
+    y[7] = 1e10
+    if on_infeasible == "raise":
+        with pytest.raises(errors.InfeasibleStepError, match="row 7"):
+            ctrl.step(u, y)
+    else:
+        assert ctrl.step(u, y).relaxed
+    assert np.all(np.isfinite(ctrl.step(u, pr.h(u)).u_next))

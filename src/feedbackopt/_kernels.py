@@ -41,6 +41,7 @@ __all__ = ["available", "bind_daqp", "compile_kernel", "finish_box_step", "kept_
 _FASTMATH = {"reassoc", "contract"}  # SIMD dot products; no "nnan"/"ninf": NaN must propagate
 _state: dict[str, Any] = {}
 # set by _get (the kernels a kernel calls) and bind_daqp (DAQP's C functions) before compiling
+_has_nonfinite_c: Any = None
 _offset_bounds_c: Any = None
 _shift_bounds_c: Any = None
 _kkt_dense_c: Any = None
@@ -279,18 +280,25 @@ def _scatter_kept(lam, n_in, keep, n_out, sides):  # noqa: ANN001, ANN202
     return out, kept
 
 
+def _has_nonfinite(v):  # noqa: ANN001, ANN202
+    """Whether a vector holds a NaN or an infinity (one pass; any layout, read-only too)."""
+    t = 0.0
+    for j in range(v.size):
+        t += v[j] * 0.0  # NaN for a NaN or an infinity
+    return t != t
+
+
 def _lean_ldp_step(u, my, gu, gy, jac, bnd, bufs, rows, xl, resi, box, gather, mult_scale,  # noqa: ANN001, ANN202, C901
                    ints, alpha):
     """One whole lean step of ProjectedGradient on DAQP's C workspace (see :func:`lean_ldp_step`)."""
     n = u.size
     nan = math.nan
     e = np.empty(0)
-    for k, v in enumerate((u, my, gu, gy)):  # which input is not finite: codes -101 .. -104
-        t = 0.0
-        for j in range(v.size):
-            t += v[j] * 0.0  # NaN for a NaN or an infinity
-        if t != t:
-            return -101 - k, nan, nan, nan, e, e, e, np.empty(0, dtype=np.bool_), nan
+    # which input is not finite: codes -101 .. -104
+    code = (-101 if _has_nonfinite_c(u) else -102 if _has_nonfinite_c(my)
+            else -103 if _has_nonfinite_c(gu) else -104 if _has_nonfinite_c(gy) else 0)
+    if code:
+        return code, nan, nan, nan, e, e, e, np.empty(0, dtype=np.bool_), nan
     f = gu.copy()  # eq. (7): grad_u + J^T grad_y (J^T 0 = 0 is not formed)
     for i in range(gy.size):
         g = gy[i]
@@ -323,7 +331,8 @@ def _lean_ldp_step(u, my, gu, gy, jac, bnd, bufs, rows, xl, resi, box, gather, m
 #: the kernels whose sums of products may be reassociated (SIMD); the others are elementwise
 _SIMD = frozenset({"kkt_dense", "shift_bounds", "screen_rows", "violated_rows", "lean_ldp_step"})
 #: kernels that call other kernels: compiled after them (they are globals of this module)
-_CALLS = {"lean_ldp_step": ("offset_bounds", "shift_bounds", "kkt_dense", "finish_box_step")}
+_CALLS = {"lean_ldp_step": ("has_nonfinite", "offset_bounds", "shift_bounds", "kkt_dense",
+                             "finish_box_step")}
 
 
 def available() -> bool:

@@ -312,7 +312,7 @@ class ProjectedGradient(Controller):
             rows = self._const_rows
         elif self._out_matrix is None:
             rows = jac
-            if self._dense_fast:
+            if self._dense_fast and isinstance(rows, np.ndarray):  # (a callable may turn sparse)
                 return rows, y
         else:
             rows = self._out_matrix @ jac
@@ -483,6 +483,25 @@ class ProjectedGradient(Controller):
                     and never_screened and not self._sparse
                     and qp is not None and self._qp_key is None and qp.can_resolve()
                     and (self._out_matrix is None or not _is_sparse(self._out_matrix)))
+
+    def _data_hint(self, my: FloatArray, f: FloatArray) -> str:
+        """What makes a failed QP's data extreme, if anything (named, for the error message).
+
+        Beyond about 1e12 the QP's bounds ``(d - C y) / alpha`` or its linear term leave the
+        solvers' absolute tolerances (1e-10) no digits: the measurement or the gradient is
+        the cause, not the problem's sets.
+        """
+        parts = []
+        name = "y" if self._out_matrix is None else "C y (the output rows at y)"
+        for label, v in ((name, my), ("the cost gradient", f)):
+            if v.size:
+                i = int(np.argmax(np.abs(v)))
+                if abs(v[i]) > 1e12:
+                    parts.append(f"{label}[{i}] = {v[i]:.3g}")
+        if not parts:
+            return ""
+        return ("; the QP's data are beyond the solver's precision (above 1e12): "
+                + ", ".join(parts) + " -- check the measurement and the cost's gradient")
 
     def _bind_lean_step(self) -> bool:
         """Give the QP what the lean step needs (eq. (11)'s bounds, U, the multiplier maps).
@@ -801,7 +820,8 @@ class ProjectedGradient(Controller):
             self._qp = None
             if sol.status == "infeasible":
                 return None, None
-            raise SolverError(f"the step QP solver {self._backend!r} failed ({self._where(u)})")
+            raise SolverError(f"the step QP solver {self._backend!r} failed ({self._where(u)})"
+                              + self._data_hint(my, f))
         alpha = self.step_size
         for _ in range(self._n_out_rows + 1):
             sol = self._solve_once(f, metric, rows, u, my, keep)
@@ -809,7 +829,7 @@ class ProjectedGradient(Controller):
                 return None, keep
             if sol.status != "optimal" or sol.x is None:
                 raise SolverError(f"the step QP solver {self._backend!r} failed "
-                                  f"({self._where(u)})")
+                                  f"({self._where(u)})" + self._data_hint(my, f))
             w = sol.x
             if keep is None:
                 return (w, sol.multipliers), keep
@@ -914,10 +934,10 @@ class ProjectedGradient(Controller):
             rhi = np.concatenate(((inp.upper_rows - au) / alpha, out_hi))
         sol = solve_qp_once(hess, lin, rows, var_lo, var_hi, rlo, rhi)
         if sol.x is None:
+            hint = self._data_hint(y if self._out_matrix is None else np.asarray(self._out_matrix @ y), f)
             raise SolverError(
-                "the relaxed step QP failed too: the input constraints alone are infeasible "
-                f"at u={_brief(u)}"
-            )
+                f"the relaxed step QP failed too ({self._where(u)}; it is feasible whenever U "
+                f"is not empty, so its solver failed: status {sol.status!r})" + hint)
         w = sol.x[:p]
         s = np.maximum(sol.x[p:], 0.0)
         if self._input_is_box:
