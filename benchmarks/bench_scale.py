@@ -17,7 +17,9 @@ p inputs, p outputs and 2p output rows, and for each QP backend, this measures
 Same states, same warm start: the closed loop's states are recorded first; then the screened
 step, the unscreened step and the floor each start afresh, set up on the first state (untimed)
 and run through the others in order, each warm-starting from its own last QP; for DAQP this is
-repeated 3 times (the order rotating) and a state's time is the least over the repeats, for all
+repeated 15 times up to p = 300 and 3 times beyond (the order rotating), and a state's time is
+the least over the repeats (a busy or noisy machine moves single microsecond timings by tens of
+per cent), for all
 three alike. The figures are medians over the states.
 
 Targets (issue 8): step <= 1.5x the floor for p >= 100; the feeder-like p = 3000 under 50 ms
@@ -213,9 +215,10 @@ def run(sizes: list[int], n_steps: int) -> list[dict[str, Any]]:
                     rows.append({"kind": kind, "p": p, "solver": solver, "skipped": True})
                     continue
                 steps = n_steps if p <= 1000 else max(2, n_steps // 2)
-                # DAQP's microseconds: the least of 3 repeats; the sparse backends' milliseconds: 1
-                t_s, t_u, t_f, kept, same, dw = _side_by_side(pr, solver, steps,
-                                                              repeats=3 if solver == "daqp" else 1)
+                # DAQP's microseconds: the least of 15 repeats (3 from p = 1000 on, milliseconds);
+                # the sparse backends' milliseconds: 1
+                reps = (15 if p <= 300 else 3) if solver == "daqp" else 1
+                t_s, t_u, t_f, kept, same, dw = _side_by_side(pr, solver, steps, repeats=reps)
                 ms, ms_u, ms_f = (1e3 * statistics.median(t) for t in (t_s, t_u, t_f))
                 rows.append({
                     "kind": kind, "p": p, "rows": 2 * p, "nnz": nnz, "solver": solver,

@@ -35,7 +35,7 @@ from typing import Any
 import numpy as np
 
 __all__ = ["available", "bind_daqp", "compile_kernel", "finish_box_step", "kept_bounds",
-           "kkt_dense", "lean_ldp_step", "offset_bounds", "scatter_kept", "screen_rows",
+           "kkt_dense", "lean_ldp_kernel", "lean_ldp_step", "offset_bounds", "scatter_kept", "screen_rows",
            "shift_bounds", "violated_rows"]
 
 _FASTMATH = {"reassoc", "contract"}  # SIMD dot products; no "nnan"/"ninf": NaN must propagate
@@ -462,6 +462,11 @@ def bind_daqp(library: str) -> None:
     globals()["_daqp_update_ldp"] = types.ExternalFunction("daqp_update_ldp", i32(i32, i64, i64))
     globals()["_daqp_solve"] = types.ExternalFunction("daqp_solve", types.void(i64, i64))
     _state["daqp"] = library
+
+
+def lean_ldp_kernel() -> Any:
+    """The compiled :func:`lean_ldp_step` itself (for a caller that keeps it, in the hot loop)."""
+    return _get("lean_ldp_step")
 
 
 def lean_ldp_step(u: np.ndarray, my: np.ndarray, gu: np.ndarray, gy: np.ndarray, jac: np.ndarray,

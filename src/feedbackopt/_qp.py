@@ -536,6 +536,7 @@ class StepQP:
                     self._direct = self._kernels and _daqp_c.available()
         self._ws: _daqp_c.Workspace | None = None
         self._lean: tuple[Any, ...] | None = None  # bind_box_step's constants
+        self._lean_args: tuple[Any, ...] = ()
 
     def solve(
         self,
@@ -705,14 +706,24 @@ class StepQP:
         assert ws.lower.ctypes.data == self._lo_s.ctypes.data
         assert ws.upper.ctypes.data == self._hi_s.ctypes.data
         addresses = [self.n_vars, ws.work_address, ws.problem_address, ws.result_address]
-        self._lean = (np.ascontiguousarray(np.vstack((lower, upper, scale)), dtype=np.float64),
-                      np.ascontiguousarray(np.vstack((box_lower, box_upper)), dtype=np.float64),
-                      np.ascontiguousarray(gather, dtype=np.intp),
-                      np.ascontiguousarray(mult_scale, dtype=np.float64), float(step_size),
-                      np.array(addresses + [_daqp_c.UPDATE_BOUNDS], dtype=np.int64),
-                      np.array(addresses + [_daqp_c.UPDATE_BOUNDS | _daqp_c.UPDATE_ROWS],
-                               dtype=np.int64))
+        # the compiled call's arguments after (u, my, grad_u, grad_y, jac), as a tuple: once
+        # with the mask for new bounds, once with new rows as well (see lean_ldp_step)
+        head = (np.ascontiguousarray(np.vstack((lower, upper, scale)), dtype=np.float64),
+                self._bounds4)
+        tail = (ws.xl, ws.result_ints,
+                np.ascontiguousarray(np.vstack((box_lower, box_upper)), dtype=np.float64),
+                np.ascontiguousarray(gather, dtype=np.intp),
+                np.ascontiguousarray(mult_scale, dtype=np.float64))
+        masks = (np.array(addresses + [_daqp_c.UPDATE_BOUNDS], dtype=np.int64),
+                 np.array(addresses + [_daqp_c.UPDATE_BOUNDS | _daqp_c.UPDATE_ROWS], dtype=np.int64))
+        self._lean = (_kernels.lean_ldp_kernel(), head, tail, masks, float(step_size))
+        self._lean_args = self._lean_arguments(ws.A if self.n_rows else self._no_rows, 0)
         return True
+
+    def _lean_arguments(self, rows: FloatArray, mask: int) -> tuple[Any, ...]:
+        assert self._lean is not None
+        _, head, tail, masks, alpha = self._lean
+        return (*head, rows, *tail, masks[mask], alpha)
 
     def lean_box_step(self, u: FloatArray, my: FloatArray, grad_u: FloatArray, grad_y: FloatArray,
                       jac: FloatArray, *, rows: FloatArray | None = None) -> tuple[Any, ...]:
@@ -737,17 +748,17 @@ class StepQP:
         SolverError
             If DAQP's answer does not verify.
         """
-        ws = self._ws
-        assert ws is not None and self._lean is not None
-        bnd, box, gather, mult_scale, alpha, ints, ints_rows = self._lean
+        lean = self._lean
+        assert lean is not None
         if rows is not None and self.n_rows:
+            ws = self._ws
+            assert ws is not None
             ws.set_rows(rows)
             self._last_rows = ws.A
-            ints = ints_rows
-        out = _kernels.lean_ldp_step(u, my, grad_u, grad_y, jac, bnd, self._bounds4,
-                                     ws.A if self.n_rows else self._no_rows, ws.xl, ws.result_ints,
-                                     box, gather, mult_scale, ints, alpha)
-        code = int(out[0])
+            out = lean[0](u, my, grad_u, grad_y, jac, *self._lean_arguments(ws.A, 1))
+        else:
+            out = lean[0](u, my, grad_u, grad_y, jac, *self._lean_args)
+        code = out[0]
         if code < 1:
             if code <= -101:
                 return "nonfinite", _LEAN_NONFINITE[-101 - code], None, None, None, None
