@@ -414,11 +414,16 @@ def test_the_hot_path_with_a_sensitivity_that_depends_on_u(metric: str | None, d
             return ctrl, out
 
         ctrl, fast = run(True)
-        assert ctrl._hot and ctrl._lean == (daqp_path == "c" and u0.size > 2 and metric is None)
+        assert ctrl._hot and ctrl._lean == (daqp_path == "c" and u0.size > 2)
         _, slow = run(False)
         for a, b in zip(fast, slow, strict=True):
-            assert np.array_equal(a.u_next, b.u_next)
-            assert np.array_equal(a.output_multipliers, b.output_multipliers)
+            if metric is None or not ctrl._lean:
+                assert np.array_equal(a.u_next, b.u_next)
+                assert np.array_equal(a.output_multipliers, b.output_multipliers)
+            else:  # the compiled call solves with H's Cholesky factor in its own loops
+                np.testing.assert_allclose(a.u_next, b.u_next, rtol=0, atol=1e-13)
+                np.testing.assert_allclose(a.output_multipliers, b.output_multipliers,
+                                           rtol=1e-9, atol=1e-12)
         assert any(info.active_output.any() for info in fast)  # output rows bind
 
 
@@ -658,3 +663,38 @@ def test_a_huge_finite_measurement_is_named_when_the_qp_fails(on_infeasible: str
     else:
         assert ctrl.step(u, y).relaxed
     assert np.all(np.isfinite(ctrl.step(u, pr.h(u)).u_next))
+
+
+
+def test_the_lean_step_with_a_constant_metric(daqp_path: str) -> None:
+    """A constant SPD metric G (eq. (11)'s H): the compiled call shifts by G^-1 f through
+    G's Cholesky factor; the steps of the hot step without it, on the scale problems."""
+    for kind in ("dense", "feeder"):
+        pr = scale_problems.make(kind, 40)
+        rng = np.random.default_rng(3)
+        a = rng.normal(size=(40, 40)) / 8.0
+        g = a @ a.T + np.eye(40)
+
+        def run(lean: bool) -> tuple[fo.ProjectedGradient, list[fo.StepInfo]]:
+            ctrl = fo.ProjectedGradient(pr.problem, 0.5, sensitivity=pr.jacobian, metric=g)  # noqa: B023
+            if not lean:
+                ctrl._bind_lean_step = lambda: False
+            u, out = pr.u0.copy(), []  # noqa: B023
+            for _ in range(10):
+                info = ctrl.step(u, pr.h(u))  # noqa: B023
+                out.append(info)
+                u = info.u_next
+            return ctrl, out
+
+        ctrl, fast = run(True)
+        ref, slow = run(False)
+        assert ctrl._lean == (daqp_path == "c") and ref._hot and not ref._lean
+        for x, y in zip(fast, slow, strict=True):
+            np.testing.assert_allclose(x.u_next, y.u_next, rtol=0, atol=1e-12)
+            np.testing.assert_allclose(x.output_multipliers, y.output_multipliers, rtol=1e-8, atol=1e-10)
+            np.testing.assert_allclose(x.input_multipliers, y.input_multipliers, rtol=1e-8, atol=1e-10)
+        assert any(info.active_input.any() for info in fast)  # U binds: not -G^-1 f
+        f0 = pr.problem.cost.grad_u(pr.u0, pr.h(pr.u0))
+        assert not np.allclose(fast[0].direction, -np.linalg.solve(g, f0))
+        plain = fo.ProjectedGradient(pr.problem, 0.5, sensitivity=pr.jacobian).step(pr.u0, pr.h(pr.u0))
+        assert np.abs(plain.direction - fast[0].direction).max() > 1e-3  # and G is used

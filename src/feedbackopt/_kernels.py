@@ -288,8 +288,8 @@ def _has_nonfinite(v):  # noqa: ANN001, ANN202
     return t != t
 
 
-def _lean_ldp_step(u, my, gu, gy, jac, bnd, bufs, rows, xl, resi, box, gather, mult_scale,  # noqa: ANN001, ANN202, C901
-                   ints, alpha):
+def _lean_ldp_step(u, my, gu, gy, jac, bnd, bufs, rows, hfac, hmat, xl, resi, box, gather,  # noqa: ANN001, ANN202, C901, PLR0912
+                   mult_scale, ints, alpha):
     """One whole lean step of ProjectedGradient on DAQP's C workspace (see :func:`lean_ldp_step`)."""
     n = u.size
     nan = math.nan
@@ -312,7 +312,21 @@ def _lean_ldp_step(u, my, gu, gy, jac, bnd, bufs, rows, xl, resi, box, gather, m
     nb, work, problem, result, mask = ints[0], ints[1], ints[2], ints[3], ints[4]
     lo, hi, lo_s, hi_s = bufs[0], bufs[1], bufs[2], bufs[3]
     _offset_bounds_c(bnd[0], bnd[1], u, my, bnd[2], lo, hi)
-    _shift_bounds_c(lo, hi, rows, f, nb, lo_s, hi_s)  # H = I: z = x + f
+    if hfac.shape[0] == 0:  # H = I: z = x + f
+        sh = f
+    else:  # z = x + H^-1 f, H = L L^T (hfac = L): forward, then backward substitution
+        sh = np.empty(n)
+        for i in range(n):
+            t = f[i]
+            for j in range(i):
+                t -= hfac[i, j] * sh[j]
+            sh[i] = t / hfac[i, i]
+        for i in range(n - 1, -1, -1):
+            t = sh[i]
+            for j in range(i + 1, n):
+                t -= hfac[j, i] * sh[j]
+            sh[i] = t / hfac[i, i]
+    _shift_bounds_c(lo, hi, rows, sh, nb, lo_s, hi_s)
     flag = _daqp_update_ldp(np.int32(mask), work, problem)
     if flag >= 0:
         _daqp_solve(result, work)
@@ -321,9 +335,18 @@ def _lean_ldp_step(u, my, gu, gy, jac, bnd, bufs, rows, xl, resi, box, gather, m
         return flag, nan, nan, nan, e, e, e, np.empty(0, dtype=np.bool_), nan
     x = np.empty(n)
     for j in range(n):
-        x[j] = xl[j] - f[j]
+        x[j] = xl[j] - sh[j]
     lam = xl[n:]
-    prim, dual, comp = _kkt_dense_c(x, f, rows, lo, hi, x, lam, nb)
+    if hmat.shape[0] == 0:
+        hx = x
+    else:
+        hx = np.empty(n)
+        for i in range(n):
+            t = 0.0
+            for j in range(n):
+                t += hmat[i, j] * x[j]
+            hx[i] = t
+    prim, dual, comp = _kkt_dense_c(hx, f, rows, lo, hi, x, lam, nb)
     u_next, mult, act, res = _finish_box_step_c(u, x, alpha, box[0], box[1], lam, gather, mult_scale)
     return flag, prim, dual, comp, x, u_next, mult, act, res
 
@@ -470,24 +493,26 @@ def lean_ldp_kernel() -> Any:
 
 
 def lean_ldp_step(u: np.ndarray, my: np.ndarray, gu: np.ndarray, gy: np.ndarray, jac: np.ndarray,
-                  bnd: np.ndarray, bufs: np.ndarray, rows: np.ndarray, xl: np.ndarray,
-                  resi: np.ndarray, box: np.ndarray, gather: np.ndarray, mult_scale: np.ndarray,
-                  ints: np.ndarray, alpha: float) -> tuple[Any, ...]:
-    """The QP of eq. (11) with H = I, DAQP, the verification and eq. (6), in one compiled call.
+                  bnd: np.ndarray, bufs: np.ndarray, rows: np.ndarray, hfac: np.ndarray,
+                  hmat: np.ndarray, xl: np.ndarray, resi: np.ndarray, box: np.ndarray,
+                  gather: np.ndarray, mult_scale: np.ndarray, ints: np.ndarray, alpha: float
+                  ) -> tuple[Any, ...]:
+    """The QP of eq. (11), DAQP, the verification and eq. (6), in one compiled call.
 
     For a box U and a QP in DAQP's least-distance form (:class:`feedbackopt._qp.StepQP`
     on a :class:`feedbackopt._daqp_c.Workspace`): the finiteness of ``u``, ``my``, ``gu``
     and ``gy`` (a failure returns the code -101, -102, -103 or -104 first), the linear term
     ``f = gu + jac^T gy`` of eq. (7) (-105 if it overflows), the bounds
     ``(bnd[0|1] - [u; my]) * bnd[2]`` into ``bufs[0|1]`` (:func:`offset_bounds`), their
-    shift by ``E f`` into ``bufs[2|3]``, which the workspace reads (:func:`shift_bounds`),
-    DAQP's update (``ints``: ``nb``, the workspace, problem and result addresses, the
-    ``daqp_update_ldp`` mask) and warm solve, ``x = z - f``, the residuals of
+    shift by ``E H^-1 f`` into ``bufs[2|3]``, which the workspace reads (:func:`shift_bounds`;
+    ``H = hfac hfac^T`` with ``hfac`` lower triangular, or H = I when ``hfac`` and ``hmat = H``
+    are empty), DAQP's update (``ints``: ``nb``, the workspace, problem and result addresses,
+    the ``daqp_update_ldp`` mask) and warm solve, ``x = z - H^-1 f``, the residuals of
     :func:`kkt_dense` and :func:`finish_box_step` with U's box ``box[0|1]``.
 
     Returns ``(code, primal, dual, complementarity, x, u+, multipliers, active, residual)``:
     ``code`` is DAQP's exit flag (>= 1 solved) or one of the codes above; when it is
     below 1 the arrays are empty. Call :func:`bind_daqp` first.
     """
-    return _get("lean_ldp_step")(u, my, gu, gy, jac, bnd, bufs, rows, xl, resi, box, gather,
-                                 mult_scale, ints, alpha)
+    return _get("lean_ldp_step")(u, my, gu, gy, jac, bnd, bufs, rows, hfac, hmat, xl, resi, box,
+                                 gather, mult_scale, ints, alpha)

@@ -691,7 +691,7 @@ class StepQP:
     def bind_box_step(self, *, lower: FloatArray, upper: FloatArray, scale: FloatArray,
                       step_size: float, box_lower: FloatArray, box_upper: FloatArray,
                       gather: NDArray[np.intp], mult_scale: FloatArray) -> bool:
-        """Prepare :meth:`lean_box_step` (a box U, H = I): False where it cannot be taken.
+        """Prepare :meth:`lean_box_step` (a box U, a constant H): False where it cannot be taken.
 
         ``lower``/``upper``/``scale``: the QP's bounds are ``(lower - [u; C y]) * scale``
         (eq. (11)); ``box_lower``/``box_upper``: U; ``gather``/``mult_scale``: the map of
@@ -700,7 +700,7 @@ class StepQP:
         self._lean = None
         ws = self._ws
         if not (self._ldp and self._direct and self._ready and self.has_var_bounds
-                and ws is not None and self._h_ident):
+                and ws is not None and self._h_ident is not None):
             return False
         # the compiled step writes the shifted bounds where DAQP reads them
         assert ws.lower.ctypes.data == self._lo_s.ctypes.data
@@ -710,7 +710,12 @@ class StepQP:
         # with the mask for new bounds, once with new rows as well (see lean_ldp_step)
         head = (np.ascontiguousarray(np.vstack((lower, upper, scale)), dtype=np.float64),
                 self._bounds4)
-        tail = (ws.xl, ws.result_ints,
+        if self._h_ident:
+            hfac = hmat = np.zeros((0, 0))
+        else:  # H = L L^T for the compiled substitutions (H is constant: the caller's promise)
+            hmat = np.ascontiguousarray(self._last_H, dtype=np.float64)
+            hfac = np.ascontiguousarray(np.linalg.cholesky(hmat))
+        tail = (hfac, hmat, ws.xl, ws.result_ints,
                 np.ascontiguousarray(np.vstack((box_lower, box_upper)), dtype=np.float64),
                 np.ascontiguousarray(gather, dtype=np.intp),
                 np.ascontiguousarray(mult_scale, dtype=np.float64))

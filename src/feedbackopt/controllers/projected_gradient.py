@@ -506,8 +506,8 @@ class ProjectedGradient(Controller):
     def _bind_lean_step(self) -> bool:
         """Give the QP what the lean step needs (eq. (11)'s bounds, U, the multiplier maps).
 
-        The lean step (:meth:`_lean_step`) is the hot step with the identity metric and
-        a box Y (no output matrix), in one compiled call with DAQP's C workspace.
+        The lean step (:meth:`_lean_step`) is the hot step (a constant metric) with a box
+        Y (no output matrix), in one compiled call with DAQP's C workspace.
         """
         qp = self._qp
         assert qp is not None
