@@ -6,7 +6,7 @@ copies and an info dict. At a hundred inputs that is a third of DAQP's own time 
 Here :class:`Workspace` holds a DAQP workspace of its own, set up by DAQP's C functions
 (``setup_daqp_main``, ``daqp_update_ldp``, ``daqp_solve``, all exported by the installed
 ``daqp`` module), on arrays that this module owns; the compiled step of
-:func:`feedbackopt._kernels.lean_ldp_step` then calls DAQP from machine code, with no
+:func:`feedbackopt._kernels.lean_ldp_kernel` then calls DAQP from machine code, with no
 Python in between.
 
 The C structures (``DAQPProblem``, ``DAQPResult``, the settings) are declared for the

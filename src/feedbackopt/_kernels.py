@@ -7,7 +7,7 @@
   the multiplier maps);
 * :func:`screen_rows`, :func:`violated_rows`, :func:`scatter_kept`: the output-row screening
   of :class:`~feedbackopt.ProjectedGradient` and its check;
-* :func:`lean_ldp_step`: a whole lean step (bounds, shift, DAQP's C solve, verification,
+* :func:`lean_ldp_kernel`: a whole lean step (bounds, shift, DAQP's C solve, verification,
   step end) in one call, for DAQP's own workspace (:mod:`feedbackopt._daqp_c`,
   :func:`bind_daqp`).
 
@@ -35,7 +35,7 @@ from typing import Any
 import numpy as np
 
 __all__ = ["available", "bind_daqp", "compile_kernel", "finish_box_step", "kept_bounds",
-           "kkt_dense", "lean_ldp_kernel", "lean_ldp_step", "offset_bounds", "scatter_kept", "screen_rows",
+           "kkt_dense", "lean_ldp_kernel", "offset_bounds", "scatter_kept", "screen_rows",
            "shift_bounds", "violated_rows"]
 
 _FASTMATH = {"reassoc", "contract"}  # SIMD dot products; no "nnan"/"ninf": NaN must propagate
@@ -290,7 +290,7 @@ def _has_nonfinite(v):  # noqa: ANN001, ANN202
 
 def _lean_ldp_step(u, my, gu, gy, jac, bnd, bufs, rows, hfac, hmat, xl, resi, box, gather,  # noqa: ANN001, ANN202, C901, PLR0912
                    mult_scale, ints, alpha):
-    """One whole lean step of ProjectedGradient on DAQP's C workspace (see :func:`lean_ldp_step`)."""
+    """One whole lean step of ProjectedGradient on DAQP's C workspace (see :func:`lean_ldp_kernel`)."""
     n = u.size
     nan = math.nan
     e = np.empty(0)
@@ -469,7 +469,7 @@ def scatter_kept(lam: np.ndarray, n_in: int, keep: np.ndarray, n_out: int, sides
 
 
 def bind_daqp(library: str) -> None:
-    """Make DAQP's C functions callable from :func:`lean_ldp_step` (once per process).
+    """Make DAQP's C functions callable from :func:`lean_ldp_kernel`'s step (once per process).
 
     ``library`` is the path of the installed daqp module, whose shared object exports
     ``daqp_update_ldp`` and ``daqp_solve``; it is loaded into the process' symbol table
@@ -488,20 +488,13 @@ def bind_daqp(library: str) -> None:
 
 
 def lean_ldp_kernel() -> Any:
-    """The compiled :func:`lean_ldp_step` itself (for a caller that keeps it, in the hot loop)."""
-    return _get("lean_ldp_step")
+    """The compiled step ``f(u, my, gu, gy, jac, bnd, bufs, rows, hfac, hmat, xl, resi, box,
+    gather, mult_scale, ints, alpha)``, kept by its caller for the hot loop.
 
-
-def lean_ldp_step(u: np.ndarray, my: np.ndarray, gu: np.ndarray, gy: np.ndarray, jac: np.ndarray,
-                  bnd: np.ndarray, bufs: np.ndarray, rows: np.ndarray, hfac: np.ndarray,
-                  hmat: np.ndarray, xl: np.ndarray, resi: np.ndarray, box: np.ndarray,
-                  gather: np.ndarray, mult_scale: np.ndarray, ints: np.ndarray, alpha: float
-                  ) -> tuple[Any, ...]:
-    """The QP of eq. (11), DAQP, the verification and eq. (6), in one compiled call.
-
-    For a box U and a QP in DAQP's least-distance form (:class:`feedbackopt._qp.StepQP`
-    on a :class:`feedbackopt._daqp_c.Workspace`): the finiteness of ``u``, ``my``, ``gu``
-    and ``gy`` (a failure returns the code -101, -102, -103 or -104 first), the linear term
+    The QP of eq. (11), DAQP, the verification and eq. (6) in one call, for a box U and a
+    QP in DAQP's least-distance form (:class:`feedbackopt._qp.StepQP` on a
+    :class:`feedbackopt._daqp_c.Workspace`): the finiteness of ``u``, ``my``, ``gu`` and
+    ``gy`` (a failure returns the code -101, -102, -103 or -104 first), the linear term
     ``f = gu + jac^T gy`` of eq. (7) (-105 if it overflows), the bounds
     ``(bnd[0|1] - [u; my]) * bnd[2]`` into ``bufs[0|1]`` (:func:`offset_bounds`), their
     shift by ``E H^-1 f`` into ``bufs[2|3]``, which the workspace reads (:func:`shift_bounds`;
@@ -510,9 +503,8 @@ def lean_ldp_step(u: np.ndarray, my: np.ndarray, gu: np.ndarray, gy: np.ndarray,
     the ``daqp_update_ldp`` mask) and warm solve, ``x = z - H^-1 f``, the residuals of
     :func:`kkt_dense` and :func:`finish_box_step` with U's box ``box[0|1]``.
 
-    Returns ``(code, primal, dual, complementarity, x, u+, multipliers, active, residual)``:
-    ``code`` is DAQP's exit flag (>= 1 solved) or one of the codes above; when it is
-    below 1 the arrays are empty. Call :func:`bind_daqp` first.
+    The compiled step returns ``(code, primal, dual, complementarity, x, u+, multipliers,
+    active, residual)``: ``code`` is DAQP's exit flag (>= 1 solved) or one of the codes
+    above; when it is below 1 the arrays are empty. Call :func:`bind_daqp` first.
     """
-    return _get("lean_ldp_step")(u, my, gu, gy, jac, bnd, bufs, rows, hfac, hmat, xl, resi, box,
-                                 gather, mult_scale, ints, alpha)
+    return _get("lean_ldp_step")

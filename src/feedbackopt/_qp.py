@@ -56,7 +56,7 @@ __all__ = [
 ]
 
 _isfinite = math.isfinite
-_LEAN_NONFINITE = ("u", "y", "grad_u", "grad_y", "f")  # the codes -101 .. -105 of lean_ldp_step
+_LEAN_NONFINITE = ("u", "y", "grad_u", "grad_y", "f")  # the codes -101 .. -105 of lean_ldp_kernel
 _DAQP_SETTINGS = {"primal_tol": 1e-10, "dual_tol": 1e-12, "iter_limit": 2000}
 
 #: settings passed to the qpsolvers backends: tight, so that polishing finds the active set
@@ -707,7 +707,7 @@ class StepQP:
         assert ws.upper.ctypes.data == self._hi_s.ctypes.data
         addresses = [self.n_vars, ws.work_address, ws.problem_address, ws.result_address]
         # the compiled call's arguments after (u, my, grad_u, grad_y, jac), as a tuple: once
-        # with the mask for new bounds, once with new rows as well (see lean_ldp_step)
+        # with the mask for new bounds, once with new rows as well (see lean_ldp_kernel)
         head = (np.ascontiguousarray(np.vstack((lower, upper, scale)), dtype=np.float64),
                 self._bounds4)
         if self._h_ident:
@@ -736,7 +736,7 @@ class StepQP:
 
         The same QP, DAQP solve, verification and step end as :meth:`resolve` followed by
         :func:`feedbackopt._kernels.finish_box_step` (after :meth:`bind_box_step`), with
-        DAQP's C workspace called from the compiled code (:func:`feedbackopt._kernels.lean_ldp_step`);
+        DAQP's C workspace called from the compiled code (:func:`feedbackopt._kernels.lean_ldp_kernel`);
         its linear term ``f = grad_u + jac^T grad_y`` (eq. (7)) is formed there too.
         ``rows``: new rows (a sensitivity that depends on u), or None.
 

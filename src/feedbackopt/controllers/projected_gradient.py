@@ -533,13 +533,11 @@ class ProjectedGradient(Controller):
             # finiteness of u and y is checked before it is called
         self._step_index += 1
         new_rows = None
-        if jac is None:  # a sensitivity that depends on u: new rows, the same scaling
-            jac = self.sensitivity(u)
-            if not isinstance(jac, np.ndarray):  # sparse or an operator now: the general path
-                self._hot = self._hot_checked = self._lean = False
+        if jac is None:
+            jac, new_rows = self._rows_at(u)
+            if new_rows is None:
                 return self._general_step(u, y, jac, self.cost_gradient(u, y, jac))
             jac = np.ascontiguousarray(jac, dtype=np.float64)
-            new_rows = np.ascontiguousarray(jac * self._out_scale_col)
         cost = self.problem.cost
         try:
             gu = _call_model(cost.grad_u, u, y, "cost.grad_u", self._grad_u_shape, self._where)
@@ -554,13 +552,7 @@ class ProjectedGradient(Controller):
             self._lean_nonfinite(u, y, w)
         if status != "optimal":
             return self._hot_failed(u, y, self.cost_gradient(u, y, jac), jac, status)
-        if not math.isfinite(residual):
-            raise SolverError(f"the step is not finite ({self._where(u)})")
-        q = self._q
-        return make_step_info(u_next=u_next, direction=w, residual=residual,
-                              input_multipliers=mult[:q], output_multipliers=mult[q:],
-                              active_input=act[:q], active_output=act[q:], relaxed=False,
-                              slack=self._zero_slack, n_kept_rows=self._n_ineq_out)
+        return self._box_step_info(u, u_next, w, mult, act, residual, self._n_ineq_out)
 
     def _lean_nonfinite(self, u: FloatArray, y: FloatArray, name: str) -> None:
         """Raise the error of the general path for what the lean step found not finite."""
@@ -583,13 +575,10 @@ class ProjectedGradient(Controller):
         """
         jac = self._constant_jacobian
         new_rows = None
-        if jac is None:  # a sensitivity that depends on u: new rows, the same scaling
-            jac = self.sensitivity(u)
-            if not isinstance(jac, np.ndarray):  # sparse or an operator now: the general path
-                self._hot = self._hot_checked = self._lean = False
+        if jac is None:
+            jac, new_rows = self._rows_at(u)
+            if new_rows is None:
                 return self._general_step(u, y, jac, self.cost_gradient(u, y, jac))
-            rows = jac if self._out_matrix is None else self._out_matrix @ jac
-            new_rows = np.ascontiguousarray(rows * self._out_scale_col)
         f = self.cost_gradient(u, y, jac)
         my = y if self._out_matrix is None else np.asarray(self._out_matrix @ y, dtype=np.float64)
         qp = self._qp
@@ -601,6 +590,17 @@ class ProjectedGradient(Controller):
             return self._hot_failed(u, y, f, jac, sol.status)
         return self._compiled_box_end(u, sol.x, sol.multipliers, self._n_ineq_out)
 
+    def _rows_at(self, u: FloatArray) -> tuple[Any, FloatArray | None]:
+        """A sensitivity that depends on u, at u, and the QP's output rows from it (the same
+        scaling). The rows are None when it is no longer a dense array (sparse, an operator):
+        the step then leaves the hot path, which is decided again after a general step."""
+        jac = self.sensitivity(u)
+        if not isinstance(jac, np.ndarray):
+            self._hot = self._hot_checked = self._lean = False
+            return jac, None
+        rows = jac if self._out_matrix is None else self._out_matrix @ jac
+        return jac, np.ascontiguousarray(rows * self._out_scale_col)
+
     def _hot_failed(self, u: FloatArray, y: FloatArray, f: FloatArray, jac: Any, status: str
                     ) -> StepInfo:
         """A hot step's QP did not solve: as :meth:`_solve`, rebuild, then relax or raise."""
@@ -609,7 +609,9 @@ class ProjectedGradient(Controller):
         self._hot_checked = False
         if status == "infeasible":
             return self._conclude(u, y, self._metric, f, jac, None, None)
-        raise SolverError(f"the step QP solver {self._backend!r} failed ({self._where(u)})")
+        raise SolverError(f"the step QP solver {self._backend!r} failed ({self._where(u)})"
+                          + self._data_hint(y if self._out_matrix is None
+                                            else np.asarray(self._out_matrix @ y), f))
 
     def _compiled_box_end(self, u: FloatArray, w: FloatArray, signed: FloatArray,
                           n_kept: int) -> StepInfo:
@@ -618,6 +620,12 @@ class ProjectedGradient(Controller):
         lo_u, hi_u = self._input_box_bounds
         u_next, mult, act, residual = _kernels.finish_box_step(
             u, w, self.step_size, lo_u, hi_u, signed, self._mult_gather_c, self._mult_scale)
+        return self._box_step_info(u, u_next, w, mult, act, residual, n_kept)
+
+    def _box_step_info(self, u: FloatArray, u_next: FloatArray, w: FloatArray, mult: FloatArray,
+                       act: NDArray[np.bool_], residual: float, n_kept: int) -> StepInfo:
+        """The record of a compiled box step (finite, or SolverError): the input multipliers
+        first, then the output ones."""
         if not math.isfinite(residual):
             raise SolverError(f"the step is not finite ({self._where(u)})")
         q = self._q
