@@ -585,6 +585,16 @@ def test_daqp_c_is_used_only_for_the_declared_daqp_versions(monkeypatch: pytest.
             for a, b in zip(ref, got, strict=True):
                 assert np.array_equal(a, b)
     assert direct == _daqp_c.available()
+    for value, expected in (("false", False), ("OFF", False), ("yes", direct), ("", direct)):
+        with monkeypatch.context() as m:
+            m.setattr(_daqp_c, "_state", {})
+            m.setenv("FEEDBACKOPT_DAQP_DIRECT", value)
+            assert _daqp_c.available() == expected
+    with monkeypatch.context() as m:
+        m.setattr(_daqp_c, "_state", {})
+        m.setenv("FEEDBACKOPT_DAQP_DIRECT", "maybe")
+        with pytest.raises(errors.InvalidArgumentError, match="FEEDBACKOPT_DAQP_DIRECT must be 0 or 1.*'maybe'"):
+            _daqp_c.available()
 
 
 def test_the_lean_step_takes_strided_and_read_only_arrays() -> None:

@@ -16,7 +16,7 @@ defaults the Python module reports, and that a small QP solved through this work
 the Python module's answer bit for bit; if anything differs, or ``FEEDBACKOPT_DAQP_DIRECT=0``
 is set, the callers use ``daqp.Model`` as before (the same solver, the same answers).
 
-This module imports nothing from feedbackopt but :mod:`._kernels`.
+This module imports nothing from feedbackopt but :mod:`._kernels` (and :mod:`.errors`).
 """
 
 from __future__ import annotations
@@ -80,13 +80,28 @@ def _load() -> Any:
 def available() -> bool:
     """Whether :class:`Workspace` may be used in this process (checked once; see the module)."""
     if "ok" not in _state:
+        wanted = _direct_wanted()
         _state["ok"] = False
-        if os.environ.get("FEEDBACKOPT_DAQP_DIRECT", "1") != "0" and _kernels.available():
+        if wanted and _kernels.available():
             try:
                 _state["ok"] = _check()
             except Exception as exc:  # noqa: BLE001 - any failure: daqp.Model is used
                 logger.debug("DAQP's C workspace is not used: %s", exc)
     return bool(_state["ok"])
+
+
+def _direct_wanted() -> bool:
+    """``FEEDBACKOPT_DAQP_DIRECT``: unset, 1/true/yes/on (use the C workspace) or 0/false/no/off."""
+    raw = os.environ.get("FEEDBACKOPT_DAQP_DIRECT", "1")
+    value = raw.strip().lower()
+    if value in ("", "1", "true", "yes", "on"):
+        return True
+    if value in ("0", "false", "no", "off"):
+        return False
+    from .errors import InvalidArgumentError
+
+    raise InvalidArgumentError(f"environment variable FEEDBACKOPT_DAQP_DIRECT must be 0 or 1 "
+                               f"(or true/false, yes/no, on/off), got {raw!r}")
 
 
 def _check() -> bool:
