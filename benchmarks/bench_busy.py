@@ -36,6 +36,7 @@ from typing import Any
 import numpy as np
 
 import feedbackopt as fo
+from _results import write_results
 
 Case = Callable[[int | None], tuple[float, float]]
 
@@ -180,6 +181,8 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
           f"{over['bare_us']:.2f} us for the bare step + apply calls); load average "
           f"{os.getloadavg()[0]:.1f}")
     if args.overhead_only:
+        write_results("bench_busy_overhead", figures=over,
+                      command="python benchmarks/bench_busy.py --overhead-only")
         return {"overhead": over}
     cases = {"paper example": paper_case(30), "lv_97bus": grid_case(args.steps)}
     env = {k: os.environ[k] for k in sorted(os.environ) if k.startswith(("OPENBLAS", "OMP", "MKL"))}
@@ -210,6 +213,12 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     if args.json:
         with open(args.json, "w", encoding="utf-8") as fh:
             json.dump(out, fh, indent=2)
+    figures = {f"{r['case']}, {r['limit']}: loaded / idle": r["ratio"] for r in out["rows"]}
+    figures.update({f"simulate overhead {k}": v for k, v in over.items()})
+    write_results("bench_busy", figures=figures, tables={"busy": out["rows"]},
+                  command="python " + " ".join(["benchmarks/bench_busy.py", *(argv or sys.argv[1:])]),
+                  notes=f"{args.busy} CPU-bound process(es) beside the loop when loaded, median "
+                        f"of {args.repeats} alternating idle/loaded runs; BLAS: {out['blas']}")
     return out
 
 

@@ -47,6 +47,7 @@ from pathlib import Path  # noqa: E402
 import numpy as np  # noqa: E402
 
 import feedbackopt as fo  # noqa: E402
+from _results import write_results  # noqa: E402
 from feedbackopt import grid  # noqa: E402
 
 NETWORK = grid.DATA_DIR / "lv_97bus.json"
@@ -223,6 +224,30 @@ def _print_table(rows: dict[str, dict], ref_key: str) -> None:
               f"{r['reported']} |")
 
 
+def _table_rows(rows: dict[str, dict], ref_key: str) -> list[dict]:
+    """The rows of :func:`_print_table` as dicts (for ``benchmarks/results``)."""
+    ref = rows[ref_key]
+    out = []
+    for name, r in rows.items():
+        if "iterations" not in r:
+            out.append({"implementation": name, "status": r.get("reported"),
+                        "message": str(r.get("error", r.get("message", "")))[:200]})
+            continue
+        out.append({
+            "implementation": name, "iterations": r["iterations"],
+            "ms_per_iteration": r.get("ms_per_iteration"),
+            "speedup_vs_peer": (ref["ms_per_iteration"] / r["ms_per_iteration"]
+                                if "ms_per_iteration" in ref and r.get("ms_per_iteration")
+                                else None),
+            "final_cost": r.get("cost"),
+            "cost_vs_peer_percent": (100 * (r["cost"] / ref["cost"] - 1)
+                                     if ref.get("cost") and r.get("cost") is not None else None),
+            "max_voltage_violation": r.get("voltage_violation"),
+            "max_loading_violation": max(r["line_violation"], r["trafo_violation"]),
+            "status": r.get("reported")})
+    return out
+
+
 def _best(runs: list[dict]) -> dict:
     out = dict(runs[0])
     if all("ms_per_iteration" in r for r in runs):
@@ -301,6 +326,29 @@ def main() -> int:
         rows.update(mv)
     if args.json:
         args.json.write_text(json.dumps(rows, indent=2))
+    peer_key = f"grid-feedback-optimizer {version} gp, loading side 'to'"
+    lv = {k: v for k, v in rows.items() if not k.startswith(("impossible", *args.mv))}
+    tables = {"lv_97bus": _table_rows(lv, peer_key),
+              "impossible": [{"implementation": k.split(": ", 1)[1], "status": v.get("reported"),
+                              "iterations": v.get("iterations"),
+                              "message": str(v.get("message", ""))[:200]}
+                             for k, v in rows.items() if k.startswith("impossible")]}
+    for code in args.mv or []:
+        part = {k: v for k, v in rows.items() if k.startswith(code + " ")}
+        if part:
+            tables[code] = _table_rows(part, next(k for k in part if "grid-feedback-optimizer" in k))
+    ours_key = "feedbackopt ProjectedGradient, sensitivity every step"
+    figures = {"peer_version": version}
+    if "ms_per_iteration" in rows[peer_key] and "ms_per_iteration" in rows[ours_key]:
+        figures.update(speedup_vs_peer=rows[peer_key]["ms_per_iteration"]
+                       / rows[ours_key]["ms_per_iteration"],
+                       ms_per_iteration=rows[ours_key]["ms_per_iteration"],
+                       ms_per_iteration_peer=rows[peer_key]["ms_per_iteration"])
+    write_results("bench_grid_peer", figures=figures, tables=tables,
+                  command="python " + " ".join(["benchmarks/bench_grid_peer.py", *sys.argv[1:]]),
+                  notes=f"lv_97bus with the peer's default costs and limits, BLAS threads 1, "
+                        f"median of {args.repeats} interleaved runs per side; ms per iteration "
+                        "is the whole run's time over its iterations")
     return 0
 
 

@@ -23,6 +23,8 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 
+from _results import write_results  # noqa: E402
+
 CONFIGS = {
     "numba off, flat start": {"numba": False, "warm_start": False},
     "numba off, warm start": {"numba": False, "warm_start": True},
@@ -63,6 +65,7 @@ def main(argv: list[str] | None = None) -> None:
     print("ms per power flow (median)")
     print("| net | buses | units | " + " | ".join(labels) + " |")
     print("|---|---:|---:|" + "---:|" * len(labels))
+    rows: list[dict[str, Any]] = []
     for name in args.nets:
         net = build_net(name)
         plants = {}
@@ -88,6 +91,12 @@ def main(argv: list[str] | None = None) -> None:
                 times[label].append(time.perf_counter() - t)
         cells = [f"{1e3 * float(np.median(times[label])):.1f}" for label in labels]
         print(f"| {name} | {len(net.bus)} | {m} | " + " | ".join(cells) + " |")
+        rows.append({"net": name, "buses": len(net.bus), "units": m,
+                     **{label: 1e3 * float(np.median(times[label])) for label in labels}})
+    write_results("bench_pandapower_engine", tables={"ms_per_power_flow": rows},
+                  command="python " + " ".join(["benchmarks/bench_pandapower_engine.py",
+                                                *(argv if argv is not None else sys.argv[1:])]),
+                  notes=f"median ms per power flow over {args.repeats} alternating rounds")
 
 
 if __name__ == "__main__":

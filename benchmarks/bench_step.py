@@ -26,6 +26,7 @@ import time
 import numpy as np
 
 import feedbackopt as fo
+from _results import write_results
 from feedbackopt.examples import haberle2021 as ex
 
 ALPHA = 0.1
@@ -185,6 +186,10 @@ def main() -> None:
               f"{REPEATS} runs over 200 states)")
         for k, v in got.items():
             print(f"  {k:<28} {v:8.2f}")
+        write_results("bench_step_parts", figures={k: round(v, 3) for k, v in got.items()},
+                      tables={"parts": [{"piece": k, "us": round(v, 3)} for k, v in got.items()]},
+                      command="python benchmarks/bench_step.py --parts",
+                      notes=f"least of {REPEATS} runs over 200 states, us per step")
         return
     mismatch = check_same_steps(points)
     cvx_points = points[:200]
@@ -205,6 +210,19 @@ def main() -> None:
     print(f"  {'cvxpy':<14} {t_cvx * 1e6:>10.1f} {t_cvx / t_bare:>20.2f}")
     print(f"  feedbackopt / bare DAQP = {t_ours / t_bare:.2f}  (target ~1.5)")
     print(f"  cvxpy / feedbackopt     = {t_cvx / t_ours:.0f}  (target >= 50)")
+    rows = [{"implementation": "bare DAQP loop", "us_per_step": t_bare * 1e6, "ratio": 1.0},
+            {"implementation": "feedbackopt ProjectedGradient.step", "us_per_step": t_ours * 1e6,
+             "ratio": t_ours / t_bare}]
+    if cvx:
+        rows.append({"implementation": "cvxpy + Clarabel", "us_per_step": t_cvx * 1e6,
+                     "ratio": t_cvx / t_bare})
+    write_results("bench_step", command="python benchmarks/bench_step.py",
+                  figures={"us_per_step": t_ours * 1e6, "us_per_step_bare_daqp": t_bare * 1e6,
+                           "ratio_to_bare_daqp": t_ours / t_bare,
+                           "cvxpy_over_feedbackopt": t_cvx / t_ours, "max_step_mismatch": mismatch},
+                  tables={"step": rows},
+                  notes=f"median of {REPEATS} runs, each the mean over {len(points)} states "
+                        f"({len(cvx_points)} for cvxpy)")
 
 
 if __name__ == "__main__":

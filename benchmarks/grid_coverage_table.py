@@ -30,6 +30,8 @@ from typing import Any
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 
+from _results import write_results  # noqa: E402
+
 
 def _cell(text: str, limit: int = 70) -> str:
     """One table cell: one line, no pipes, at most ``limit`` characters."""
@@ -97,6 +99,31 @@ def _in_child(func: Any, args: tuple[Any, ...], timeout: float) -> tuple[str, st
     return out
 
 
+def _value(text: str) -> Any:
+    """A table cell as a number where it is one, else its text (None for '–')."""
+    text = text.strip()
+    if text in ("–", ""):
+        return None
+    try:
+        return int(text)
+    except ValueError:
+        pass
+    try:
+        return float(text)
+    except ValueError:
+        return text
+
+
+def _row(label: str, buses: int, units: str, engines: list[str], cells: list[str],
+         columns: list[str]) -> dict[str, Any]:
+    """One net's row as a dict: net, buses, units, then '<engine>: <column>' per engine."""
+    row: dict[str, Any] = {"net": label, "buses": buses, "units": _value(units)}
+    for engine, cell in zip(engines, cells, strict=True):
+        values = [c for c in cell.split("|")][: len(columns)]
+        row.update({f"{engine}: {col}": _value(v) for col, v in zip(columns, values, strict=False)})
+    return row
+
+
 def main(argv: list[str] | None = None) -> None:
     """Print the markdown table, one row per net."""
     from feedbackopt.grid.engines import DEFAULT_ENGINE
@@ -134,6 +161,8 @@ def main(argv: list[str] | None = None) -> None:
     print("| net | buses | units |" + "".join(f" {e}:{per_engine}" for e in args.engines))
     print("|---|---:|---:|" + align * len(args.engines), flush=True)
     empty = " – |" * (per_engine.count("|"))
+    columns = [c.strip() for c in per_engine.split("|") if c.strip()]
+    rows: list[dict[str, Any]] = []
     for name in names:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
@@ -150,9 +179,16 @@ def main(argv: list[str] | None = None) -> None:
             cells.append(cell)
         label = name + (" (slow)" if INFO[name].large else "")
         print(f"| {label} | {buses} | {units} |" + "".join(cells), flush=True)
+        rows.append(_row(label, buses, units, args.engines, cells, columns))
     load = ", ".join(f"{x:.2f}" for x in os.getloadavg())
     print(f"\n{len(names)} nets in {time.perf_counter() - t_start:.0f} s; load average at the "
           f"end {load}", flush=True)
+    suffix = "_large" if args.large else ("_small" if args.small else "")
+    write_results(f"grid_coverage{'_fd' if args.fd else ''}{suffix}", tables={"coverage": rows},
+                  figures={"nets": len(names), "seconds": time.perf_counter() - t_start},
+                  command="python " + " ".join(["benchmarks/grid_coverage_table.py",
+                                                *(argv if argv is not None else sys.argv[1:])]),
+                  notes="ms per step: wall time of one closed-loop run over its steps")
 
 
 if __name__ == "__main__":

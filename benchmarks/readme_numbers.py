@@ -21,6 +21,8 @@ import sys
 import tempfile
 import time
 
+from _results import write_results
+
 
 def _timed(cmd: list[str]) -> tuple[float, float, str]:
     """Wall time, CPU time (user + system of the child) and output of ``cmd``."""
@@ -63,14 +65,22 @@ def main() -> int:
     parser.add_argument("--no-tests", action="store_true", help="skip the test suite")
     args = parser.parse_args()
     print(f"load average before: {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
+    figures: dict[str, float] = {}
     for tuning in (False, True):
         wall, cpu = study_seconds(tuning)
+        key = "reproduce" + ("_tuning" if tuning else "")
+        figures.update({f"{key}_wall_s": wall, f"{key}_cpu_s": cpu})
         print(f"reproduce haberle2021{' --tuning' if tuning else ''}: {wall:.1f} s wall, "
               f"{cpu:.1f} s CPU")
     if not args.no_tests:
         counts, wall, cpu = suite()
+        figures.update({"tests": sum(counts.values()), "suite_wall_s": wall, "suite_cpu_s": cpu,
+                        **{f"tests_{k}": n for k, n in counts.items()}})
         print(f"python -m pytest: {sum(counts.values())} tests ({counts}), {wall:.0f} s wall, "
               f"{cpu:.0f} s CPU")
+    write_results("readme_numbers" + ("_study" if args.no_tests else ""), figures=figures,
+                  command="python benchmarks/readme_numbers.py"
+                          + (" --no-tests" if args.no_tests else ""))
     return 0
 
 
