@@ -46,6 +46,8 @@ from typing import Any  # noqa: E402
 
 import numpy as np  # noqa: E402
 
+from _results import write_results  # noqa: E402
+
 NETS = ["1-LV-rural1--0-sw", "1-MV-rural--0-sw", "1-MV-urban--0-sw", "1-MVLV-rural-all-0-sw",
         "1-MVLV-urban-all-0-sw"]
 
@@ -414,6 +416,15 @@ def main() -> int:
         _plot(rows, args.plot)
     if args.json:
         args.json.write_text(json.dumps(rows, indent=2))
+    write_results("bench_grid_scale", command="python " + " ".join(
+                      ["benchmarks/bench_grid_scale.py", *sys.argv[1:]]),
+                  figures={f"{r['net']}: factorized ms/step": r["factorized"].get("ms_step")
+                           for r in rows if "ms_step" in r.get("factorized", {})},
+                  tables={"factorized": [{"net": r["net"], **r.get("factorized", {})} for r in rows],
+                          "dense": [{"net": r["net"], **r.get("dense", {})} for r in rows]},
+                  notes=f"PV x {args.pv_scale:g}, power-grid-model, BLAS threads 1, "
+                        f"{args.steps} closed-loop steps per net; ms per step is the mean "
+                        "over the run's steps")
     return 0
 
 

@@ -54,6 +54,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import feedbackopt as fo  # noqa: E402
 import scale_problems  # noqa: E402
+from _results import write_results  # noqa: E402
 from feedbackopt import _qp  # noqa: E402
 
 ALPHA = 0.5
@@ -431,6 +432,11 @@ def main(argv: list[str] | None = None) -> None:
     plot(rows, out / "bench_scale.png")
     print(table(rows))
     print(f"wrote {out}/bench_scale.json, .md, .png in {meta['seconds']:.0f} s")
+    done = [r for r in rows if not r["skipped"]]
+    write_results("bench_scale" + ("_quick" if args.quick else ""), command=meta["command"],
+                  figures={f"{r['kind']} p={r['p']}: step / floor": r["ratio"] for r in done},
+                  tables={"scale": rows},
+                  notes=f"{args.steps} timed steps per case, BLAS threads 1; solver='auto'")
 
 
 if __name__ == "__main__":
