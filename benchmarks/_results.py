@@ -71,13 +71,16 @@ def versions() -> dict[str, str]:
 
 
 def git_commit() -> str | None:
-    """The commit of the working tree (with ``+dirty`` when it has changes), or None."""
+    """The commit of the working tree (``+dirty`` when ``src/`` has changes), or None."""
     try:
         sha = subprocess.run(["git", "rev-parse", "HEAD"], cwd=ROOT, capture_output=True,
                              text=True, check=True, timeout=10).stdout.strip()
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no", "--",
+                                "src"], cwd=ROOT, capture_output=True, text=True, check=True,
+                               timeout=10).stdout.strip()
     except (OSError, subprocess.SubprocessError):
         return None
-    return sha or None
+    return (sha + ("+dirty" if dirty else "")) or None
 
 
 def _clean(value: Any, where: str) -> Any:
