@@ -17,18 +17,23 @@ from .errors import InvalidArgumentError, InvalidTypeError
 if TYPE_CHECKING:
     from matplotlib.figure import Figure
 
+    from .problem import Problem
     from .result import Result
 
-__all__ = ["plot_result", "plot_results"]
+__all__ = ["output_limits", "plot_result", "plot_results"]
 
 
-def plot_result(result: Result, *, title: str | None = None, **figure_kwargs: Any) -> Figure:
+def plot_result(result: Result, *, problem: Problem | None = None, title: str | None = None,
+                **figure_kwargs: Any) -> Figure:
     """Plot inputs, outputs, cost and output violation of one run against the step.
 
     Parameters
     ----------
     result : Result
         A result of :func:`feedbackopt.simulate`.
+    problem : Problem, optional
+        The run's problem: the limits of its output set Y (eq. (4)) are drawn on the output
+        panel (none are drawn without it).
     title : str, optional
         Figure title (default: the controller, its step size and the status).
     **figure_kwargs
@@ -50,7 +55,7 @@ def plot_result(result: Result, *, title: str | None = None, **figure_kwargs: An
                 if isinstance(result, (list, tuple)) else "")
         raise InvalidTypeError(f"result must be a Result of feedbackopt.simulate, got "
                                f"{type(result).__name__}{hint}")
-    return plot_results([result], title=title, **figure_kwargs)
+    return plot_results([result], problem=problem, title=title, **figure_kwargs)
 
 
 def _check_results(results: Any, labels: Any) -> tuple[list[Result], list[str] | None]:
@@ -86,13 +91,15 @@ def _check_results(results: Any, labels: Any) -> tuple[list[Result], list[str] |
 
 def plot_results(
     results: Sequence[Result], *, labels: Sequence[str] | None = None,
-    title: str | None = None, **figure_kwargs: Any
+    problem: Problem | None = None, title: str | None = None, **figure_kwargs: Any
 ) -> Figure:
     """Plot several runs on shared axes (inputs, outputs, cost, output violation).
 
-    The violation panel uses a symmetric-log axis, linear below the smallest positive
-    violation, so that steps without violation are drawn at 0 instead of vanishing from a
-    log axis.
+    Each run keeps one colour in every panel; the components of u and y are told apart by
+    their line style, and the legend on the input panel names the runs (and the components,
+    up to four). The violation panel uses a symmetric-log axis, linear below the smallest
+    positive violation, so that steps without violation are drawn at 0 instead of vanishing
+    from a log axis.
 
     Parameters
     ----------
@@ -100,6 +107,9 @@ def plot_results(
         Results of :func:`feedbackopt.simulate`.
     labels : sequence of str, optional
         One legend label per result (default: the controller and its step size).
+    problem : Problem, optional
+        The runs' problem: the limits of its output set Y (the bounds of a Box, the rows of a
+        Polyhedron that bound one output) are drawn on the output panel, grey and dashed.
     title : str, optional
         Figure title (default for a single run: the controller, its step size and the status).
     **figure_kwargs
@@ -118,6 +128,7 @@ def plot_results(
         If ``results`` is empty or ``labels`` has not one label per result.
     """
     from matplotlib.figure import Figure
+    from matplotlib.lines import Line2D
 
     results, labels = _check_results(results, labels)
     figure_kwargs.setdefault("figsize", (10, 6.5))
@@ -125,16 +136,26 @@ def plot_results(
     axes = fig.subplots(2, 2, sharex=True)
     if labels is None:
         labels = [f"{r.controller} alpha={r.step_size:g}" for r in results]
-    for res, lab in zip(results, labels, strict=True):
+    handles = []
+    for j, (res, lab) in enumerate(zip(results, labels, strict=True)):
+        colour = f"C{j % 10}"
         k = np.arange(res.u.shape[0])
-        lines = axes[0, 0].plot(k, res.u, drawstyle="steps-post")
-        for i, ln in enumerate(lines):
-            ln.set_label(f"{lab}: u[{i}]" if res.u.shape[1] <= 4 else None)
-        lines = axes[0, 1].plot(k, res.y)
-        for i, ln in enumerate(lines):
-            ln.set_label(f"{lab}: y[{i}]" if res.y.shape[1] <= 4 else None)
-        axes[1, 0].plot(k, res.cost, label=lab)
-        axes[1, 1].plot(k, res.violation, marker=".", label=lab)
+        marker = "o" if res.u.shape[0] <= 2 else None  # a run with 0 steps: its start
+        for i in range(res.u.shape[1]):
+            axes[0, 0].plot(k, res.u[:, i], drawstyle="steps-post", color=colour,
+                            ls=_STYLES[i % len(_STYLES)], marker=marker)
+        for i in range(res.y.shape[1]):
+            axes[0, 1].plot(k, res.y[:, i], color=colour, ls=_STYLES[i % len(_STYLES)],
+                            marker=marker)
+        axes[1, 0].plot(k, res.cost, color=colour, label=lab, marker=marker)
+        axes[1, 1].plot(k, res.violation, marker=".", color=colour, label=lab)
+        handles.append(Line2D([], [], color=colour, label=lab))
+    width = max(max(r.u.shape[1], r.y.shape[1]) for r in results)
+    if 1 < width <= 4:  # the components' line styles
+        handles += [Line2D([], [], color="grey", ls=_STYLES[i], label=f"u[{i}], y[{i}]")
+                    for i in range(width)]
+    if problem is not None:
+        _draw_output_limits(axes[0, 1], problem)
     axes[0, 0].set_ylabel("input u")
     axes[0, 1].set_ylabel("measured output y")
     axes[1, 0].set_ylabel("cost Phi(u, y)")
@@ -144,9 +165,11 @@ def plot_results(
         ax.set_xlabel("step k")
     for ax in axes.flat:
         ax.grid(True, alpha=0.3)
-        handles, _ = ax.get_legend_handles_labels()
-        if handles and len(handles) <= 8:
-            ax.legend(fontsize="small")
+    if len(handles) <= 12:
+        axes[0, 0].legend(handles=handles, fontsize="small")
+    limit_handles = [ln for ln in axes[0, 1].get_lines() if ln.get_label().startswith("Y:")]
+    if limit_handles:
+        axes[0, 1].legend(handles=limit_handles[:1], fontsize="small")
     if title is None and len(results) == 1:
         r = results[0]
         title = (f"{r.controller}, alpha = {r.step_size:g}: {r.status} after "
@@ -154,6 +177,57 @@ def plot_results(
     if title:
         fig.suptitle(title)
     return fig
+
+
+_STYLES = ("-", "--", ":", "-.")
+
+
+def output_limits(problem: Problem) -> list[tuple[int, str, float]]:
+    """The finite limits of single outputs in ``problem``'s output set.
+
+    Parameters
+    ----------
+    problem : Problem
+        A problem (eq. (4)); its output set Y is a Box or a Polyhedron.
+
+    Returns
+    -------
+    list of (int, str, float)
+        ``(output index, "lower" or "upper", value)`` for each finite bound of a Box and each
+        row of a Polyhedron with one nonzero coefficient.
+    """
+    from .sets import Box
+
+    y_set = getattr(problem, "output_set", None)
+    if y_set is None:
+        raise InvalidTypeError(f"problem must be a Problem, got {type(problem).__name__}")
+    out: list[tuple[int, str, float]] = []
+    if isinstance(y_set, Box):
+        for side, values in (("lower", y_set.lower), ("upper", y_set.upper)):
+            out += [(int(i), side, float(values[i]))
+                    for i in np.flatnonzero(np.isfinite(values))]
+        return out
+    a, b = y_set.as_inequalities()
+    a = a.toarray() if hasattr(a, "toarray") else np.asarray(a, float)
+    for row, rhs in zip(a, np.asarray(b, float), strict=True):
+        nz = np.flatnonzero(row)
+        if nz.size == 1 and np.isfinite(rhs):
+            coef = float(row[nz[0]])
+            out.append((int(nz[0]), "upper" if coef > 0 else "lower", float(rhs) / coef))
+    return out
+
+
+def _draw_output_limits(ax: Any, problem: Problem) -> None:
+    """Grey dashed lines at Y's limits (at most 8 distinct values: else the extremes)."""
+    limits = output_limits(problem)
+    values = sorted({round(v, 12) for _, _, v in limits})
+    if len(values) > 8:
+        values = sorted({min(v for _, s, v in limits if s == "upper") if any(
+            s == "upper" for _, s, _ in limits) else values[-1],
+            max(v for _, s, v in limits if s == "lower") if any(
+            s == "lower" for _, s, _ in limits) else values[0]})
+    for n, v in enumerate(values):
+        ax.axhline(v, color="grey", ls="--", lw=0.8, label="Y: limits" if n == 0 else "_limit")
 
 
 def _violation_axis(ax: Any, results: Sequence[Result]) -> None:

@@ -251,8 +251,9 @@ def _run_once(args: argparse.Namespace) -> int:
     res = out.pop("_result")
     plant = out.pop("_plant")
     failed = None
-    if args.plot:
-        failed = _save_plot(args.plot, out, lambda: _grid_figure(res, plant, out))
+    if args.plot:  # the limits drawn are the problem's (--v-min, --v-max, --max-loading)
+        problem = prepared.controller.problem
+        failed = _save_plot(args.plot, out, lambda: _grid_figure(res, plant, problem, out))
     if args.json:
         print(json.dumps(out))
     else:
@@ -262,10 +263,11 @@ def _run_once(args: argparse.Namespace) -> int:
     return 0 if res.status in ("converged", "max_steps") else 1
 
 
-def _grid_figure(res: Any, plant: Any, out: dict[str, Any]) -> Any:
+def _grid_figure(res: Any, plant: Any, problem: Any, out: dict[str, Any]) -> Any:
     from .plotting import plot_grid_run
 
-    return plot_grid_run(res, plant, title=f"{out['network']}: {out['algorithm']}")
+    return plot_grid_run(res, plant, problem=problem,
+                         title=f"{out['network']} on {out['engine']}: {out['algorithm']}")
 
 
 def _save_plot(path: str, out: dict[str, Any], figure: Callable[[], Any]) -> Exception | None:
