@@ -5,6 +5,8 @@ measurements and a :class:`Sink` for set-points where ``simulate`` has a plant, 
 it has a loop counter, the same controllers, :class:`~feedbackopt.Result` and statuses.
 """
 
+from .clocks import Clock, SimulatedClock, WallClock
+from .log import read_log, to_parquet
 from .protocols import (
     AsyncSink,
     AsyncSource,
@@ -15,8 +17,21 @@ from .protocols import (
     is_async_sink,
     is_async_source,
 )
+from .result import FAULTS, OnlineResult
+from .resume import resume, resume_point
+from .runner import Runner
 
 __all__ = [
+    "FAULTS",
+    "Clock",
+    "OnlineResult",
+    "Runner",
+    "SimulatedClock",
+    "WallClock",
+    "read_log",
+    "resume",
+    "resume_point",
+    "to_parquet",
     "AsyncSink",
     "AsyncSource",
     "PlantIO",
