@@ -23,7 +23,7 @@ from numpy.typing import ArrayLike, NDArray
 from .._text import plural, short_vector
 from .._validation import as_vector, check_int, check_positive, worst_row
 from ..controllers.base import Controller, StepInfo
-from ..errors import InvalidArgumentError, InvalidTypeError
+from ..errors import InvalidArgumentError, InvalidTypeError, MissingSensitivityError
 from ..simulate import (
     _assemble,
     _call_back,
@@ -308,7 +308,13 @@ class _RunState:
                     getattr(obj, "controller_sensitivity", None)):
                 target = obj
                 break
-        ctrl.bind(target)
+        try:
+            ctrl.bind(target)
+        except MissingSensitivityError:
+            raise MissingSensitivityError(
+                f"{type(ctrl).__name__} was built with sensitivity=None (use the plant's jacobian), "
+                "but neither the source nor the sink has one: pass sensitivity=<callable or "
+                "array> or wrap a plant in online.PlantIO") from None
         ctrl.reset()
         if r.dual_restore is not None:
             mu = np.asarray(r.dual_restore, dtype=np.float64)
