@@ -92,7 +92,7 @@ def test_old_positional_calls_warn_and_keep_working(example: haberle2021.Example
 def test_registry_builds_every_controller(example: haberle2021.Example) -> None:
     from feedbackopt.controllers import controller_class, controller_names, make_controller
 
-    assert controller_names() == ["penalty", "primal-dual", "projected-gradient"]
+    assert controller_names() == ["penalty", "primal-dual", "projected-gradient", "zeroth-order"]
     assert controller_class("primal-dual") is fo.PrimalDual
     ctrl = make_controller("penalty", example.problem, step_size=1e-2, weight=10.0)
     assert isinstance(ctrl, fo.Penalty) and ctrl.weight == 10.0

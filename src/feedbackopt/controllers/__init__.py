@@ -5,6 +5,7 @@ from .penalty import Penalty
 from .primal_dual import PrimalDual
 from .projected_gradient import ProjectedGradient
 from .registry import controller_class, controller_names, make_controller, register_controller
+from .zeroth_order import ZerothOrder
 
 __all__ = [
     "Controller",
@@ -12,6 +13,7 @@ __all__ = [
     "ProjectedGradient",
     "PrimalDual",
     "Penalty",
+    "ZerothOrder",
     "register_controller",
     "controller_class",
     "controller_names",

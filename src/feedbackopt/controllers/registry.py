@@ -3,7 +3,7 @@ and the reproduction read, so that a new controller reaches all of them by one d
 
 >>> from feedbackopt.controllers import controller_names
 >>> controller_names()
-['penalty', 'primal-dual', 'projected-gradient']
+['penalty', 'primal-dual', 'projected-gradient', 'zeroth-order']
 """
 
 from __future__ import annotations
