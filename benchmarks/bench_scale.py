@@ -326,9 +326,9 @@ def parts(p: int, n_steps: int = 30) -> dict[str, float]:
     qp = ctrl._qp
     assert qp is not None
     model = qp._model
-    lower, upper = ctrl._qp_bounds(u, y, None)
+    lower, upper = ctrl._dense.qp_bounds(u, y, None)
     f = ctrl.cost_gradient(u, y, pr.jacobian)
-    rows = ctrl._qp_rows(ctrl._output_rows(pr.jacobian, y)[0], None)
+    rows = ctrl._dense.qp_rows(ctrl._dense.output_rows(pr.jacobian, y)[0], None)
     sol = qp.solve(ctrl._metric, f, rows, lower, upper, update_H=False, update_R=False)
     x, lam = sol.x, sol.multipliers
     lo_s, hi_s = qp._lo_s, qp._hi_s
@@ -370,7 +370,7 @@ def parts(p: int, n_steps: int = 30) -> dict[str, float]:
         gu, gy = cost.grad_u(u, y), cost.grad_y(u, y)
 
         def lean_call() -> None:
-            qp.lean_box_step(u, y, gu, gy, ctrl._lean_jac)
+            qp.lean_box_step(u, y, gu, gy, ctrl._compiled._lean_jac, ALPHA)
 
         def callables() -> None:
             _call_model(cost.grad_u, u, y, "cost.grad_u", ctrl._grad_u_shape, ctrl._where)
@@ -384,7 +384,7 @@ def parts(p: int, n_steps: int = 30) -> dict[str, float]:
         "shift into least-distance form": shift,
         "verification of the answer": verify,
         "cost gradient (checked)": lambda: ctrl.cost_gradient(u, y, pr.jacobian),
-        "QP bounds": lambda: ctrl._qp_bounds(u, y, None),
+        "QP bounds": lambda: ctrl._dense.qp_bounds(u, y, None),
     }
     pieces.update(lean)
     number = max(20, 200000 // (p * p))

@@ -148,8 +148,8 @@ def parts(points) -> dict[str, float]:  # noqa: ANN001
     for u, y in points[:200]:
         jac = ctrl.sensitivity(u)
         f = ctrl.cost_gradient(u, y, jac)
-        lower, upper = ctrl._qp_bounds(u, y, None)
-        rows = ctrl._qp_rows(ctrl._output_rows(jac, y)[0], None)
+        lower, upper = ctrl._dense.qp_bounds(u, y, None)
+        rows = ctrl._dense.qp_rows(ctrl._dense.output_rows(jac, y)[0], None)
         model.update(f=f, A=rows, bupper=upper, blower=lower)
         x, _, _, info = model.solve()
         data.append((u, y, jac, f, rows, lower, upper, np.array(x), info["lam"]))

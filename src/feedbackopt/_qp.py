@@ -688,14 +688,15 @@ class StepQP:
             ws.set_rows(rows)
         return ws.update_bounds(rows_changed=new_rows, hessian_changed=update_H)
 
-    def bind_box_step(self, *, lower: FloatArray, upper: FloatArray, scale: FloatArray,
+    def bind_box_step(self, *, lower: FloatArray, upper: FloatArray, unit_scale: FloatArray,
                       step_size: float, box_lower: FloatArray, box_upper: FloatArray,
                       gather: NDArray[np.intp], mult_scale: FloatArray) -> bool:
         """Prepare :meth:`lean_box_step` (a box U, a constant H): False where it cannot be taken.
 
-        ``lower``/``upper``/``scale``: the QP's bounds are ``(lower - [u; C y]) * scale``
-        (eq. (11)); ``box_lower``/``box_upper``: U; ``gather``/``mult_scale``: the map of
-        the QP's multipliers to the problem's (:func:`feedbackopt._kernels.finish_box_step`).
+        ``lower``/``upper``/``unit_scale``: the QP's bounds are ``(lower - [u; C y]) *
+        unit_scale / alpha`` (eq. (11)), here first for ``alpha = step_size``;
+        ``box_lower``/``box_upper``: U; ``gather``/``mult_scale``: the map of the QP's
+        multipliers to the problem's (:func:`feedbackopt._kernels.finish_box_step`).
         """
         self._lean = None
         ws = self._ws
@@ -708,7 +709,8 @@ class StepQP:
         addresses = [self.n_vars, ws.work_address, ws.problem_address, ws.result_address]
         # the compiled call's arguments after (u, my, grad_u, grad_y, jac), as a tuple: once
         # with the mask for new bounds, once with new rows as well (see lean_ldp_kernel)
-        head = (np.ascontiguousarray(np.vstack((lower, upper, scale)), dtype=np.float64),
+        head = (np.ascontiguousarray(np.vstack((lower, upper, unit_scale / step_size)),
+                                     dtype=np.float64),
                 self._bounds4)
         if self._h_ident:
             hfac = hmat = np.zeros((0, 0))
@@ -721,23 +723,36 @@ class StepQP:
                 np.ascontiguousarray(mult_scale, dtype=np.float64))
         masks = (np.array(addresses + [_daqp_c.UPDATE_BOUNDS], dtype=np.int64),
                  np.array(addresses + [_daqp_c.UPDATE_BOUNDS | _daqp_c.UPDATE_ROWS], dtype=np.int64))
-        self._lean = (_kernels.lean_ldp_kernel(), head, tail, masks, float(step_size))
+        self._lean = (_kernels.lean_ldp_kernel(), head, tail, masks, float(step_size),
+                      np.array(unit_scale, dtype=np.float64))
         self._lean_args = self._lean_arguments(ws.A if self.n_rows else self._no_rows, 0)
         return True
 
     def _lean_arguments(self, rows: FloatArray, mask: int) -> tuple[Any, ...]:
         assert self._lean is not None
-        _, head, tail, masks, alpha = self._lean
+        _, head, tail, masks, alpha, _ = self._lean
         return (*head, rows, *tail, masks[mask], alpha)
 
+    def _lean_step_size(self, step_size: float) -> None:
+        """Scale the bound lean step's bounds for another step size (eq. (11) divides by it)."""
+        assert self._lean is not None
+        kernel, head, tail, masks, _, unit_scale = self._lean
+        np.divide(unit_scale, step_size, out=head[0][2])
+        self._lean = (kernel, head, tail, masks, float(step_size), unit_scale)
+        ws = self._ws
+        assert ws is not None
+        self._lean_args = self._lean_arguments(ws.A if self.n_rows else self._no_rows, 0)
+
     def lean_box_step(self, u: FloatArray, my: FloatArray, grad_u: FloatArray, grad_y: FloatArray,
-                      jac: FloatArray, *, rows: FloatArray | None = None) -> tuple[Any, ...]:
+                      jac: FloatArray, step_size: float, *, rows: FloatArray | None = None
+                      ) -> tuple[Any, ...]:
         """The step QP at ``(u, my)`` and eq. (6) with its box U, in one compiled call.
 
         The same QP, DAQP solve, verification and step end as :meth:`resolve` followed by
         :func:`feedbackopt._kernels.finish_box_step` (after :meth:`bind_box_step`), with
         DAQP's C workspace called from the compiled code (:func:`feedbackopt._kernels.lean_ldp_kernel`);
         its linear term ``f = grad_u + jac^T grad_y`` (eq. (7)) is formed there too.
+        ``step_size``: alpha of this step (the bounds are rescaled when it changes);
         ``rows``: new rows (a sensitivity that depends on u), or None.
 
         Returns
@@ -755,6 +770,8 @@ class StepQP:
         """
         lean = self._lean
         assert lean is not None
+        if step_size != lean[4]:
+            self._lean_step_size(step_size)
         if rows is not None and self.n_rows:
             ws = self._ws
             assert ws is not None

@@ -24,20 +24,30 @@ whatever the working set was (tests/test_working_set.py compares them).
 
 from __future__ import annotations
 
+import logging
 import math
 from collections.abc import Callable
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import scipy.sparse as sp
 from numpy.typing import NDArray
 
-from .._qp import solve_dense_warm
-from ..errors import ModelError, SolverError
-from ..problem import Problem
+from ..._qp import PRIMAL_TOL, solve_dense_warm
+from ...errors import InfeasibleStepError, ModelError, SolverError
+from ...problem import Problem
+from ..base import StepInfo, _is_sparse
+from .relaxed import brief, infeasible_message
+
+if TYPE_CHECKING:
+    from ..projected_gradient import ProjectedGradient
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.intp]
+
+logger = logging.getLogger(__name__)
+
+__all__ = ["WorkingSetQP", "WorkingSetStep"]
 
 #: a row stays in the working set this many steps after it was last active
 KEEP_STEPS = 5
@@ -56,16 +66,13 @@ class WorkingSetQP:
     ----------
     problem : Problem
         The problem.
-    step_size : float
-        alpha.
     relaxation_weight : float
         Weight of the L1 slack penalty when the QP is infeasible (as
         :class:`~feedbackopt.ProjectedGradient`'s relaxed step).
     """
 
-    def __init__(self, problem: Problem, step_size: float, *, relaxation_weight: float) -> None:
+    def __init__(self, problem: Problem, *, relaxation_weight: float) -> None:
         self.problem = problem
-        self.alpha = step_size
         self.weight = relaxation_weight
         p = problem.n_inputs
         inp = problem.input_set
@@ -162,8 +169,8 @@ class WorkingSetQP:
 
     # -- the step --------------------------------------------------------------------------------
     def solve(self, u: FloatArray, y: FloatArray, op: Any, f: FloatArray, metric: FloatArray,
-              where: Callable[[], str]) -> dict[str, Any]:
-        """The step direction ``w`` of eq. (11) and its multipliers.
+              where: Callable[[], str], alpha: float) -> dict[str, Any]:
+        """The step direction ``w`` of eq. (11) for the step size ``alpha`` and its multipliers.
 
         Returns
         -------
@@ -174,7 +181,6 @@ class WorkingSetQP:
             output rows of the final QP; ``rounds``.
         """
         self._step += 1
-        alpha = self.alpha
         my = y if self._m is None else np.asarray(self._m @ y, dtype=np.float64)
         recent = self._step - KEEP_STEPS
         # first guess: rows active in the last steps, and rows that the last step's change,
@@ -205,10 +211,10 @@ class WorkingSetQP:
                     cache[i] = r
             out_rows = (np.array([cache[i] for i in w_out.tolist()])
                         if w_out.size else np.zeros((0, self.n_inputs)))
-            sol = self._solve_qp(u, my, gen_u, f, metric, out_rows, w_out, w_in, relax)
+            sol = self._solve_qp(u, my, gen_u, f, metric, out_rows, w_out, w_in, relax, alpha)
             if sol is None:  # the QP on the working set is infeasible: so is the full one
                 relax = True
-                sol = self._solve_qp(u, my, gen_u, f, metric, out_rows, w_out, w_in, relax)
+                sol = self._solve_qp(u, my, gen_u, f, metric, out_rows, w_out, w_in, relax, alpha)
                 if sol is None:
                     raise SolverError("the relaxed step QP failed: the input constraints "
                                       f"alone are infeasible ({where()})")
@@ -237,13 +243,12 @@ class WorkingSetQP:
         self.last_rounds = rounds
         self._last_change = np.abs(pred - my)
         self._last_u = u.copy()
-        return self._record(sol, w_out, w_in, rounds)
+        return self._record(sol, w_out, w_in, rounds, alpha)
 
     def _solve_qp(self, u: FloatArray, my: FloatArray, gen_u: FloatArray, f: FloatArray,
                   metric: FloatArray, out_rows: FloatArray, w_out: IntArray, w_in: IntArray,
-                  relax: bool) -> dict[str, Any] | None:
+                  relax: bool, alpha: float) -> dict[str, Any] | None:
         """The QP on the working sets (with slacks on its output rows if ``relax``)."""
-        alpha = self.alpha
         p = self.n_inputs
         norms = np.max(np.abs(out_rows), axis=1, initial=0.0)
         s_out = np.where(norms > 0, 1.0 / np.where(norms > 0, norms, 1.0), 1.0)
@@ -297,7 +302,7 @@ class WorkingSetQP:
                 "slack_side": np.where(lam[p + k + ni + k:] < 0, -1.0, 1.0)}
 
     def _record(self, sol: dict[str, Any], w_out: IntArray, w_in: IntArray,
-                rounds: int) -> dict[str, Any]:
+                rounds: int, alpha: float) -> dict[str, Any]:
         """Map the working-set multipliers to the problem's rows; remember the active sets."""
         lam_b = sol["bounds"]
         in_signed = np.zeros(self._in_rows)
@@ -316,7 +321,7 @@ class WorkingSetQP:
         slack = None
         if sol["slack"] is not None:
             slack = np.zeros(self._n_out)
-            slack[w_out] = self.alpha * sol["slack"] * sol["slack_side"]
+            slack[w_out] = alpha * sol["slack"] * sol["slack_side"]
         # the active sets, for the next step's working sets and warm start
         step = self._step
         self._sign_bounds = np.sign(lam_b)
@@ -362,3 +367,64 @@ def _call(fun: Any, arg: Any, shape: tuple[int, ...], name: str, where: Callable
         raise ModelError(f"sensitivity(u).{name} returned non-finite entries ({where()})",
                          culprit="sensitivity")
     return out
+
+
+class WorkingSetStep:
+    """The step of a controller whose sensitivity is given by rows and products (feeder scale).
+
+    The QP of eq. (11) solved by constraint generation on working sets of rows
+    (:class:`WorkingSetQP`): exact, the same step as the QP over all rows, without the
+    dense ``dy/du``.
+
+    Parameters
+    ----------
+    ctrl : ProjectedGradient
+        The controller.
+    """
+
+    def __init__(self, ctrl: ProjectedGradient) -> None:
+        self.c = ctrl
+        self.qp = WorkingSetQP(ctrl.problem, relaxation_weight=ctrl.relaxation_weight)
+        self._eye: FloatArray | None = None
+
+    def step(self, u: FloatArray, y: FloatArray, op: Any, f: FloatArray, alpha: float) -> StepInfo:
+        """Eq. (6) with the working-set QP's direction at ``(u, y)`` and its record."""
+        c = self.c
+        p = c.problem.n_inputs
+        if c._metric_fun is not None:
+            metric = c.metric(u)
+        elif c._metric is not None:
+            metric = c._metric.toarray() if _is_sparse(c._metric) else c._metric
+        else:
+            if self._eye is None:
+                self._eye = np.eye(p)
+            metric = self._eye
+        res = self.qp.solve(u, y, op, f, metric, lambda: c._where(u), alpha)
+        w = res["w"]
+        inp, out = c.problem.input_set, c.problem.output_set
+        nu = inp.row_multipliers(res["in_signed"])
+        mu = out.row_multipliers(res["out_signed"]) if out is not None else np.zeros(0)
+        slack = c._zero_slack
+        relaxed = False
+        if res["slack"] is not None and out is not None:
+            slack_rows = out.row_multipliers(res["slack"])
+            conflicting = np.flatnonzero(slack_rows > 1e-9)
+            if conflicting.size and c.on_infeasible == "raise":
+                raise InfeasibleStepError(infeasible_message(c.problem, u, conflicting, slack_rows),
+                                          conflicting.tolist(), slack_rows[conflicting].tolist())
+            if conflicting.size:
+                relaxed, slack = True, slack_rows
+                logger.warning("step QP infeasible at u=%s: relaxed %d output rows (largest "
+                               "relaxation %.3g)", brief(u), conflicting.size,
+                               float(slack_rows.max()))
+        n_kept = int(c._out_sides[res["kept"]].sum())
+        u_next = self.qp.clip_to_bounds(u + alpha * w)
+        if not c._input_is_box and self.qp.input_violation(u_next) > PRIMAL_TOL * 1e-2:
+            dense = c._dense
+            if dense.in_matrix is None:  # the dense path's backend choice never ran
+                import scipy.sparse as sps
+
+                dense.in_matrix = sps.csr_matrix(inp.matrix)
+                dense.sparse = True
+            u_next = c._stay_in_input_set(u_next)
+        return c._step_info(u, u_next, w, nu, mu, relaxed, slack, n_kept, alpha)
