@@ -46,6 +46,17 @@ def compiled_step_applies(ctrl: ProjectedGradient, dense: DenseStep) -> bool:
     callable whose rows then change), a constant metric, DAQP's workspace over all rows
     (least-distance or small), the compiled kernels, and no row that screening could
     ever leave out.
+
+    Parameters
+    ----------
+    ctrl : ProjectedGradient
+        The controller.
+    dense : DenseStep
+        Its reference path, after a step that solved the QP over all rows.
+
+    Returns
+    -------
+    bool
     """
     qp = dense.qp
     const = ctrl.has_constant_sensitivity
@@ -60,7 +71,27 @@ def compiled_step_applies(ctrl: ProjectedGradient, dense: DenseStep) -> bool:
 def box_step_end(ctrl: ProjectedGradient, dense: DenseStep, u: FloatArray, w: FloatArray,
                  signed: FloatArray, n_kept: int, alpha: float) -> StepInfo:
     """Eq. (6) with a box U and its record, compiled: the clip (Lemma 2), the residual
-    and the multiplier maps from the QP's signed multipliers."""
+    and the multiplier maps from the QP's signed multipliers.
+
+    Parameters
+    ----------
+    ctrl : ProjectedGradient
+        The controller.
+    dense : DenseStep
+        Its reference path (the multiplier maps).
+    u, w : ndarray (p,)
+        The input and the QP's direction.
+    signed : ndarray
+        The QP's signed multipliers over all its bounds and rows.
+    n_kept : int
+        Output inequalities in the QP (for the record).
+    alpha : float
+        The step size of this step.
+
+    Returns
+    -------
+    StepInfo
+    """
     lo_u, hi_u = ctrl._input_box_bounds
     u_next, mult, act, residual = _kernels.finish_box_step(
         u, w, alpha, lo_u, hi_u, signed, dense.mult_gather_c, dense.mult_scale)

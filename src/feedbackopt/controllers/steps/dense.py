@@ -161,7 +161,7 @@ class DenseStep:
     def output_values(self, y: FloatArray) -> FloatArray:
         """``M y``, the output rows at the measured output."""
         m = self.c._out_matrix
-        return y if m is None else np.asarray(m @ y, dtype=np.float64)
+        return self.c.damped_row_values(y if m is None else np.asarray(m @ y, dtype=np.float64))
 
     def output_rows(self, jac: Any, y: FloatArray) -> tuple[Any, FloatArray]:
         """``M J`` (unscaled) and ``M y`` for the output rows."""

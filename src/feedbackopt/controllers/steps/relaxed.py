@@ -19,7 +19,7 @@ from ..base import _is_sparse
 
 FloatArray = NDArray[np.float64]
 
-__all__ = ["brief", "infeasible_message", "relaxed_step"]
+__all__ = ["infeasible_message", "relaxed_step"]
 
 
 def relaxed_step(problem: Problem, u: FloatArray, y: FloatArray, metric: Any, f: FloatArray,
@@ -29,6 +29,23 @@ def relaxed_step(problem: Problem, u: FloatArray, y: FloatArray, metric: Any, f:
 
     ``min 1/2 w'Gw + f'w + weight * sum(s) + 1/2 s's``  s.t. the input rows and
     ``C J w - s <= (d - C y) / alpha``.
+
+    Parameters
+    ----------
+    problem : Problem
+        The problem (its sets give the rows).
+    u, y : ndarray
+        The input and the measured output.
+    metric : ndarray or scipy.sparse matrix
+        G, eq. (7).
+    f : ndarray (p,)
+        The QP's linear term (eq. (7)).
+    jac : ndarray or scipy.sparse matrix
+        The sensitivity at u.
+    alpha : float
+        The step size.
+    weight : float
+        The slacks' L1 weight (exact for a large enough weight).
 
     Returns
     -------
@@ -89,7 +106,23 @@ def relaxed_failed(where: str, status: str, hint: str) -> SolverError:
 
 def infeasible_message(problem: Problem, u: FloatArray, rows: NDArray[np.intp],
                        slack: FloatArray) -> str:
-    """Why the step QP is infeasible: the output rows to relax and by how much (first ten)."""
+    """Why the step QP is infeasible: the output rows to relax and by how much (first ten).
+
+    Parameters
+    ----------
+    problem : Problem
+        The problem.
+    u : ndarray
+        The input of the step.
+    rows : ndarray of int
+        The conflicting output inequalities (rows of ``problem.output_inequalities()``).
+    slack : ndarray
+        How much each output inequality needs relaxing.
+
+    Returns
+    -------
+    str
+    """
     c, d = problem.output_inequalities()
     parts = []
     for i in rows[:10]:

@@ -74,6 +74,7 @@ class WorkingSetQP:
     def __init__(self, problem: Problem, *, relaxation_weight: float) -> None:
         self.problem = problem
         self.weight = relaxation_weight
+        self.damp: Any = None  # row values -> the row values the QP sees (damping)
         p = problem.n_inputs
         inp = problem.input_set
         self.n_inputs = p
@@ -182,6 +183,8 @@ class WorkingSetQP:
         """
         self._step += 1
         my = y if self._m is None else np.asarray(self._m @ y, dtype=np.float64)
+        if self.damp is not None:  # ProjectedGradient(damping < 1): the damped rows
+            my = self.damp(my)
         recent = self._step - KEEP_STEPS
         # first guess: rows active in the last steps, and rows that the last step's change,
         # repeated twice, would take past a bound (only a guess: step 3 makes it exact)
@@ -385,6 +388,7 @@ class WorkingSetStep:
     def __init__(self, ctrl: ProjectedGradient) -> None:
         self.c = ctrl
         self.qp = WorkingSetQP(ctrl.problem, relaxation_weight=ctrl.relaxation_weight)
+        self.qp.damp = ctrl.damped_row_values if ctrl.damping < 1.0 else None
         self._eye: FloatArray | None = None
 
     def step(self, u: FloatArray, y: FloatArray, op: Any, f: FloatArray, alpha: float) -> StepInfo:
