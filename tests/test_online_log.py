@@ -140,6 +140,7 @@ def test_sigkill_mid_run_then_resume_has_every_tick_once(tmp_path):
     assert list(joined["segment"].unique()) == [0, 1]
     # the joined run is the uninterrupted one: simulate with the same controller
     ref = fo.simulate(example.plant, primal_dual(example), U0, total, tol=0)
+    assert ref.n_steps == total
     steps = ticks[ticks["event"] == "step"]
     u_applied = steps[["u_applied:u[0]", "u_applied:u[1]"]].to_numpy()
     np.testing.assert_allclose(u_applied, ref.u[1:], rtol=0, atol=1e-12)
@@ -163,6 +164,7 @@ def test_resume_without_duals_would_differ(tmp_path):
                           clock=online.SimulatedClock()).run(6)
     assert np.abs(resumed.u - fresh.u).max() > 1e-6
     ref = fo.simulate(example.plant, primal_dual(example), U0, 30 + 6, tol=0)
+    assert ref.n_steps == 36
     np.testing.assert_allclose(resumed.u, ref.u[30:], rtol=0, atol=1e-12)
 
 

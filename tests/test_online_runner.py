@@ -96,8 +96,12 @@ def test_plantio_with_simulated_clock_is_simulate(example, cls, kw):
     res = online.Runner(controller(example, cls, **kw), io, io, period=2.0, u0=U0,
                         clock=online.SimulatedClock(start=100.0)).run(40)
     assert res.status == "max_steps" and res.n_steps == 40 and res.n_ticks == 41
-    for name in ("u", "y", "cost", "residual", "output_multipliers", "violation"):
-        np.testing.assert_array_equal(getattr(res, name), getattr(ref, name), err_msg=name)
+    m = ref.n_steps  # simulate may end early (at the plant's accuracy): compare its steps
+    assert m >= 25
+    for name in ("u", "y", "cost", "violation"):
+        np.testing.assert_array_equal(getattr(res, name)[: m + 1], getattr(ref, name), err_msg=name)
+    for name in ("residual", "output_multipliers"):
+        np.testing.assert_array_equal(getattr(res, name)[:m], getattr(ref, name), err_msg=name)
     np.testing.assert_array_equal(res.time, 100.0 + 2.0 * np.arange(41))
     assert res.n_faults == 0 and res.fault_summary() == "none"
     assert isinstance(res, fo.Result)
@@ -135,6 +139,7 @@ def test_async_source_and_sink_give_the_same_run(example):
     ctrl = controller(example, sensitivity=ex.jacobian)
     res = online.Runner(ctrl, dev, dev, period=1.0, u0=U0, clock=clock).run(15)
     ref = fo.simulate(example.plant, controller(example), U0, 15, tol=0)
+    assert ref.n_steps == 15
     np.testing.assert_array_equal(res.u, ref.u)
 
 

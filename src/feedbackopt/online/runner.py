@@ -24,15 +24,8 @@ from .._text import plural, short_vector
 from .._validation import as_vector, check_int, check_positive, worst_row
 from ..controllers.base import Controller, StepInfo
 from ..errors import InvalidArgumentError, InvalidTypeError, MissingSensitivityError
-from ..simulate import (
-    _assemble,
-    _call_back,
-    _check_input,
-    _controller_step,
-    _History,
-    _observe,
-    _RunEnd,
-)
+from ..simulate import _call_back, _check_input, _controller_step, _observe, _RunEnd
+from ._record import Record
 from .clocks import Clock, WallClock
 from .faults import MissingPolicy, Screen, check_applied
 from .log import LogWriter
@@ -274,11 +267,7 @@ class _RunState:
     def __init__(self, runner: Runner) -> None:
         self.r = runner
         ctrl = runner.controller
-        problem = ctrl.problem
-        self.hist = _History(runner.p, runner.n, problem.n_input_constraints, runner.l_rows, 256)
-        self.times: list[float] = []
-        self.ticks: list[int] = []
-        self.u_requested: list[FloatArray] = []
+        self.rec = Record(runner.p, runner.n, runner.l_rows)
         self.faults = dict.fromkeys(FAULTS, 0)
         self.events: list[tuple[int, float, str, str]] = []
         self.status: str = "max_steps"
@@ -286,7 +275,7 @@ class _RunState:
         self.error: BaseException | None = None
         self.signal: int | None = None
         self.u = runner.u0.copy()
-        self.pending: tuple[StepInfo, FloatArray] | None = None  # a step not yet measured
+        self.pending = False  # a step whose effect is not measured yet
         self.started = False
         self.j = 0  # controller steps
         self.n_ticks = 0
@@ -493,23 +482,16 @@ class _RunState:
         """Record a good measurement at the input in effect; returns its output rows."""
         ctrl = self.r.controller
         rows = ctrl.output_row_values(y) if self.r.l_rows else np.zeros(0)
-        if not self.started:
-            self.hist.start(self.u, y, rows)
-            self.started = True
-        elif self.pending is not None:
-            info, applied = self.pending
-            self.hist.write(info, applied, y, rows, None, getattr(info, "n_kept_rows", self.r.l_rows))
-            self.pending = None
-        self.times.append(t)
-        self.ticks.append(tick)
+        self.rec.measured(self.u, y, rows, t, tick)
+        self.started, self.pending = True, False
         _observe(ctrl, self.u, y, self.j)
         return rows
 
     def _converged(self, rows: FloatArray) -> bool:
         tol = self.r.tol
-        if tol is None or self.hist.k == 0 or len(self.times) != self.hist.k + 1:
+        if tol is None or self.rec.k == 0:
             return False
-        residual = float(self.hist.residual[self.hist.k - 1])
+        residual = self.rec.residual(self.rec.k - 1)
         if residual <= tol and (viol := self._violation(rows)) <= tol:
             self.status = "converged"
             self.message = (f"converged after {plural(self.j, 'step')}: residual {residual:.3g} and "
@@ -527,8 +509,8 @@ class _RunState:
         if fault is not None:
             self._fault(row, fault, reason)
         self.j += 1
-        self.u_requested.append(u_req.copy())
-        self.pending = (info, applied)
+        self.rec.stepped(info, float(ctrl.step_size), u_req)
+        self.pending = True
         self.u = applied
         dual = ctrl.dual_state()
         row.update(event="step", u_req=u_req, u_applied=applied, residual=info.residual,
@@ -541,28 +523,15 @@ class _RunState:
     # -- the record ------------------------------------------------------------------------------
     def result(self) -> OnlineResult:
         r = self.r
-        if not self.started:
-            self.hist.start(self.u, np.full(r.n, np.nan), np.full(r.l_rows, np.nan))
-            self.times.append(math.nan)
-            self.ticks.append(-1)
-        if self.pending is not None:  # the last set-point's effect was not measured
-            info, applied = self.pending
-            self.hist.write(info, applied, np.full(r.n, np.nan), np.full(r.l_rows, np.nan), None,
-                            getattr(info, "n_kept_rows", r.l_rows))
-            self.times.append(math.nan)
-            self.ticks.append(-1)
-            self.pending = None
+        if not self.started or self.pending:  # no measurement, or the last step's effect unmeasured
+            self.rec.unmeasured(self.u)
+            self.started, self.pending = True, False
         if self.n_faults():
             self.message += f" (faults: {self._fault_line()})"
-        self.tol = math.inf if r.tol is None else r.tol
-        self.controller, self.l_rows, self.p, self.n = r.controller, r.l_rows, r.p, r.n
-        base = _assemble(self, self.names)  # type: ignore[arg-type]
-        k = self.hist.k
+        base, extra = self.rec.result(r.controller, self.status, self.message, self.error,
+                                      r.input_labels, r.output_labels)
         return OnlineResult.from_result(
-            base, time=np.asarray(self.times[: k + 1], dtype=np.float64),
-            tick=np.asarray(self.ticks[: k + 1], dtype=np.int64),
-            u_requested=np.asarray(self.u_requested[:k], dtype=np.float64).reshape(k, r.p),
-            faults=dict(self.faults), n_ticks=self.n_ticks,
+            base, **extra, faults=dict(self.faults), n_ticks=self.n_ticks,
             log_path=None if r.log is None else str(r.log), events=list(self.events))
 
     def n_faults(self) -> int:
