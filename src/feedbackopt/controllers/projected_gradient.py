@@ -98,6 +98,12 @@ class ProjectedGradient(Controller):
         the step is unchanged; :attr:`StepInfo.n_kept_rows` counts the kept rows).
         ``"auto"`` screens when there are at least :data:`SCREEN_MIN_ROWS` output rows and
         :data:`SCREEN_MIN_ENTRIES` entries in them (rows times inputs).
+    damping : float
+        kappa in (0, 1]: the fraction of an output violation the step must correct. The output
+        rows become ``C(y + alpha grad_h w) <= d + (1 - kappa) max(0, C y - d)`` (a violated row
+        keeps ``1 - kappa`` of its violation for the next step; a satisfied row is unchanged).
+        1 (default) is eq. (7). Below 1 it suits plants with dynamics sampled fast (see
+        docs/beyond.md); the fixed points are those of eq. (7).
 
     Notes
     -----
@@ -135,6 +141,7 @@ class ProjectedGradient(Controller):
         on_infeasible: OnInfeasible = "raise",
         relaxation_weight: float = 1e6,
         screening: Screening = "auto",
+        damping: float = 1.0,
     ) -> None:
         opts = take_deprecated_positional(
             "ProjectedGradient", args, ("sensitivity", "metric", "solver"),
@@ -149,6 +156,9 @@ class ProjectedGradient(Controller):
         if screening not in (True, False, "auto"):
             raise InvalidArgumentError(f"screening must be True, False or 'auto', got {screening!r}")
         self.on_infeasible = on_infeasible
+        self.damping = check_positive(damping, "damping")
+        if self.damping > 1.0:
+            raise InvalidArgumentError(f"damping must be in (0, 1], got {damping!r}")
         self.relaxation_weight = check_positive(relaxation_weight, "relaxation_weight")
         self._metric_fun: Callable[[FloatArray], ArrayLike] | None = None
         self._metric_given = metric is not None
@@ -314,7 +324,19 @@ class ProjectedGradient(Controller):
     def _bind_lean_step(self) -> bool:
         """Whether the compiled step can be one compiled call (:meth:`CompiledStep.bind_lean`)."""
         assert self._compiled is not None
-        return self._compiled.bind_lean()
+        return self.damping == 1.0 and self._compiled.bind_lean()  # the lean call reads y itself
+
+    def damped_row_values(self, my: FloatArray) -> FloatArray:
+        """The row values the step QP sees: ``M y`` moved toward the violated bound by ``1 - kappa``.
+
+        ``M y - (1 - kappa) max(0, M y - upper) + (1 - kappa) max(0, lower - M y)``, so that
+        ``lower <= (that) + alpha M J w <= upper`` is the damped row (``my`` itself at kappa = 1).
+        """
+        if self.damping == 1.0:
+            return my
+        keep = 1.0 - self.damping
+        return my - keep * np.maximum(my - self._out_upper, 0.0) \
+            + keep * np.maximum(self._out_lower - my, 0.0)
 
     def _leave_compiled_step(self) -> None:
         """Go back to the reference path; the form is examined again after its next step."""

@@ -171,7 +171,7 @@ class DenseStep:
         elif c._out_matrix is None:
             rows = jac
             if self.dense_fast and isinstance(rows, np.ndarray):  # (a callable may turn sparse)
-                return rows, y
+                return rows, c.damped_row_values(y)
         else:
             rows = c._out_matrix @ jac
         if self.sparse and not _is_sparse(rows):
