@@ -39,6 +39,7 @@ from ..errors import InvalidArgumentError
 from .io import is_simbench_code, load_simbench
 from .plant import GridPlant
 from .problems import grid_problem, voltage_loading_set
+from .simbench_day import DayProfile, simbench_day, simbench_plant, simbench_profiles
 
 if TYPE_CHECKING:
     from matplotlib.figure import Figure
@@ -48,9 +49,13 @@ FloatArray = NDArray[np.float64]
 __all__ = ["STRATEGIES", "synthetic_day", "simbench_day", "DayProfile", "is_simbench_code",
            "load_simbench",
            "simbench_plant", "simbench_profiles", "volt_var_curve", "DayResult", "simulate_day",
+           "rated_power",
            "plot_day"]
 
 STRATEGIES = ("no-control", "volt-var", "primal-dual", "projected-gradient")
+
+#: statuses of an interval's closed loop that are not failures
+OK_STATUSES = ("converged", "max_steps")
 
 #: IEEE 1547-2018 default Volt/VAr curve, category B: (V in pu, Q as a fraction of rating)
 IEEE1547_B = ((0.92, 0.44), (0.98, 0.0), (1.02, 0.0), (1.08, -0.44))
@@ -83,197 +88,6 @@ def synthetic_day(n_intervals: int = 96) -> pd.DataFrame:
     load = (0.35 + 0.30 * np.exp(-(((mid - 7.5) / 1.2) ** 2))
             + 0.65 * np.exp(-(((mid - 19.0) / 2.0) ** 2)))
     return pd.DataFrame({"hour": hour, "pv": sun * cloud, "load": load})
-
-
-def simbench_day(grid_code: str = "1-LV-rural1--0-sw", day_of_year: int = 172) -> pd.DataFrame:
-    """One day of SimBench's measured-based profiles, as fractions of nominal.
-
-    The PV fraction is the summed PV feed-in of the SimBench grid's generators over
-    their summed installed power; the load fraction the summed load over its summed
-    nominal power, in SimBench's 15-minute resolution (96 intervals).
-
-    Parameters
-    ----------
-    grid_code : str
-        A SimBench grid code (its profiles are those of that grid's elements).
-    day_of_year : int
-        0-based day of SimBench's year (172: a day in late June).
-
-    Returns
-    -------
-    pandas.DataFrame
-        Columns ``hour``, ``pv``, ``load`` as for :func:`synthetic_day`.
-
-    Raises
-    ------
-    InvalidArgumentError
-        If ``day_of_year`` is not an int in 0..365, or simbench does not know
-        ``grid_code`` (as :func:`load_simbench`).
-    MissingDependencyError
-        If simbench is not installed (``pip install 'feedbackopt[simbench]'``).
-    """
-    from ..errors import require_module
-
-    sb: Any = require_module("simbench", "simbench")
-    if isinstance(day_of_year, bool) or not isinstance(day_of_year, (int, np.integer)) \
-            or not 0 <= day_of_year < 366:
-        raise InvalidArgumentError(f"day_of_year must be an int in 0..365, got {day_of_year!r}")
-    net = load_simbench(grid_code)
-    prof = _absolute_day(sb, net, day_of_year)
-    pv = prof[("sgen", "p_mw")].sum(axis=1).to_numpy()
-    load = prof[("load", "p_mw")].sum(axis=1).to_numpy()
-    if pv.size != 96:
-        raise InvalidArgumentError(f"SimBench's profiles have no day {day_of_year}")
-    installed = float(net.sgen.p_mw.sum())
-    nominal = float(net.load.p_mw.sum())
-    if installed <= 0 or nominal <= 0:
-        raise InvalidArgumentError(f"SimBench grid {grid_code!r} has no PV or no load to scale by")
-    return pd.DataFrame({"hour": np.arange(96) * 0.25, "pv": pv / installed, "load": load / nominal})
-
-
-def _absolute_day(sb: Any, net: Any, day_of_year: int) -> dict[tuple[str, str], pd.DataFrame]:
-    """SimBench's absolute profiles (MW, Mvar) of one day: 96 rows per element table.
-
-    What ``simbench.get_absolute_values`` gives, but from the day's 96 rows of the
-    relative profiles only: the whole year of every element of an MVLV net is several GB
-    (8 GB peak on 1-MVLV-rural-all), one day is a few MB.
-    """
-    window = slice(96 * day_of_year, 96 * (day_of_year + 1))
-    profiles = net.profiles
-    rel: dict[str, Any] = {}
-    for element in ("load", "storage"):
-        if element in profiles and len(profiles[element]):
-            rel[element] = profiles[element].iloc[window]
-    gens = [profiles[k].iloc[window] for k in ("powerplants", "renewables")
-            if k in profiles and len(profiles[k])]
-    if gens:
-        rel["sgen"] = rel["gen"] = sb.merge_dataframes(gens)
-    out: dict[tuple[str, str], pd.DataFrame] = {}
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        for element, column in (("load", "p_mw"), ("load", "q_mvar"), ("sgen", "p_mw"),
-                                ("gen", "p_mw"), ("storage", "p_mw")):
-            if element in rel and element in net and len(net[element]):
-                out[element, column] = sb.get_absolute_profiles_from_relative_profiles(
-                    net, element, column, relative_profiles=rel[element])
-    return out
-
-
-@dataclass(frozen=True)
-class DayProfile:
-    """One profile per element: what every unit may produce and every load draws.
-
-    Attributes
-    ----------
-    hours : ndarray (T,)
-        Start of each interval (h).
-    p_available : ndarray (T, m)
-        Available active power of each controllable unit (W), in the plant's unit order.
-    load_p, load_q : ndarray (T, n_loads)
-        Active (W) and reactive (var) power of each uncontrolled load, in the order of
-        the plant's loads (:meth:`GridPlant.set_loads`).
-    name : str
-        Where the profiles come from.
-    """
-
-    hours: FloatArray
-    p_available: FloatArray
-    load_p: FloatArray
-    load_q: FloatArray
-    name: str = "profile"
-
-    def __len__(self) -> int:
-        return int(self.hours.size)
-
-    def window(self, start: int, stop: int) -> DayProfile:
-        """The intervals ``start .. stop - 1`` (e.g. the hours around noon for a short test)."""
-        sl = slice(start, stop)
-        return DayProfile(self.hours[sl], self.p_available[sl], self.load_p[sl],
-                          self.load_q[sl], self.name)
-
-
-def simbench_plant(net: Any, **plant_options: Any) -> GridPlant:
-    """A :class:`GridPlant` of a SimBench net on power-grid-model, for a day of its profiles.
-
-    The net is converted to a :class:`~feedbackopt.grid.network.GridNetwork`
-    (:func:`~feedbackopt.grid.peer.as_grid_network`: closed bus-bus switches fused);
-    its in-service ``sgen`` are the controllable units, its in-service loads and then
-    its in-service storage units (as loads) the loads, in table order, which is the
-    order :func:`simbench_profiles` writes.
-
-    Parameters
-    ----------
-    net : pandapowerNet or str
-        A SimBench net, or its code (:func:`load_simbench`).
-    **plant_options
-        Passed to :class:`GridPlant`.
-
-    Returns
-    -------
-    GridPlant
-    """
-    from .peer import as_grid_network
-
-    if isinstance(net, str):
-        net = load_simbench(net)
-    network = as_grid_network(net)
-    return GridPlant(network, **plant_options)
-
-
-def simbench_profiles(net: Any, day_of_year: int = 172, *,
-                      name: str | None = None) -> DayProfile:
-    """One day of a SimBench net's own element profiles (96 intervals of 15 minutes).
-
-    Parameters
-    ----------
-    net : pandapowerNet
-        A SimBench net (with ``net.profiles``), e.g. from :func:`load_simbench`.
-    day_of_year : int
-        0-based day of SimBench's year (172: late June).
-    name : str, optional
-        Label of the profile (default: the net's name and the day).
-
-    Returns
-    -------
-    DayProfile
-        Units and loads in the order of :func:`simbench_plant`'s plant; storage
-        units' profiles are their load (pandapower's ``p_mw``, > 0 charging) at
-        ``q = 0``.
-    """
-    from ..errors import require_module
-
-    sb: Any = require_module("simbench", "simbench")
-    if isinstance(day_of_year, bool) or not isinstance(day_of_year, (int, np.integer)) \
-            or not 0 <= day_of_year < 366:
-        raise InvalidArgumentError(f"day_of_year must be an int in 0..365, got {day_of_year!r}")
-    if type(net).__name__ != "pandapowerNet" or not getattr(net, "profiles", None):
-        raise InvalidArgumentError("simbench_profiles needs a SimBench net with its profiles")
-    prof = _absolute_day(sb, net, day_of_year)
-
-    def table(key: tuple[str, str], index: Any) -> FloatArray:
-        if key not in prof:
-            return np.zeros((96, len(index)))
-        df = prof[key]
-        if len(df) != 96:
-            raise InvalidArgumentError(f"SimBench's profiles have no day {day_of_year}")
-        return df.reindex(columns=index).to_numpy(dtype=float) * 1e6
-
-    sgens = net.sgen.index[net.sgen["in_service"].astype(bool)]
-    loads = net.load.index[net.load["in_service"].astype(bool)]
-    storage = (net.storage.index[net.storage["in_service"].astype(bool)]
-               if "storage" in net else [])
-    pv = table(("sgen", "p_mw"), sgens) * net.sgen.loc[sgens, "scaling"].to_numpy(float)
-    lp = table(("load", "p_mw"), loads) * net.load.loc[loads, "scaling"].to_numpy(float)
-    lq = table(("load", "q_mvar"), loads) * net.load.loc[loads, "scaling"].to_numpy(float)
-    if len(storage):
-        sp_ = table(("storage", "p_mw"), storage) * net.storage.loc[
-            storage, "scaling"].to_numpy(float)
-        lp = np.hstack([lp, sp_])
-        lq = np.hstack([lq, np.zeros_like(sp_)])
-    if not (np.isfinite(pv).all() and np.isfinite(lp).all() and np.isfinite(lq).all()):
-        raise InvalidArgumentError("SimBench's profiles of this net have gaps (NaN)")
-    label = name or f"{getattr(net, 'name', None) or 'SimBench'}, day {day_of_year}"
-    return DayProfile(np.arange(96, dtype=np.float64) * 0.25, np.maximum(pv, 0.0), lp, lq, label)
 
 
 def volt_var_curve(v: FloatArray, curve: tuple[tuple[float, float], ...] = IEEE1547_B
@@ -320,6 +134,8 @@ class DayResult:
         Available active power and the set-points at the end of each interval (kW, kvar).
     statuses : list of str
         The closed loop's status per interval (controllers only).
+    messages : list of str
+        The closed loop's message per interval (controllers only): why an interval failed.
     """
 
     strategy: str
@@ -336,6 +152,24 @@ class DayResult:
     p: FloatArray
     q: FloatArray
     statuses: list[str] = field(default_factory=list)
+    messages: list[str] = field(default_factory=list)
+
+    def failures(self) -> dict[str, int]:
+        """The intervals whose closed loop failed, counted per message.
+
+        Returns
+        -------
+        dict
+            message -> number of intervals that ended with it (statuses other than
+            ``converged`` and ``max_steps``; empty for the strategies without a controller).
+        """
+        out: dict[str, int] = {}
+        messages = self.messages or [""] * len(self.statuses)
+        for status, message in zip(self.statuses, messages, strict=False):
+            if status and status not in OK_STATUSES:
+                key = f"{status}: {message}" if message else status
+                out[key] = out.get(key, 0) + 1
+        return out
 
     def metrics(self, *, threshold: float = 1e-3) -> dict[str, float]:
         """Voltage-violation time, loading-violation time, curtailed and reactive energy.
@@ -349,10 +183,13 @@ class DayResult:
         -------
         dict
             ``voltage_violation_h``, ``loading_violation_h``, ``max_violation``,
-            ``curtailed_kwh``, ``reactive_kvarh`` (sum of ``|q|``) and ``pv_kwh`` (available).
+            ``curtailed_kwh``, ``reactive_kvarh`` (sum of ``|q|``), ``pv_kwh`` (available)
+            and ``failed_intervals`` (intervals whose closed loop failed, see
+            :meth:`failures`).
         """
         dt = self.interval_h
         return {
+            "failed_intervals": float(sum(self.failures().values())),
             "voltage_violation_h": float(dt * np.sum(self.voltage_violation > threshold)),
             "loading_violation_h": float(dt * np.sum(self.loading_violation > threshold)),
             "max_violation": float(np.max(self.violation)),
@@ -374,6 +211,60 @@ def _controller(name: str, problem: Any, step_size: float, **options: Any) -> An
     return make_controller(name, problem, step_size=step_size, **options)
 
 
+def _as_plant(plant: Any) -> GridPlant:
+    """``plant`` itself, or a GridPlant of a GridNetwork or a pandapower net."""
+    from .network import GridNetwork
+
+    if isinstance(plant, GridPlant):
+        return plant
+    if isinstance(plant, GridNetwork) or type(plant).__name__ == "pandapowerNet":
+        return GridPlant(plant)
+    hint = (f": load it first, GridPlant(grid.load_network({str(plant)!r}))"
+            if isinstance(plant, str) else "")
+    raise InvalidArgumentError(f"plant must be a GridPlant (of a GridNetwork or a pandapower "
+                               f"net), a GridNetwork or a pandapower net, got "
+                               f"{type(plant).__name__}{hint}")
+
+
+def _nominal_loads(plant: GridPlant) -> tuple[FloatArray, FloatArray]:
+    """The loads' nominal P and Q (W, var) in the order of ``plant.set_loads``."""
+    network = plant.network
+    if hasattr(network, "loads") and hasattr(network, "generators"):  # a GridNetwork
+        return (network.loads["p_norm"].to_numpy(dtype=float),
+                network.loads["q_norm"].to_numpy(dtype=float))
+    if type(network).__name__ == "pandapowerNet":  # the engines apply each load's scaling
+        return (network.load["p_mw"].to_numpy(dtype=float) * 1e6,
+                network.load["q_mvar"].to_numpy(dtype=float) * 1e6)
+    raise InvalidArgumentError(f"simulate_day: the plant's network is a "
+                               f"{type(network).__name__}; expected a GridNetwork or a "
+                               "pandapower net")
+
+
+def rated_power(plant: GridPlant) -> FloatArray:
+    """Each unit's rated active power (W): what a day's PV profile scales.
+
+    A pandapower unit's rating is its ``max_p_mw``, else its ``p_mw`` *without* its
+    ``scaling`` (the column ``p_rated`` of the units' table): a net whose ``scaling`` is 0
+    (e.g. ``mv_oberrhein``'s load scenario) still has its PV for a day. Other networks'
+    units are rated at their ``p_max``.
+
+    Parameters
+    ----------
+    plant : GridPlant
+        The plant.
+
+    Returns
+    -------
+    ndarray (n_units,)
+    """
+    units = plant.units
+    p_max = units["p_max"].to_numpy(dtype=float)
+    if "p_rated" not in units:
+        return p_max
+    rated = units["p_rated"].to_numpy(dtype=float)
+    return np.where(np.isfinite(rated), np.maximum(rated, p_max), p_max)
+
+
 def simulate_day(plant: GridPlant, strategy: str, *,
                  profile: pd.DataFrame | DayProfile | None = None,
                  steps_per_interval: int = 5, step_size: float = 0.5,
@@ -384,10 +275,11 @@ def simulate_day(plant: GridPlant, strategy: str, *,
 
     Parameters
     ----------
-    plant : GridPlant
-        A plant on power-grid-model (its ``set_loads`` changes the loads); the units'
-        ``p_max`` is the rated PV power, scaled by the profile's ``pv`` each interval.
-        The plant's unit table is restored at the end.
+    plant : GridPlant, GridNetwork or pandapowerNet
+        The plant (of a GridNetwork or a pandapower net, on any engine; its ``set_loads``
+        changes the loads), or a network to build a :class:`GridPlant` of. The units'
+        rated power (:func:`rated_power`) is scaled by the profile's ``pv`` each
+        interval. The plant's unit table and loads are restored at the end.
     strategy : {"no-control", "volt-var", "primal-dual", "projected-gradient"}
         See the module's description.
     profile : pandas.DataFrame or DayProfile, optional
@@ -415,11 +307,10 @@ def simulate_day(plant: GridPlant, strategy: str, *,
         raise InvalidArgumentError(
             f"steps_per_interval must be a positive int, got {steps_per_interval!r}"
         )
-    if not hasattr(plant, "network") or not hasattr(plant.network, "loads"):
-        raise InvalidArgumentError("simulate_day needs a plant built from a GridNetwork")
+    plant = _as_plant(plant)
     prof = synthetic_day() if profile is None else profile
     m = plant.n_units
-    loads = plant.network.loads
+    loads, _ = _nominal_loads(plant)
     if isinstance(prof, DayProfile):
         if prof.p_available.shape[1:] != (m,) or prof.load_p.shape[1:] != (len(loads),) \
                 or prof.load_q.shape != prof.load_p.shape:
@@ -448,15 +339,15 @@ def _run_day(plant: GridPlant, strategy: str, prof: pd.DataFrame | DayProfile, t
     import feedbackopt as fo
 
     m = plant.n_units
-    loads = plant.network.loads
+    load_p, load_q = _nominal_loads(plant)
     sc = plant.unit_scale
     base_units = plant.units.copy()
-    p_rated = base_units["p_max"].to_numpy()
+    p_rated = rated_power(plant)
     s_rated = base_units["s_inv"].to_numpy() / sc
     y_set = voltage_loading_set(plant, v_min=v_min, v_max=v_max, max_loading=max_loading)
     lo, hi = y_set.lower, y_set.upper
     rec: dict[str, list[Any]] = {k: [] for k in ("vmax", "vmin", "ll", "tl", "viol", "vv", "lv",
-                                                 "pa", "p", "q", "status")}
+                                                 "pa", "p", "q", "status", "message")}
     u = plant.initial_input()
     mu = None
     try:
@@ -466,11 +357,11 @@ def _run_day(plant: GridPlant, strategy: str, prof: pd.DataFrame | DayProfile, t
                 avail = np.minimum(prof.p_available[t], p_rated)
             else:
                 pv, ld = float(prof["pv"].iloc[t]), float(prof["load"].iloc[t])
-                plant.set_loads(loads["p_norm"].to_numpy() * ld, loads["q_norm"].to_numpy() * ld)
+                plant.set_loads(load_p * ld, load_q * ld)
                 avail = p_rated * pv
             plant.units["p_max"] = avail
             plant.units["p_norm"] = avail
-            status = ""
+            status = message = ""
             if strategy in ("no-control", "volt-var"):
                 u = np.concatenate([avail / sc, np.zeros(m) if strategy == "no-control"
                                     else u[m:]])
@@ -496,6 +387,7 @@ def _run_day(plant: GridPlant, strategy: str, prof: pd.DataFrame | DayProfile, t
                                        dual_step_size=dual_step_size, dual_initial=mu)
                 res = fo.simulate(plant, ctrl, u, steps_per_interval, tol=1e-9)
                 status = res.status
+                message = "" if status in OK_STATUSES else " ".join(str(res.message).split())
                 if res.status == "plant_error":
                     raise RuntimeError(res.message)
                 u = res.u_final
@@ -515,13 +407,15 @@ def _run_day(plant: GridPlant, strategy: str, prof: pd.DataFrame | DayProfile, t
             rec["p"].append(u[:m].copy())
             rec["q"].append(u[m:].copy())
             rec["status"].append(status)
+            rec["message"].append(message)
     finally:
         plant.units = base_units
-        plant.set_loads(loads["p_norm"].to_numpy(), loads["q_norm"].to_numpy())
+        plant.set_loads(load_p, load_q)
     return DayResult(strategy, np.asarray(hours, dtype=float), dt, np.array(rec["vmax"]),
                     np.array(rec["vmin"]), np.array(rec["ll"]), np.array(rec["tl"]),
                     np.array(rec["viol"]), np.array(rec["vv"]), np.array(rec["lv"]),
-                    np.array(rec["pa"]), np.array(rec["p"]), np.array(rec["q"]), rec["status"])
+                    np.array(rec["pa"]), np.array(rec["p"]), np.array(rec["q"]), rec["status"],
+                    rec["message"])
 
 
 def plot_day(results: list[DayResult], *, v_max: float | None = None,

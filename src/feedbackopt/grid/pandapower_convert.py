@@ -351,7 +351,8 @@ def pandapower_limits(net: Any, units: list[tuple[str, int]]) -> dict[str, Any]:
     ``p_mw = set-point, scaling = 1``.
 
     Per unit: ``p_max = max_p_mw`` (else ``p_now``: the available power, curtailment
-    only), ``p_min = min_p_mw`` (else 0), ``s_inv = sn_mva`` (the inverter rating;
+    only), ``p_rated`` (the rating a day's PV profile scales: ``max_p_mw``, else ``p_mw``
+    without its ``scaling``), ``p_min = min_p_mw`` (else 0), ``s_inv = sn_mva`` (the inverter rating;
     else ``max(|p_max|, |p_min|) / 0.9``, a typical sizing), ``q_min``/``q_max`` from
     ``min_q_mvar``/``max_q_mvar`` (else none: the rating bounds Q). The P and Q limits
     bound the injection, as in pandapower's OPF. For storage, generation is
@@ -421,10 +422,13 @@ def pandapower_limits(net: Any, units: list[tuple[str, int]]) -> dict[str, Any]:
             "pf_min": np.nan, "p_norm": p_max if p_min >= 0 else (p_min if p_max <= 0 else 0.0),
             "q_norm": 0.0, "c1_p": 0.0, "c2_p": 1.0, "c1_q": 0.0, "c2_q": 0.1,
             "p_now": p_now, "element": element, "index": int(idx),
+            # the rating a day's profile scales: max_p_mw, else p_mw without its scaling
+            "p_rated": (p_max if element != "sgen" or not np.isnan(mx)
+                        else max(sign * _number(r, "p_mw") * 1e6, 0.0)),
         })
     table = pd.DataFrame(rows, columns=["bus", "p_max", "p_min", "s_inv", "q_min", "q_max",
                                         "pf_min", "p_norm", "q_norm", "c1_p", "c2_p", "c1_q",
-                                        "c2_q", "p_now", "element", "index"])
+                                        "c2_q", "p_now", "element", "index", "p_rated"])
     trafo = net.trafo
     return {
         "units": table,

@@ -29,7 +29,7 @@ from ...errors import InvalidArgumentError, PlantError, require_module
 from ..io import check_pandapower_net
 from ..linearization import Branch3Loading, BranchLoading, Linearization
 from ..network import GridNetwork
-from .base import EngineDescription, PowerFlowResult, register_engine
+from .base import EngineDescription, PowerFlowResult, end_loadings, register_engine
 
 __all__ = ["PandapowerEngine", "numba_available"]
 
@@ -99,7 +99,7 @@ class PandapowerEngine:
                  tolerance_mva: float = 1e-9, max_iterations: int = 30,
                  numba: bool | None = None, warm_start: bool = True) -> None:
         pp: Any = require_module("pandapower", "grid")
-        from ..pandapower_convert import pandapower_units
+        from ..pandapower_convert import pandapower_limits, pandapower_units
 
         self._pp = pp
         self.net = copy.deepcopy(net)
@@ -113,6 +113,11 @@ class PandapowerEngine:
         self.warm_start = bool(warm_start)
         _check_supported(net)
         check_pandapower_net(net)  # a reference bus; line r, x >= 0 and finite, length > 0
+        # the units' ratings before their scaling is folded into p_mw (a day scales these)
+        rated = pandapower_limits(net, chosen)["units"] if chosen else None
+        self._p_rated = ({} if rated is None else
+                         {(str(e), int(i)): float(v) for e, i, v in
+                          zip(rated["element"], rated["index"], rated["p_rated"], strict=True)})
         # a controlled unit injects its set-point: scaling 1, p_mw the present injection
         for element, idx in chosen:
             tab = net[element]
@@ -289,6 +294,9 @@ class PandapowerEngine:
 
         net = self.net
         lim = pandapower_limits(net, self.units)
+        table = lim["units"]
+        table["p_rated"] = [self._p_rated.get((str(e), int(i)), p) for e, i, p in
+                            zip(table["element"], table["index"], table["p_rated"], strict=True)]
         lp, tp, t3 = self._branch_pos["line"], self._branch_pos["trafo"], self._t3_pos
         t3_limit, t3_labels = np.zeros(0), []
         if t3.size:
@@ -375,7 +383,10 @@ class PandapowerEngine:
                 losses += float(np.nansum(net[f"res_{element}"]["pl_mw"].to_numpy(dtype=float)))
         eg = net.res_ext_grid
         source = complex(float(eg["p_mw"].sum()), float(eg["q_mvar"].sum())) * 1e6
-        return PowerFlowResult(vm, ll / 100.0, tl / 100.0, losses * 1e6, source)
+        lp = self._branch_pos["line"]
+        ends = end_loadings(ll / 100.0, net.res_line["i_from_ka"].to_numpy(dtype=float)[lp],
+                            net.res_line["i_to_ka"].to_numpy(dtype=float)[lp])
+        return PowerFlowResult(vm, ll / 100.0, tl / 100.0, losses * 1e6, source, *ends)
 
     def linearization(self) -> Linearization:
         """The :class:`Linearization` of the last ``runpp`` solution (from its ppc).
