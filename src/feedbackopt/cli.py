@@ -42,6 +42,7 @@ __all__ = ["SUBCOMMANDS", "build_parser", "main", "format_error", "check_output_
 SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "reproduce": ("feedbackopt.reproduce.cli", "reproduce a paper's numerical study"),
     "grid": ("feedbackopt.grid.cli", "run feedback optimization on a power distribution grid"),
+    "online": ("feedbackopt.online.cli", "run a configured loop online (CONFIG.toml), or resume LOG"),
 }
 
 #: exit status of an error (argparse's own, too)

@@ -124,6 +124,9 @@ class Runner:
         ``os.fsync`` the log after every tick.
     start_tick : int
         Index of the first tick (set by :func:`~feedbackopt.online.resume`).
+    meta : dict, optional
+        JSON-serializable data stored with the log's run description under ``"user"`` (the
+        command line stores its configuration there, for ``feedbackopt online resume``).
     """
 
     def __init__(self, controller: Controller, source: Any, sink: Any, *, period: float,
@@ -133,7 +136,7 @@ class Runner:
                  tol: float | None = None, callback: Callback | None = None,
                  max_faulty_ticks: int | None = None, write_initial: bool = True,
                  handle_signals: bool = True, clip_tol: float = 1e-9, fsync: bool = False,
-                 start_tick: int = 0) -> None:
+                 start_tick: int = 0, meta: dict[str, Any] | None = None) -> None:
         if not isinstance(controller, Controller):
             raise InvalidTypeError(f"controller must be a feedbackopt controller, got "
                                    f"{type(controller).__name__}")
@@ -176,6 +179,7 @@ class Runner:
         self.clip_tol = check_positive(clip_tol, "clip_tol", allow_zero=True)
         self.fsync = bool(fsync)
         self.start_tick = check_int(start_tick, "start_tick", minimum=0)
+        self.meta = dict(meta or {})
         self.dual_restore: FloatArray | None = None  # set by resume()
         self._used = False
 
@@ -325,7 +329,7 @@ class _RunState:
                 "n_inputs": r.p, "n_outputs": r.n, "n_rows": r.l_rows, "n_dual": self.n_dual,
                 "input_labels": r.input_labels, "output_labels": r.output_labels,
                 "output_lower": lower, "output_upper": upper, "t0": t0, "start_tick": r.start_tick,
-                "clock": type(r.clock).__name__}
+                "clock": type(r.clock).__name__, "user": r.meta}
         self.writer = LogWriter(r.log, meta=meta, input_labels=r.input_labels,
                                 output_labels=r.output_labels, n_rows=r.l_rows, n_dual=self.n_dual,
                                 fsync=r.fsync)

@@ -1,0 +1,83 @@
+"""``feedbackopt online CONFIG.toml`` and ``feedbackopt online resume LOG``.
+
+The first runs the loop a TOML file configures (see :mod:`feedbackopt.online.config`); the
+second resumes a logged run with the configuration its log stores. Both print one line: the
+status, ticks, steps, faults and the log. Errors name the key of the file.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from typing import Any
+
+from ..errors import InvalidArgumentError
+
+__all__ = ["add_arguments", "run"]
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Fill the parser of ``feedbackopt online``."""
+    parser.add_argument("target", nargs="+", metavar="CONFIG.toml | resume LOG",
+                        help="a TOML file configuring the loop, or 'resume' and a log directory")
+    parser.add_argument("--n-steps", type=int, default=None, metavar="N",
+                        help="ticks to step (overrides run.n_steps; for resume: this many more)")
+    parser.add_argument("--dashboard", type=int, default=None, metavar="PORT",
+                        help="serve the live dashboard on 127.0.0.1:PORT while running (0: any port)")
+
+
+def _config_of_log(log: str) -> Any:
+    from .config import OnlineConfig, check_keys
+    from .log import read_log_meta
+
+    metas = [m for m in read_log_meta(log) if m]
+    user = metas[-1].get("user", {}) if metas else {}
+    if "config" not in user:
+        raise InvalidArgumentError(f"{log}: this log stores no configuration (it was not written by "
+                                   "'feedbackopt online'); resume it from Python with online.resume")
+    where = f"{user.get('config_path', 'configuration')} (stored in {log})"
+    check_keys(user["config"], where)
+    return OnlineConfig(dict(user["config"]), where)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run ``feedbackopt online``; returns 0 (converged, max_steps, stopped), 130 (interrupted)
+    or 1 (another status). Errors are raised as one line by :func:`feedbackopt.cli.main`."""
+    from .config import build, load_config
+
+    words = list(args.target)
+    resume_log = None
+    if words[0] == "resume":
+        if len(words) != 2:
+            raise InvalidArgumentError("usage: feedbackopt online resume LOG (one log directory)")
+        resume_log = words[1]
+        cfg = _config_of_log(resume_log)
+    else:
+        if len(words) != 1:
+            raise InvalidArgumentError("give one configuration file (or 'resume LOG')")
+        cfg = load_config(words[0])
+    if args.n_steps is not None and args.n_steps < 0:
+        raise InvalidArgumentError(f"--n-steps must be >= 0, got {args.n_steps}")
+    runner, arguments = build(cfg, resume_from=resume_log)
+    n_steps = arguments["n_steps"] if args.n_steps is None else args.n_steps
+    if resume_log is not None and args.n_steps is None and n_steps is not None:
+        n_steps = max(0, n_steps - runner.start_tick)  # finish the configured run
+    port = arguments["dashboard_port"] if args.dashboard is None else args.dashboard
+    board = None
+    if port is not None:
+        if runner.log is None:
+            raise InvalidArgumentError("the dashboard reads the run's log: set run.log")
+        from .dashboard import Dashboard
+
+        board = Dashboard(runner.log, port=port).start()
+        print(f"feedbackopt online: dashboard at {board.url}", file=sys.stderr, flush=True)
+    try:
+        res = runner.run(n_steps, until=arguments["until"])
+    finally:
+        if board is not None:
+            board.stop()
+    log = f"; log {runner.log}" if runner.log is not None else ""
+    print(f"{res.status}: {res.n_ticks} ticks, {res.n_steps} steps, faults: {res.fault_summary()}{log}")
+    if res.status in ("converged", "max_steps", "stopped"):
+        return 0
+    return 130 if res.status == "interrupted" else 1

@@ -1,0 +1,105 @@
+"""``feedbackopt online CONFIG.toml`` and ``feedbackopt online resume LOG``: one line, keys named."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import feedbackopt as fo
+from feedbackopt import online
+from feedbackopt.cli import main
+from feedbackopt.examples import haberle2021 as ex
+
+pytest.importorskip("pyarrow")
+
+CONFIG = """
+[problem]
+example = "haberle2021"
+[controller]
+algorithm = "primal-dual"
+step_size = 0.1
+dual_step_size = 0.5
+[source]
+type = "plant"
+[sink]
+type = "plant"
+[run]
+period = 1.0
+clock = "simulated"
+n_steps = 30
+u0 = [0.9, -0.9]
+log = "{log}"
+read_timeout = 0.5
+missing = "hold"
+hold_periods = 2
+output_bounds = [-10.0, 10.0]
+"""
+
+
+def write(tmp_path, text, name="run.toml"):
+    path = tmp_path / name
+    path.write_text(text)
+    return str(path)
+
+
+def test_run_then_resume_continues_the_configured_run(tmp_path, capsys):
+    log = tmp_path / "log"
+    cfg = write(tmp_path, CONFIG.format(log=log))
+    assert main(["online", cfg, "--n-steps", "12"]) == 0
+    out = capsys.readouterr()
+    assert out.out.strip() == f"max_steps: 13 ticks, 12 steps, faults: none; log {log}"
+    assert out.err == ""
+    assert main(["online", "resume", str(log)]) == 0  # finishes the configured 30 steps
+    assert capsys.readouterr().out.startswith("max_steps: 18 ticks, 17 steps")
+    df = online.read_log(log)
+    ticks = df[df["event"] != "end"]
+    assert list(ticks["tick"]) == list(range(31))
+    # the whole run is the uninterrupted one (the duals came back from the log)
+    ref = fo.simulate(ex.make().plant, fo.PrimalDual(ex.make().problem, 0.1, dual_step_size=0.5),
+                      [0.9, -0.9], 29, tol=0)
+    steps = ticks[ticks["event"] == "step"]
+    np.testing.assert_allclose(steps[["u_applied:u[0]", "u_applied:u[1]"]].to_numpy()[:29], ref.u[1:],
+                               rtol=0, atol=1e-12)
+
+
+@pytest.mark.parametrize("edit,needle", [
+    (("period = 1.0", 'period = "fast"'), "run.period must be a number > 0, got 'fast'"),
+    (("step_size = 0.1", "step = 0.1"), "unknown key controller.step"),
+    (('clock = "simulated"', 'clock = "sundial"'), "run.clock must be 'wall' or 'simulated'"),
+    (("dual_step_size = 0.5", "dual_step_size = -1"), "controller.dual_step_size must be a number > 0"),
+    (('algorithm = "primal-dual"', 'algorithm = "magic"'), "controller.algorithm must be one of"),
+    (('missing = "hold"', 'missing = "zero"'), "missing must be 'skip' or 'hold'"),
+    (("u0 = [0.9, -0.9]", "u0 = [3.0, 0.0]"), "u0 = [3. 0.] is not in the input set"),
+    (("u0 = [0.9, -0.9]", 'u0 = "middle"'), "run.u0 must be a list of numbers"),
+    (("n_steps = 30", "n_steps = 2.5"), "run.n_steps must be an integer"),
+    (('example = "haberle2021"', 'example = "nope"'), "problem.example must be one of haberle2021"),
+    (('type = "plant"', 'type = "plant"\nport = 502'), "source.port is not a key of source.type = 'plant'"),
+    (("[run]", "[runn]"), "unknown section [runn]"),
+    (("period = 1.0", "periods = 1.0"), "unknown key run.periods"),
+    (("output_bounds = [-10.0, 10.0]", "output_bounds = [1.0]"), "run.output_bounds must be [lower, upper]"),
+])
+def test_errors_name_the_key_in_one_line(tmp_path, capsys, edit, needle):
+    cfg = write(tmp_path, CONFIG.format(log=tmp_path / "log").replace(*edit, 1))
+    assert main(["online", cfg]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "Traceback" not in err
+    assert err.startswith("feedbackopt online: error: ") and needle in err, err
+
+
+def test_bad_files_and_logs(tmp_path, capsys):
+    bad = write(tmp_path, "[problem\nexample = 1")
+    assert main(["online", bad]) == 2
+    assert "not valid TOML" in capsys.readouterr().err
+    assert main(["online", str(tmp_path / "none.toml")]) == 2
+    assert "No such file" in capsys.readouterr().err
+    assert main(["online", "resume", str(tmp_path / "nolog")]) == 2
+    assert "does not exist" in capsys.readouterr().err
+    # a log written from Python stores no configuration: resume names the way
+    e = ex.make()
+    io = online.PlantIO(e.plant)
+    online.Runner(fo.ProjectedGradient(e.problem, 0.1), io, io, period=1.0, u0=[0.9, -0.9],
+                  clock=online.SimulatedClock(), log=tmp_path / "pylog").run(2)
+    assert main(["online", "resume", str(tmp_path / "pylog")]) == 2
+    assert "online.resume" in capsys.readouterr().err
+    assert main(["online", "a.toml", "b.toml"]) == 2
+    assert "one configuration file" in capsys.readouterr().err
