@@ -293,6 +293,30 @@ def _euler_step(problem: Problem, h: MapLike, jacobian: MapLike, u: FloatArray, 
     return _restore(problem, nxt, h, jacobian, g, restore_tol, max_restore_iter), True
 
 
+def _flow_arguments(problem: Problem, h: MapLike, u0: ArrayLike, *, t_final: float, dt: float,
+                    tol: float, active_tol: float, restore_tol: float, max_restore_iter: int
+                    ) -> tuple[FloatArray, tuple[float, float, float, float, float], int]:
+    """:func:`integrate_flow`'s start and tolerances, checked (InvalidArgumentError naming each)."""
+    uu = as_vector(u0, "u0", size=problem.n_inputs)
+    t_final = check_positive(t_final, "t_final")
+    dt = check_positive(dt, "dt")
+    tol = check_positive(tol, "tol", allow_zero=True)
+    active_tol = check_positive(active_tol, "active_tol")
+    restore_tol = check_positive(restore_tol, "restore_tol")
+    max_restore_iter = check_int(max_restore_iter, "max_restore_iter")
+    if not restore_tol < active_tol:
+        raise InvalidArgumentError(
+            f"restore_tol ({restore_tol:g}) must be smaller than active_tol ({active_tol:g})"
+        )
+    viol0 = _violation(problem, uu, h)
+    if viol0 > active_tol:
+        raise InvalidArgumentError(
+            f"u0 = {uu.tolist()} is not in U~ (violation {viol0:.3g}); the projected "
+            "gradient flow is defined on the feasible set only"
+        )
+    return uu, (t_final, dt, tol, active_tol, restore_tol), max_restore_iter
+
+
 def integrate_flow(
     problem: Problem,
     h: MapLike,
@@ -349,23 +373,9 @@ def integrate_flow(
     InvalidArgumentError
         If ``u0`` is not in U~ or the tolerances are inconsistent.
     """
-    uu = as_vector(u0, "u0", size=problem.n_inputs)
-    t_final = check_positive(t_final, "t_final")
-    dt = check_positive(dt, "dt")
-    tol = check_positive(tol, "tol", allow_zero=True)
-    active_tol = check_positive(active_tol, "active_tol")
-    restore_tol = check_positive(restore_tol, "restore_tol")
-    max_restore_iter = check_int(max_restore_iter, "max_restore_iter")
-    if not restore_tol < active_tol:
-        raise InvalidArgumentError(
-            f"restore_tol ({restore_tol:g}) must be smaller than active_tol ({active_tol:g})"
-        )
-    viol0 = _violation(problem, uu, h)
-    if viol0 > active_tol:
-        raise InvalidArgumentError(
-            f"u0 = {uu.tolist()} is not in U~ (violation {viol0:.3g}); the projected "
-            "gradient flow is defined on the feasible set only"
-        )
+    uu, (t_final, dt, tol, active_tol, restore_tol), max_restore_iter = _flow_arguments(
+        problem, h, u0, t_final=t_final, dt=dt, tol=tol, active_tol=active_tol,
+        restore_tol=restore_tol, max_restore_iter=max_restore_iter)
     n_max = int(np.ceil(t_final / dt))
     ts = [0.0]
     us = [uu]
