@@ -171,34 +171,7 @@ def from_pandapower(net: Any) -> GridNetwork:
     tr = net.trafo[net.trafo["in_service"] & ~net.trafo.index.isin(list(open_trafos))]
     if len(tr) and (tr["parallel"] != 1).any():
         raise InvalidArgumentError("trafo with parallel != 1: not supported by the conversion")
-    rows = []
-    for idx, r in tr.iterrows():
-        side = 0 if r.get("tap_side", "hv") in ("hv", None) or pd.isna(r.get("tap_side")) else 1
-        v_side = r.vn_hv_kv if side == 0 else r.vn_lv_kv
-        step = r.get("tap_step_percent", np.nan)
-        has_tap = not pd.isna(step) and not pd.isna(r.get("tap_pos", np.nan))
-        if r.get("tap_step_degree", 0) and not pd.isna(r.get("tap_step_degree", np.nan)):
-            raise InvalidArgumentError(f"trafo {idx}: phase-shifting taps are not supported")
-        shift = float(r.shift_degree)
-        if abs(shift / 30.0 - round(shift / 30.0)) > 1e-9:
-            raise InvalidArgumentError(
-                f"trafo {idx}: shift_degree = {shift:g} is not a multiple of 30 degrees"
-            )
-        rows.append({
-            "from_bus": pos[int(r.hv_bus)], "to_bus": pos[int(r.lv_bus)],
-            "u1": r.vn_hv_kv * 1e3, "u2": r.vn_lv_kv * 1e3, "sn": r.sn_mva * 1e6,
-            "uk": r.vk_percent / 100, "pk": r.vkr_percent / 100 * r.sn_mva * 1e6,
-            "i0": r.i0_percent / 100, "p0": r.pfe_kw * 1e3,
-            "winding_from": 2.0, "winding_to": 1.0, "clock": round(shift / 30.0) % 12,
-            "tap_side": float(side),
-            "tap_pos": float(r.tap_pos) if has_tap else 0.0,
-            "tap_nom": float(r.tap_neutral) if has_tap else 0.0,
-            "tap_min": float(r.tap_min) if has_tap else 0.0,
-            "tap_max": float(r.tap_max) if has_tap else 0.0,
-            "tap_size": step / 100 * v_side * 1e3 if has_tap else 0.0,
-        })
-    transformers = pd.DataFrame(rows, columns=list(rows[0]) if rows else ["from_bus", "to_bus",
-                                "u1", "u2", "sn", "uk", "pk"])
+    transformers = _transformer_table(tr, pos)
     eg = net.ext_grid[net.ext_grid["in_service"]]
     if (eg["va_degree"].abs() > 1e-12).any():
         raise InvalidArgumentError("ext_grid with va_degree != 0 is not supported by the conversion")
@@ -229,6 +202,38 @@ def from_pandapower(net: Any) -> GridNetwork:
         extra["generators"] = gens
     return GridNetwork(buses=buses, lines=lines, transformers=transformers, sources=sources,
                        loads=loads, name=str(net.name or "pandapower"), **extra)
+
+
+def _transformer_table(tr: pd.DataFrame, pos: dict[int, int]) -> pd.DataFrame:
+    """power-grid-model's two-winding transformers from pandapower's in-service ``trafo`` rows."""
+    rows = []
+    for idx, r in tr.iterrows():
+        side = 0 if r.get("tap_side", "hv") in ("hv", None) or pd.isna(r.get("tap_side")) else 1
+        v_side = r.vn_hv_kv if side == 0 else r.vn_lv_kv
+        step = r.get("tap_step_percent", np.nan)
+        has_tap = not pd.isna(step) and not pd.isna(r.get("tap_pos", np.nan))
+        if r.get("tap_step_degree", 0) and not pd.isna(r.get("tap_step_degree", np.nan)):
+            raise InvalidArgumentError(f"trafo {idx}: phase-shifting taps are not supported")
+        shift = float(r.shift_degree)
+        if abs(shift / 30.0 - round(shift / 30.0)) > 1e-9:
+            raise InvalidArgumentError(
+                f"trafo {idx}: shift_degree = {shift:g} is not a multiple of 30 degrees"
+            )
+        rows.append({
+            "from_bus": pos[int(r.hv_bus)], "to_bus": pos[int(r.lv_bus)],
+            "u1": r.vn_hv_kv * 1e3, "u2": r.vn_lv_kv * 1e3, "sn": r.sn_mva * 1e6,
+            "uk": r.vk_percent / 100, "pk": r.vkr_percent / 100 * r.sn_mva * 1e6,
+            "i0": r.i0_percent / 100, "p0": r.pfe_kw * 1e3,
+            "winding_from": 2.0, "winding_to": 1.0, "clock": round(shift / 30.0) % 12,
+            "tap_side": float(side),
+            "tap_pos": float(r.tap_pos) if has_tap else 0.0,
+            "tap_nom": float(r.tap_neutral) if has_tap else 0.0,
+            "tap_min": float(r.tap_min) if has_tap else 0.0,
+            "tap_max": float(r.tap_max) if has_tap else 0.0,
+            "tap_size": step / 100 * v_side * 1e3 if has_tap else 0.0,
+        })
+    return pd.DataFrame(rows, columns=list(rows[0]) if rows else ["from_bus", "to_bus",
+                        "u1", "u2", "sn", "uk", "pk"])
 
 
 def _col(df: pd.DataFrame, name: str, default: float) -> np.ndarray:
