@@ -17,7 +17,13 @@ __all__ = ["add_arguments", "run"]
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    """Fill the parser of ``feedbackopt online``."""
+    """Fill the parser of ``feedbackopt online``.
+
+    Parameters
+    ----------
+    parser : argparse.ArgumentParser
+        The subcommand's parser.
+    """
     parser.add_argument("target", nargs="+", metavar="CONFIG.toml | resume LOG",
                         help="a TOML file configuring the loop, or 'resume' and a log directory")
     parser.add_argument("--n-steps", type=int, default=None, metavar="N",
@@ -41,8 +47,19 @@ def _config_of_log(log: str) -> Any:
 
 
 def run(args: argparse.Namespace) -> int:
-    """Run ``feedbackopt online``; returns 0 (converged, max_steps, stopped), 130 (interrupted)
-    or 1 (another status). Errors are raised as one line by :func:`feedbackopt.cli.main`."""
+    """Run ``feedbackopt online`` and print its one line.
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+        As parsed by the parser :func:`add_arguments` filled.
+
+    Returns
+    -------
+    int
+        0 (converged, max_steps, stopped), 130 (interrupted) or 1 (another status). Errors
+        are raised and printed as one line by :func:`feedbackopt.cli.main`.
+    """
     from .config import build, load_config
 
     words = list(args.target)

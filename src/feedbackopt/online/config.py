@@ -63,7 +63,15 @@ _EXAMPLES = ("haberle2021",)
 
 @dataclass
 class OnlineConfig:
-    """A checked configuration: what :func:`build` needs, and where it came from."""
+    """A checked configuration: what :func:`build` needs, and where it came from.
+
+    Parameters
+    ----------
+    data : dict
+        The parsed TOML tables.
+    path : str
+        Where it came from (named in errors).
+    """
 
     data: dict[str, Any]
     path: str
@@ -71,6 +79,15 @@ class OnlineConfig:
 
 def load_config(path: str | os.PathLike[str]) -> OnlineConfig:
     """Read and check a TOML configuration of an online loop.
+
+    Parameters
+    ----------
+    path : path-like
+        The TOML file.
+
+    Returns
+    -------
+    OnlineConfig
 
     Raises
     ------

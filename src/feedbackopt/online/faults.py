@@ -42,7 +42,7 @@ from numpy.typing import NDArray
 FloatArray = NDArray[np.float64]
 MissingPolicy = Literal["skip", "hold"]
 
-__all__ = ["MissingPolicy", "Screen", "check_applied"]
+__all__ = ["MissingPolicy"]
 
 
 @dataclass

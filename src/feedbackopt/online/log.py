@@ -67,6 +67,15 @@ def _pyarrow() -> Any:
 def log_segments(path: str | os.PathLike[str]) -> list[Path]:
     """The segment files of a log, in order (a single ``.arrows`` file is its own segment).
 
+    Parameters
+    ----------
+    path : path-like
+        A log directory or one segment file.
+
+    Returns
+    -------
+    list of pathlib.Path
+
     Raises
     ------
     InvalidArgumentError
@@ -207,7 +216,18 @@ def _has_end_marker(path: Path) -> bool:
 
 
 def read_log_meta(path: str | os.PathLike[str]) -> list[dict[str, Any]]:
-    """The run description of each segment of a log (what the runner stored at its start)."""
+    """The run description of each segment of a log (what the runner stored at its start).
+
+    Parameters
+    ----------
+    path : path-like
+        A log directory or one segment file.
+
+    Returns
+    -------
+    list of dict
+        One per segment (empty for a segment killed before its schema was written).
+    """
     return [_read_segment(p)[1] for p in log_segments(path)]
 
 

@@ -98,12 +98,32 @@ def _is_coroutine_method(obj: Any, name: str) -> bool:
 
 
 def is_async_source(source: Any) -> bool:
-    """True if ``source.read`` is a coroutine function (an :class:`AsyncSource`)."""
+    """True if ``source.read`` is a coroutine function (an :class:`AsyncSource`).
+
+    Parameters
+    ----------
+    source : object
+        A source.
+
+    Returns
+    -------
+    bool
+    """
     return _is_coroutine_method(source, "read")
 
 
 def is_async_sink(sink: Any) -> bool:
-    """True if ``sink.write`` is a coroutine function (an :class:`AsyncSink`)."""
+    """True if ``sink.write`` is a coroutine function (an :class:`AsyncSink`).
+
+    Parameters
+    ----------
+    sink : object
+        A sink.
+
+    Returns
+    -------
+    bool
+    """
     return _is_coroutine_method(sink, "write")
 
 

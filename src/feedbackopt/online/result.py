@@ -21,6 +21,14 @@ FAULTS: tuple[str, ...] = (
 __all__ = ["FAULTS", "OnlineResult"]
 
 
+def _attributes_section(doc: str) -> str:
+    """The entries of a numpydoc Attributes section (raw, indented as in the class)."""
+    head = "Attributes\n    ----------\n"
+    if head not in doc:
+        return ""
+    return doc.split(head, 1)[1].rstrip() + "\n"
+
+
 @dataclass
 class OnlineResult(Result):
     """What :meth:`feedbackopt.online.Runner.run` returns: a :class:`~feedbackopt.Result` plus
@@ -73,3 +81,8 @@ class OnlineResult(Result):
 
         base = {f.name: getattr(result, f.name) for f in fields(Result)}
         return cls(**base, **extra)
+
+
+# the inherited fields are documented where they are defined (and stay in step with them)
+OnlineResult.__doc__ = ((OnlineResult.__doc__ or "").rstrip() + "\n"
+                        + _attributes_section(Result.__doc__ or "") + "    ")
