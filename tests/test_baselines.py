@@ -39,8 +39,11 @@ def test_primal_dual_oscillates_for_gamma_5_rho_1(example: haberle2021.Example) 
 def test_primal_dual_unstable_for_gamma_5_rho_1000(example: haberle2021.Example) -> None:
     res = fo.simulate(example.plant, fo.PrimalDual(example.problem, 0.01, dual_step_size=5.0, augmentation=1000.0),
                       (0.5, -0.5), 5000)
-    assert res.status == "max_steps"
-    tail = res.u[-500:]
+    # a limit cycle is a status, named within a few dozen steps of it starting
+    assert res.status == "oscillating", res.message
+    assert "repeats every" in res.message
+    assert res.n_steps < 500
+    tail = res.u[-(res.n_steps // 2):]
     assert np.ptp(tail, axis=0).min() > 1.5  # bounces across the whole box U
     assert res.violation[-500:].max() > 0.1
 

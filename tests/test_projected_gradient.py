@@ -232,7 +232,10 @@ def test_infeasible_step_relaxed() -> None:
     # relaxed steps push u to its lower limit to reduce the violation as much as possible
     np.testing.assert_allclose(res.u_final, [-1.0], atol=1e-9)
     assert res.slack[-1, 0] > 0
-    assert res.status == "max_steps"
+    # stationary relaxed steps while the violation remains: infeasible, named, early
+    assert res.status == "infeasible"
+    assert "cannot be met" in res.message and "y[0] <= 0.5" in res.message
+    assert res.n_steps < 30
 
 
 def test_alpha_star_over_feasible_set_certifies_small_steps(example: haberle2021.Example) -> None:

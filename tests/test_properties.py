@@ -60,8 +60,9 @@ def test_invariants_on_random_problems(case) -> None:  # noqa: ANN001
     if res.status == "converged" and not res.relaxed.any():
         kkt = analysis.kkt_residual(problem, res.u_final, res.y_final, jac,
                                     res.input_multipliers[-1], res.output_multipliers[-1])
-        assert kkt.max < 1e-7
-        assert res.violation[-1] <= 1e-8
+        # the stopping rule is relative: the step residual below tol times the problem's scale
+        assert kkt.max < 10 * res.residual_tol
+        assert res.violation[-1] <= res.violation_tol
 
 
 @settings(max_examples=25, deadline=None)

@@ -97,10 +97,11 @@ def test_primal_dual_converged_includes_dual(example: haberle2021.Example) -> No
     res = fo.simulate(example.plant, fo.PrimalDual(example.problem, 0.01, dual_step_size=0.5), (0, 0), 20000,
                       tol=1e-6)
     assert res.converged
-    # the last step changed the dual by less than tol * gamma
-    assert res.residual[-1] <= 1e-6
+    # the last step changed the dual by less than the (relative) tolerance times gamma
+    assert res.residual[-1] <= res.residual_tol
+    assert res.residual_tol <= 1e-6 * 10  # the scale of this problem is O(1)
     d_mu = np.abs(np.diff(res.output_multipliers, axis=0))[-1].max() / 0.5
-    assert d_mu <= 1e-6
+    assert d_mu <= res.residual_tol
 
 
 def test_zero_steps(example: haberle2021.Example) -> None:

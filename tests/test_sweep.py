@@ -30,7 +30,8 @@ def test_parameter_grid() -> None:
 def test_serial_sweep_matches_direct_runs() -> None:
     res = fo.sweep(haberle2021.run, GRID, keep_results=True)
     df = res.to_pandas()
-    assert list(df["status"]) == ["converged", "max_steps", "max_steps", "max_steps"]
+    # the saddle-point runs with rho = 1000 bounce between corners of U: a limit cycle, named early
+    assert list(df["status"]) == ["converged", "oscillating", "max_steps", "oscillating"]
     direct = haberle2021.run(**GRID[0])
     np.testing.assert_allclose(res.results[0].u, direct.u)
     assert df.loc[0, "u_final"] == pytest.approx((-0.5, 1.0), abs=1e-6)

@@ -31,17 +31,19 @@ Status = Literal[
     "solver_error",
     "callback_error",
     "interrupted",
+    "oscillating",
+    "stalled",
 ]
 
 #: every value :attr:`Result.status` can take
 STATUSES: tuple[str, ...] = (
     "converged", "max_steps", "infeasible", "diverged", "stopped", "plant_error",
-    "model_error", "solver_error", "callback_error", "interrupted",
+    "model_error", "solver_error", "callback_error", "interrupted", "oscillating", "stalled",
 )
 #: statuses that mean the run failed (logged as a warning by :func:`feedbackopt.simulate`)
 FAILURE_STATUSES: frozenset[str] = frozenset(
     {"infeasible", "diverged", "plant_error", "model_error", "solver_error", "callback_error",
-     "interrupted"}
+     "interrupted", "oscillating", "stalled"}
 )
 #: vectors longer than this are summarized (size, min, max) by :meth:`Result.summary`
 SUMMARY_THRESHOLD = 8
@@ -80,11 +82,14 @@ class Result:
         One of :data:`STATUSES`: "converged", "max_steps", "stopped" (the callback),
         "infeasible" (the step QP, Assumption 2), "diverged" (a non-finite measurement),
         "plant_error", "model_error" (sensitivity, cost gradient or metric), "solver_error",
-        "callback_error" or "interrupted" (KeyboardInterrupt).
+        "callback_error", "interrupted" (KeyboardInterrupt), "oscillating" (a limit cycle of
+        the input: the message names its period, the rows it violates and what to change) or
+        "stalled" (an output violation held, the measured change of its rows against the
+        predicted one named).
     message : str
         What happened, in words; for a failure it names the culprit and the step.
     step_size : float
-        alpha of the controller.
+        alpha of the controller (its last value for ``step_size="auto"``).
     controller : str
         Name of the controller.
     output_rows : ndarray (k+1, l)
@@ -96,6 +101,11 @@ class Result:
     input_names, output_names : list of str or None
         Names of the entries of u and y when the plant provides them (``plant.input_names``,
         ``plant.output_names``); used by :meth:`to_pandas`.
+    step_sizes : ndarray (k,)
+        alpha of each step (constant unless the controller adapts it, ``step_size="auto"``).
+    residual_tol, violation_tol : float
+        The absolute thresholds the stopping rule used (``simulate``'s relative ``tol`` times
+        the problem's scale at the start; see :class:`feedbackopt.simulate.Tolerance`).
     """
 
     u: FloatArray
@@ -118,6 +128,9 @@ class Result:
                                            repr=False)
     input_names: list[str] | None = field(default=None, repr=False)
     output_names: list[str] | None = field(default=None, repr=False)
+    step_sizes: FloatArray = field(default_factory=lambda: np.zeros(0), repr=False)
+    residual_tol: float = field(default=float("nan"), repr=False)
+    violation_tol: float = field(default=float("nan"), repr=False)
 
     @property
     def converged(self) -> bool:

@@ -16,9 +16,12 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from ._history import _History
 from ._text import entry_names, plural, short_vector
 from ._threads import check_blas_threads, limit_blas_threads
-from ._validation import as_vector, check_int, check_positive, worst_row
+from ._tolerance import Tolerance
+from ._validation import as_vector, check_int, worst_row
+from ._watch import AccuracyPlateau, ProgressWatch, advice, describe_rows, output_row_names
 from .controllers.base import Controller, StepInfo
 from .errors import (
     InfeasibleStepError,
@@ -37,10 +40,7 @@ Callback = Callable[[int, FloatArray, FloatArray, StepInfo], Any]
 
 logger = logging.getLogger(__name__)
 
-__all__ = ["Result", "simulate"]
-
-#: history rows allocated up front (the record then doubles as it fills)
-_INITIAL_CAPACITY = 256
+__all__ = ["Result", "Tolerance", "simulate"]
 
 
 class _RunEnd(Exception):  # noqa: N818 - internal control flow, not an error
@@ -49,55 +49,6 @@ class _RunEnd(Exception):  # noqa: N818 - internal control flow, not an error
     def __init__(self, status: Status, message: str, error: BaseException | None = None) -> None:
         super().__init__(message)
         self.status, self.message, self.error = status, message, error
-
-
-# -- the record -----------------------------------------------------------------------------------
-class _History:
-    """The run's arrays, grown by doubling as steps are written (no preallocation of n_steps)."""
-
-    def __init__(self, p: int, n: int, q: int, l_rows: int, n_steps: int) -> None:
-        cap = min(n_steps, _INITIAL_CAPACITY)
-        self.k = 0  # steps written
-        self.u = np.empty((cap + 1, p))
-        self.y = np.empty((cap + 1, n))
-        self.rows = np.empty((cap + 1, l_rows))
-        self.bound = np.full((cap + 1, l_rows), np.nan)
-        self.residual = np.empty(cap)
-        self.nu = np.empty((cap, q))
-        self.mu = np.empty((cap, l_rows))
-        self.relaxed = np.zeros(cap, dtype=bool)
-        self.slack = np.zeros((cap, l_rows))
-        self.kept = np.zeros(cap, dtype=np.int64)
-
-    def start(self, u: FloatArray, y: FloatArray, rows: FloatArray) -> None:
-        self.u[0], self.y[0], self.rows[0] = u, y, rows
-
-    def write(self, info: StepInfo, u_next: FloatArray, y_next: FloatArray, rows: FloatArray,
-              bound: FloatArray | None, n_kept: int) -> None:
-        """Record one step: the controller's step record and the measurement after it."""
-        j = self.k
-        if j == self.residual.shape[0]:
-            self._grow()
-        self.residual[j] = info.residual
-        self.nu[j] = info.input_multipliers
-        self.mu[j] = info.output_multipliers
-        self.relaxed[j] = info.relaxed
-        self.slack[j] = info.slack
-        self.kept[j] = n_kept
-        self.u[j + 1], self.y[j + 1], self.rows[j + 1] = u_next, y_next, rows
-        if bound is not None:
-            self.bound[j + 1] = bound
-        self.k = j + 1
-
-    def _grow(self) -> None:
-        extra = max(self.residual.shape[0], 1)
-        for name in ("u", "y", "rows", "residual", "nu", "mu", "relaxed", "slack", "kept"):
-            old = getattr(self, name)
-            new = np.zeros((old.shape[0] + extra,) + old.shape[1:], dtype=old.dtype)
-            new[: old.shape[0]] = old
-            setattr(self, name, new)
-        fill = np.full((extra,) + self.bound.shape[1:], np.nan)
-        self.bound = np.concatenate([self.bound, fill])
 
 
 # -- the steps ------------------------------------------------------------------------------------
@@ -220,10 +171,11 @@ def _check_input(controller: Controller, info: StepInfo, u: FloatArray, y: Float
 
 
 def _record(hist: _History, info: StepInfo, u_next: FloatArray, y_next: FloatArray,
-            rows: FloatArray, bound: FloatArray | None, n_kept: int, name: str, step: int) -> None:
+            rows: FloatArray, bound: FloatArray | None, n_kept: int, name: str, step: int,
+            alpha: float = math.nan) -> None:
     """Write the step; a step record that does not fit (a controller's bug) ends the run."""
     try:
-        hist.write(info, u_next, y_next, rows, bound, n_kept)
+        hist.write(info, u_next, y_next, rows, bound, n_kept, alpha)
     except (ValueError, TypeError) as exc:
         err = SolverError(f"step {step}: the {name} controller's step record does not fit the "
                           f"problem (multipliers, slack or residual of the wrong shape or type: "
@@ -274,6 +226,16 @@ def _reset_plant(plant: Any) -> None:
                          f"{type(exc).__name__}: {exc}") from exc
 
 
+def _plant_accuracy(plant: Any) -> float | None:
+    """``plant.output_accuracy`` (the engine's accuracy, output units) if it declares one."""
+    acc = getattr(plant, "output_accuracy", None)
+    try:
+        acc = None if acc is None else float(acc)
+    except (TypeError, ValueError):
+        return None
+    return acc if acc is not None and math.isfinite(acc) and acc > 0 else None
+
+
 def _lipschitz(output_lipschitz: Any, l_rows: int) -> FloatArray | None:
     if output_lipschitz is None:
         return None
@@ -300,7 +262,7 @@ class _Loop:
     """The state of one run; :meth:`run` is the loop."""
 
     def __init__(self, plant: Any, controller: Controller, u0: FloatArray, n_steps: int,
-                 tol: float, callback: Callback | None, ell: FloatArray | None) -> None:
+                 tol: Tolerance, callback: Callback | None, ell: FloatArray | None) -> None:
         problem = controller.problem
         self.plant, self.controller, self.u0 = plant, controller, u0
         self.n_steps, self.tol, self.callback = n_steps, tol, callback
@@ -310,8 +272,13 @@ class _Loop:
         self.l_rows = problem.n_output_constraints
         self.hist = _History(self.p, self.n, problem.n_input_constraints, self.l_rows, n_steps)
         self.status: Status = "max_steps"
-        self.message = f"reached n_steps = {n_steps} without converging to tol = {tol:g}"
+        self.message = f"reached n_steps = {n_steps} without converging to tol = {tol.value:g}"
         self.error: BaseException | None = None
+        self.safeguard = getattr(controller, "safeguard", None)
+        self.watching = True
+        self.watch: ProgressWatch | None = None
+        self.accuracy = _plant_accuracy(plant)
+        self.plateau = AccuracyPlateau(tol, _plant_accuracy(plant))
 
     def _rows(self, y: FloatArray) -> FloatArray:
         return self.controller.output_row_values(y) if self.l_rows else np.zeros(0)
@@ -356,17 +323,90 @@ class _Loop:
         if self.ell is not None:
             d = u_next - u
             bound = 0.5 * self.ell * float(d @ d)
-        _record(self.hist, info, u_next, y_next, rows, bound, n_kept, self.controller.name, k)
+        alpha = float(self.controller.step_size)
+        _record(self.hist, info, u_next, y_next, rows, bound, n_kept, self.controller.name, k, alpha)
         _observe(self.controller, u_next, y_next, k)
-        if info.residual <= self.tol and (viol := self._violation(rows)) <= self.tol:
-            self.status = "converged"
-            self.message = (f"converged after {plural(k, 'step')}: residual {info.residual:.3g} and "
-                            f"output violation {viol:.3g} below tol = {self.tol:g}")
+        if j == 0:
+            self.tol.start(self.controller, u, y, info.residual)
+            self.watch = ProgressWatch(n_rows=self.l_rows, violation_tol=self.tol.violation,
+                                       adaptive=self.safeguard is not None,
+                                       enforces_rows=bool(getattr(self.controller, "lemma3_applies",
+                                                                  False)))
+        viol = self._violation(rows)
+        if self._converged(info, u, u_next, viol, k):
+            return u_next, y_next, True
+        if self._watched(info, u_next, viol, k):
             return u_next, y_next, True
         if self.callback is not None and _call_back(self.callback, j, u_next, y_next, info):
             self.status, self.message = "stopped", f"stopped by the callback after {plural(k, 'step')}"
             return u_next, y_next, True
         return u_next, y_next, False
+
+    def _converged(self, info: StepInfo, u: FloatArray, u_next: FloatArray, viol: float,
+                   k: int) -> bool:
+        """The stopping rule (see :class:`Tolerance`), or stationarity to the plant's accuracy."""
+        tol = self.tol
+        if viol <= tol.violation:
+            if tol.unit is not None:
+                moved = float(np.max(np.abs(u_next - u), initial=0.0))
+                if moved <= tol.value:
+                    self.status = "converged"
+                    self.message = (f"converged after {plural(k, 'step')}: inputs moved {moved:.3g} "
+                                    f"{tol.unit} and output violation {viol:.3g}, below {tol.describe()}")
+                    return True
+            elif info.residual <= tol.residual:
+                self.status = "converged"
+                self.message = (f"converged after {plural(k, 'step')}: residual {info.residual:.3g} "
+                                f"and output violation {viol:.3g} below {tol.describe()}")
+                return True
+        verdict = self.plateau.update(info.residual, viol, k, self.hist,
+                                      self.controller.problem.cost.fun)
+        if verdict is None:
+            return False
+        self.status = "converged"
+        self.message = f"converged to the plant's accuracy after {plural(k, 'step')}: {verdict}"
+        return True
+
+    def _watched(self, info: StepInfo, u_next: FloatArray, viol: float, k: int) -> bool:
+        """A limit cycle, a held violation or a stationary relaxed run ends the run (named)."""
+        if self.watch is None or not self.watching:
+            return False
+        guard = self.safeguard
+        at_floor = int(getattr(guard, "at_floor", 0)) if guard is not None else 0
+        changed = False
+        if guard is not None:
+            shrunk = int(getattr(guard, "n_shrunk", 0))
+            changed = shrunk != getattr(self, "_shrunk_seen", 0)
+            self._shrunk_seen = shrunk
+        verdict = self.watch.update(step=k, u=u_next, violation=viol, residual=info.residual,
+                                    residual_tol=self.tol.residual, relaxed=bool(info.relaxed),
+                                    at_floor=at_floor, scale_changed=changed)
+        if verdict is None:
+            return False
+        hist = self.hist
+        rows_now, rows_before = hist.rows[k], hist.rows[k - 1]
+        predicted = self._predicted_rows(k)
+        names = output_row_names(self.plant, self.controller, self.l_rows)
+        rows_text, _ = describe_rows(rows_now, rows_before, predicted, names, self.tol.violation)
+        user_sens = not _sensitivity_is_plant(self.controller)
+        todo = advice(verdict.status, adaptive=guard is not None, user_sensitivity=user_sens)
+        self.status = verdict.status  # type: ignore[assignment]
+        where = f"; rows: {rows_text}" if rows_text else ""
+        self.message = f"{verdict.status} after {plural(k, 'step')}: {verdict.message}{where}; {todo}"
+        if verdict.status == "infeasible":
+            self.error = InfeasibleStepError(self.message)
+        return True
+
+    def _predicted_rows(self, k: int) -> FloatArray | None:
+        """``C (y + J du) - d`` of the last step, from the controller's sensitivity at its start."""
+        hist = self.hist
+        u0, y0, u1 = hist.u[k - 1], hist.y[k - 1], hist.u[k]
+        try:
+            jac = self.controller.sensitivity(u0)
+            dy = np.asarray(jac @ (u1 - u0), dtype=np.float64).ravel()
+            return self.controller.output_row_values(y0 + dy)
+        except Exception:  # noqa: BLE001 - the prediction is a courtesy of the message
+            return None
 
     def run(self, bar: Any) -> None:
         """The loop: measure at u0, then step, check, measure, record until a stop."""
@@ -386,6 +426,11 @@ class _Loop:
         except KeyboardInterrupt as exc:
             self.status, self.error = "interrupted", exc
             self.message = f"interrupted (KeyboardInterrupt) after {plural(self.hist.k, 'step')}"
+
+
+def _sensitivity_is_plant(controller: Any) -> bool:
+    """Whether the controller uses the plant's own jacobian (no user callable to suspect)."""
+    return bool(getattr(controller, "_uses_plant_jacobian", False))
 
 
 def _costs(problem: Any, u: FloatArray, y: FloatArray) -> tuple[FloatArray, str]:
@@ -413,7 +458,8 @@ def _assemble(loop: _Loop, plant: Any) -> Result:
     violation = np.maximum(np.max(rows, axis=1), 0.0) if loop.l_rows else np.zeros(k + 1)
     message = loop.message + note
     res = hist.residual[:k]
-    if loop.status == "max_steps" and k and res[-1] <= loop.tol and violation[-1] > loop.tol:
+    if (loop.status == "max_steps" and k and res[-1] <= loop.tol.residual
+            and violation[-1] > loop.tol.violation):
         message += (
             f"; the input is stationary (residual {res[-1]:.3g}) but an output violation "
             f"of {violation[-1]:.3g} remains: a fixed point outside Y (e.g. an inexact penalty's)"
@@ -430,7 +476,8 @@ def _assemble(loop: _Loop, plant: Any) -> Result:
         status=loop.status, message=message, step_size=controller.step_size,
         controller=controller.name, output_rows=rows, error=loop.error,
         n_kept_rows=hist.kept[:k].copy(), input_names=_names(plant, "input_names", loop.p),
-        output_names=_names(plant, "output_names", loop.n),
+        output_names=_names(plant, "output_names", loop.n), step_sizes=hist.alpha[:k].copy(),
+        residual_tol=float(loop.tol.residual), violation_tol=float(loop.tol.violation),
     )
 
 
@@ -439,13 +486,14 @@ def simulate(
     controller: Controller,
     u0: ArrayLike,
     n_steps: int,
-    tol: float = 1e-8,
+    tol: float | str = 1e-8,
     callback: Callback | None = None,
     *,
     output_lipschitz: ArrayLike | float | None = None,
     progress: bool = False,
     blas_threads: int | None = 1,
     reset_plant: bool = True,
+    watch: bool = True,
 ) -> Result:
     """Run the closed loop ``y_j = plant(u_j)``, ``u_{j+1} = controller(u_j, y_j)``.
 
@@ -462,10 +510,17 @@ def simulate(
     n_steps : int
         Largest number of controller steps (the record grows as the run goes, so a huge
         value with a stopping callback is fine).
-    tol : float
-        Convergence tolerance: the run ends with status "converged" when the step
-        residual ``||u+ - u|| / alpha`` (for PrimalDual including the dual part) and
-        the output violation of the newest measurement are both below ``tol``.
+    tol : float or str
+        Convergence tolerance, **relative** to the problem's scale (see :class:`Tolerance`):
+        the run ends with status "converged" when the step residual ``||u+ - u|| / alpha``
+        (for PrimalDual including the dual part) is below ``tol`` times the residual scale
+        at the start and the output violation of the newest measurement below ``tol``
+        times the output rows' scale. A string ``"1e-3 kW"`` is an absolute tolerance on
+        the largest input change per step, in the plant's input unit (a unit other than the
+        plant's is an error naming ``tol``). A run whose residual stops falling and jitters
+        at the plant's accuracy (``plant.output_accuracy``, e.g. a power-flow engine's
+        tolerance) while the cost stays put to 1e-9 and no row is violated is "converged"
+        too, and its message says how accurately.
     callback : callable, optional
         ``callback(j, u_next, y_next, step_info)`` after each step; returning True
         or raising ``StopIteration`` ends the run with status "stopped"; raising anything
@@ -484,6 +539,11 @@ def simulate(
         Call ``plant.reset()`` first (the default), so that every run starts from the
         plant's initial state. False continues from the state the last run left (a
         dynamic plant driven interval by interval).
+    watch : bool
+        End a run whose input repeats (a limit cycle: "oscillating") or whose output
+        violation is held ("stalled"), or whose relaxed steps are stationary while a
+        violation remains ("infeasible"), as soon as that is clear (the default). False runs
+        on to ``n_steps`` (to draw a whole trajectory, as the paper's study does).
 
     Returns
     -------
@@ -491,7 +551,8 @@ def simulate(
         Everything recorded. A failure during the run is a status with the history up
         to the last completed step, the culprit and step named in ``message`` and the
         exception in ``error``: "infeasible", "diverged", "plant_error", "model_error",
-        "solver_error", "callback_error" or "interrupted" (KeyboardInterrupt). A step
+        "solver_error", "callback_error", "interrupted" (KeyboardInterrupt), "oscillating"
+        (a limit cycle) or "stalled" (a violation held). A step
         whose proposed input is non-finite or mis-shaped is not sent to the plant.
 
     Raises
@@ -503,7 +564,7 @@ def simulate(
         If ``plant.reset()`` fails before the run starts.
     """
     _check_arguments(plant, controller, n_steps, callback)
-    tol = check_positive(tol, "tol", allow_zero=True)
+    rule = Tolerance(tol, plant)
     threads = check_blas_threads(blas_threads)
     problem = controller.problem
     u = as_vector(u0, "u0", size=problem.n_inputs)
@@ -518,7 +579,8 @@ def simulate(
     if reset_plant:
         _reset_plant(plant)
     controller.reset()
-    loop = _Loop(plant, controller, u, int(n_steps), tol, callback, ell)
+    loop = _Loop(plant, controller, u, int(n_steps), rule, callback, ell)
+    loop.watching = bool(watch)
     bar = None
     if progress:
         from tqdm.auto import tqdm

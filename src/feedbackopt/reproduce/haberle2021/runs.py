@@ -298,7 +298,7 @@ def execute(spec: RunSpec, reference: ReferenceOptimum,
     ctrl = make_study_controller(spec.method, ex.problem, spec.step_size, **spec.options)
     t0 = time.perf_counter()
     res = simulate(ex.plant, ctrl, np.array(spec.u0), spec.n_steps,
-                   output_lipschitz=example.OUTPUT_LIPSCHITZ)
+                   output_lipschitz=example.OUTPUT_LIPSCHITZ, watch=False)
     elapsed = time.perf_counter() - t0
     gap = np.abs(res.cost - reference.value)
     xi = _xi(spec.step_size, {} if xi_cache is None else xi_cache)

@@ -165,7 +165,7 @@ def tuning_sweep(reference: ReferenceOptimum, *, quick: bool = False, progress: 
         for j, rho in enumerate(rhos):
             ctrl = make_study_controller("saddle point", ex.problem, SADDLE_STEP_SIZE,
                                          dual_step_size=g, augmentation=rho)
-            s_it[i, j], s_v[i, j] = _measure(simulate(ex.plant, ctrl, np.array(u0), n_saddle),
+            s_it[i, j], s_v[i, j] = _measure(simulate(ex.plant, ctrl, np.array(u0), n_saddle, watch=False),
                                              reference)
             if bar is not None:
                 bar.update(1)

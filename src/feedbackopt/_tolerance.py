@@ -1,0 +1,95 @@
+"""The stopping rule's tolerance (:func:`feedbackopt.simulate`'s ``tol``), in the problem's scale."""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from ._validation import check_positive
+from .errors import InvalidArgumentError
+
+FloatArray = NDArray[np.float64]
+
+__all__ = ["Tolerance"]
+
+
+class Tolerance:
+    """The stopping rule's tolerance, in the problem's own scale or in the inputs' unit.
+
+    A float ``tol`` is **relative**: the run converges when the step residual
+    ``||w|| = ||u+ - u|| / alpha`` falls below ``tol`` times the residual scale (the larger
+    of the first step's residual and the controller's gradient norm ``||G^-1 grad Phi~||``
+    at ``u0``, see ``Controller.residual_scale``) and the output violation below ``tol``
+    times the output rows' scale (the larger of 1 and the median ``|d_i|``). A string
+    ``"<number> <unit>"`` is absolute: the largest input change of a step, in the plant's
+    input unit (``plant.input_unit`` or ``plant.power_unit``, e.g. ``"1e-3 kW"``), with the
+    violation relative as above; ``"<number> relative"`` is the float's rule.
+    """
+
+    def __init__(self, tol: Any, plant: Any) -> None:
+        self.text = repr(tol)
+        self.unit: str | None = None
+        if isinstance(tol, str):
+            parts = tol.split()
+            if len(parts) != 2:
+                raise InvalidArgumentError(
+                    f"tol must be a number (relative) or a string '<number> <unit>', got {tol!r}")
+            try:
+                value = float(parts[0])
+            except ValueError:
+                raise InvalidArgumentError(
+                    f"tol must start with a number, got {tol!r}") from None
+            unit = parts[1]
+            if unit.lower() not in ("relative", "rel"):
+                have = getattr(plant, "input_unit", None) or getattr(plant, "power_unit", None)
+                if have is None:
+                    raise InvalidArgumentError(
+                        f"tol = {tol!r} carries the unit {unit!r}, but the plant "
+                        f"({type(plant).__name__}) declares no input unit (input_unit): give tol "
+                        "as a relative number")
+                if unit != str(have):
+                    raise InvalidArgumentError(
+                        f"tol = {tol!r} is in {unit}, but the plant's inputs are in {have}: give "
+                        f"tol in {have} (e.g. '{value:g} {have}') or as a relative number")
+                self.unit = unit
+            self.value = check_positive(value, "tol", allow_zero=True)
+        else:
+            self.value = check_positive(tol, "tol", allow_zero=True)
+        self.residual = self.value  # absolute thresholds, set by start()
+        self.violation = self.value
+
+    def start(self, controller: Any, u: FloatArray, y: FloatArray, first_residual: float
+              ) -> None:
+        """Fix the absolute thresholds from the problem's scale at the start."""
+        scale = first_residual if math.isfinite(first_residual) else 0.0
+        rs = getattr(controller, "residual_scale", None)
+        if callable(rs):
+            try:
+                g = float(rs(u, y))
+            except Exception:  # noqa: BLE001 - the first residual stays the scale
+                g = 0.0
+            if math.isfinite(g):
+                scale = max(scale, g)
+        self.residual_scale = scale if scale > 0 else 1.0
+        self.residual = self.value * self.residual_scale
+        out = controller.problem.output_set
+        vscale = 1.0
+        if out is not None:
+            try:
+                _, d = out.as_inequalities()
+                d = np.abs(np.asarray(d, dtype=np.float64))
+                d = d[np.isfinite(d)]
+                if d.size:
+                    vscale = max(1.0, float(np.median(d)))
+            except Exception:  # noqa: BLE001
+                pass
+        self.violation = self.value * vscale
+
+    def describe(self) -> str:
+        if self.unit is not None:
+            return f"tol = {self.value:g} {self.unit} per step"
+        return (f"tol = {self.value:g} relative (residual {self.residual:.3g}, "
+                f"violation {self.violation:.3g})")

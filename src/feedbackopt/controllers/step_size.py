@@ -1,0 +1,281 @@
+"""The step-size safeguard of :class:`~feedbackopt.ProjectedGradient`: ``step_size="auto"``.
+
+The paper's guarantees (Lemma 5, Theorem 3) need ``alpha < alpha*`` of eq. (11),
+``alpha* = 2 lambda_min(G) / (L + xi sum_i l_i)``, a bound built from Lipschitz constants
+nobody knows for a real plant. Above it the loop can cycle or hold a violation for ever.
+The safeguard measures instead of assuming. After each step it compares what the step's QP
+predicted with what the plant then showed:
+
+* **V decrease (eq. (10)).** ``V(u) = Phi(u, y) + xi sum_i max(0, C_i y - d_i)`` with ``y``
+  the measurement and ``xi`` twice the largest output multiplier seen (Lemma 5 needs
+  ``xi >= mu_i``). The QP predicts, to first order, ``dV_pred = grad Phi~ . du - xi beta
+  sum_i max(0, C_i y - d_i) <= 0`` (the proof of Lemma 5, eq. (12)-(13)). The step is
+  *agreeing* if the measured change satisfies the sufficient-decrease test
+  ``dV <= eta dV_pred + noise``.
+* **Violation decrease.** When rows are violated, the QP predicts that their sum falls by the
+  fraction ``beta`` (see below); a measured sum that falls by less than ``eta beta`` of it,
+  or grows, disagrees.
+* **Output prediction.** The output rows the step moved (predicted change ``C J du``) must
+  move as predicted: a measured change whose error exceeds ``kappa`` times the predicted
+  change (plus noise) on the worst row disagrees.
+
+A disagreeing step shrinks the scale ``s`` of the step by ``shrink``; ``patience``
+agreeing steps in a row grow it by ``grow``, up to 1. The scale multiplies both parts of the
+step: ``alpha = s alpha_0`` for the gradient part, and ``beta = s`` for the correction of a
+violated row. The latter matters: the QP's row ``C(y + alpha J w) <= d`` asks a violated row to
+be corrected *in one step whatever alpha is*, so a smaller alpha alone cannot damp a violation
+that the linearization over-corrects (the cycles of a transformer loading seen on SimBench
+nets); the damped row ``C(y + alpha J w) <= d + (1 - beta) max(0, C y - d)`` corrects the
+fraction ``beta`` per step. With ``beta > 0`` a fixed point (``w = 0``) still needs ``C y <= d``,
+so fixed points stay the KKT points of Theorem 3.
+
+The scale never falls below ``floor`` silently: a step at the floor that still disagrees is
+counted (:attr:`AdaptiveStepSize.at_floor`), and :func:`feedbackopt.simulate` ends the run
+with status ``"stalled"`` once that persists, naming the rows and the measured against the
+predicted change (a wrong sensitivity is the usual cause).
+
+The first step size ``alpha_0`` comes from the model, before the plant is touched: the
+curvature ``L^`` of ``u -> Phi(u, y + J (u - u_0))`` along the first gradient direction
+(two gradient evaluations), ``alpha_0 = 1 / L^`` (the classic safe step of an ``L``-smooth
+cost, half of Lemma 5's bound without output terms); for a cost with no curvature along that
+direction, the step that moves a tenth of the input set's diameter.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from ..errors import InvalidArgumentError, InvalidTypeError
+
+FloatArray = NDArray[np.float64]
+
+__all__ = ["AdaptiveStepSize", "as_step_size"]
+
+
+def _number(value: Any, name: str, *, low: float, high: float, low_open: bool = True,
+            high_open: bool = False, allow_none: bool = False) -> float | None:
+    if value is None and allow_none:
+        return None
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
+        raise InvalidTypeError(f"{name} must be a number, got {type(value).__name__} {value!r}")
+    x = float(value)
+    bad_low = x <= low if low_open else x < low
+    bad_high = x >= high if high_open else x > high
+    if not math.isfinite(x) or bad_low or bad_high:
+        lo = "(" if low_open else "["
+        hi = ")" if high_open else "]"
+        raise InvalidArgumentError(f"{name} must be in {lo}{low:g}, {high:g}{hi}, got {value!r}")
+    return x
+
+
+@dataclass
+class AdaptiveStepSize:
+    """The safeguarded step size (``ProjectedGradient(problem, step_size="auto")``).
+
+    Parameters
+    ----------
+    initial : float, optional
+        alpha_0 > 0, the largest step size; default from the model's curvature at the first
+        step (see the module's notes).
+    floor : float
+        Smallest scale ``s = alpha / alpha_0`` in (0, 1]; default 1e-3.
+    shrink : float
+        Factor in (0, 1) applied to ``s`` after a disagreeing step; default 0.5.
+    grow : float
+        Factor > 1 applied after ``patience`` agreeing steps in a row; default 1.25.
+    patience : int
+        Agreeing steps in a row before ``s`` grows; default 5.
+    eta : float
+        Sufficient-decrease fraction in (0, 1) of the V and violation tests; default 0.1.
+    kappa : float
+        Largest relative error of the predicted output change, > 0; default 1.0.
+
+    Notes
+    -----
+    The rule and its reasoning are in :mod:`feedbackopt.controllers.step_size`. A float
+    ``step_size`` keeps the paper's constant alpha.
+    """
+
+    initial: float | None = None
+    floor: float = 1e-3
+    shrink: float = 0.5
+    grow: float = 1.25
+    patience: int = 5
+    eta: float = 0.1
+    kappa: float = 1.0
+    # state
+    scale: float = field(default=1.0, init=False)
+    alpha0: float | None = field(default=None, init=False)
+    at_floor: int = field(default=0, init=False)
+    n_shrunk: int = field(default=0, init=False)
+    _agree_run: int = field(default=0, init=False, repr=False)
+    _xi: float = field(default=0.0, init=False, repr=False)
+    _pending: tuple[Any, ...] | None = field(default=None, init=False, repr=False)
+    last_reason: str = field(default="", init=False)
+
+    def __post_init__(self) -> None:
+        self.initial = _number(self.initial, "step_size.initial", low=0.0, high=math.inf,
+                               high_open=True, allow_none=True)
+        self.floor = float(_number(self.floor, "step_size.floor", low=0.0, high=1.0))  # type: ignore[arg-type]
+        self.shrink = float(_number(self.shrink, "step_size.shrink", low=0.0, high=1.0,  # type: ignore[arg-type]
+                                    high_open=True))
+        self.grow = float(_number(self.grow, "step_size.grow", low=1.0, high=100.0))  # type: ignore[arg-type]
+        if isinstance(self.patience, bool) or not isinstance(self.patience, (int, np.integer)) \
+                or self.patience < 1:
+            raise InvalidArgumentError(f"step_size.patience must be an integer >= 1, got {self.patience!r}")
+        self.eta = float(_number(self.eta, "step_size.eta", low=0.0, high=1.0, high_open=True))  # type: ignore[arg-type]
+        self.kappa = float(_number(self.kappa, "step_size.kappa", low=0.0, high=math.inf,  # type: ignore[arg-type]
+                                   high_open=True))
+        self.reset()
+
+    # -- state ------------------------------------------------------------------------------------
+    def reset(self) -> None:
+        """Forget the run: scale 1, alpha_0 re-estimated at the next first step."""
+        self.scale = 1.0
+        self.alpha0 = self.initial
+        self.at_floor = 0
+        self.n_shrunk = 0
+        self._agree_run = 0
+        self._xi = 0.0
+        self._pending = None
+        self.last_reason = ""
+
+    @property
+    def alpha(self) -> float:
+        """The step size of the next step (``scale * alpha_0``); NaN before the first."""
+        return math.nan if self.alpha0 is None else self.scale * self.alpha0
+
+    @property
+    def beta(self) -> float:
+        """The fraction of a row's violation the next step corrects."""
+        return self.scale
+
+    # -- the first step size ----------------------------------------------------------------------
+    def start(self, *, f: FloatArray, direction: FloatArray, gradient: Any, diameter: float) -> float:
+        """Set alpha_0 from the model's curvature along ``direction`` (``-G^-1 f``).
+
+        Parameters
+        ----------
+        f : ndarray (p,)
+            ``grad Phi~(u)`` at the start (the QP's linear term).
+        direction : ndarray (p,)
+            ``-G^-1 f``.
+        gradient : callable
+            ``gradient(t) -> grad Phi~`` at ``u + t direction`` with the output predicted by
+            the sensitivity.
+        diameter : float
+            Diameter of the input set's bounding box (inf if unbounded).
+        """
+        if self.alpha0 is not None:
+            return self.alpha0
+        norm = float(np.linalg.norm(direction))
+        alpha0 = math.nan
+        if norm > 0 and math.isfinite(norm):
+            # probe a step of about 1e-3 of the set (or of the gradient) along the direction
+            length = 1e-3 * (diameter if math.isfinite(diameter) and diameter > 0 else norm)
+            t = length / norm
+            try:
+                f2 = np.asarray(gradient(t), dtype=np.float64)
+                curv = float((f2 - f) @ direction) / (t * norm * norm)
+            except Exception:  # noqa: BLE001 - a probe that fails falls back to the set's scale
+                curv = math.nan
+            if math.isfinite(curv) and curv > 1e-12 * float(np.linalg.norm(f)) / max(norm, 1e-300):
+                alpha0 = 1.0 / curv
+            elif math.isfinite(diameter) and diameter > 0:
+                alpha0 = 0.1 * diameter / norm
+        if not (math.isfinite(alpha0) and alpha0 > 0):
+            alpha0 = 1.0
+        self.alpha0 = alpha0
+        return alpha0
+
+    # -- after a step -----------------------------------------------------------------------------
+    def predicted(self, *, v_start: float, dv_pred: float, viol_sum: float, beta: float,
+                  rows_now: FloatArray | None, rows_pred: FloatArray | None,
+                  mu_max: float) -> None:
+        """Keep the step's prediction until the next measurement arrives."""
+        self._xi = max(self._xi, 2.0 * mu_max)
+        self._pending = (v_start, dv_pred, viol_sum, beta, rows_now, rows_pred)
+
+    @property
+    def xi(self) -> float:
+        """The V function's multiplier bound xi (twice the largest multiplier seen)."""
+        return self._xi
+
+    def judge(self, *, v_new: float, viol_sum_new: float, rows_new: FloatArray | None,
+              noise: float) -> bool:
+        """Compare the measurement after a step with its prediction; adapt the scale.
+
+        Returns whether the step agreed. ``noise`` is an absolute allowance on V (the
+        engine's accuracy, scaled).
+        """
+        if self._pending is None:
+            return True
+        v0, dv_pred, viol0, beta, rows_now, rows_pred = self._pending
+        self._pending = None
+        reasons = []
+        dv = v_new - v0
+        if not dv <= self.eta * dv_pred + noise:
+            reasons.append(f"V changed by {dv:.3g}, predicted {dv_pred:.3g}")
+        vnoise = 1e-9 + 1e-6 * viol0
+        if viol0 > vnoise and not viol_sum_new <= viol0 * (1.0 - self.eta * beta) + vnoise:
+            reasons.append(f"violation {viol0:.3g} -> {viol_sum_new:.3g}, predicted "
+                           f"{viol0 * (1 - beta):.3g}")
+        if rows_now is not None and rows_pred is not None and rows_new is not None:
+            change = rows_pred - rows_now
+            big = float(np.max(np.abs(change), initial=0.0))
+            if big > 1e-9:
+                err = np.abs(rows_new - rows_pred)
+                i = int(np.argmax(err))
+                if err[i] > self.kappa * big + 1e-9:
+                    reasons.append(f"output row moved {rows_new[i] - rows_now[i]:+.3g}, "
+                                   f"predicted {change[i]:+.3g}")
+        if reasons:
+            self.last_reason = "; ".join(reasons)
+            self._agree_run = 0
+            if self.scale * self.shrink < self.floor:
+                if self.scale > self.floor:
+                    self.scale = self.floor
+                    self.n_shrunk += 1
+                else:
+                    self.at_floor += 1
+            else:
+                self.scale *= self.shrink
+                self.n_shrunk += 1
+            return False
+        self.at_floor = 0
+        self._agree_run += 1
+        if self._agree_run >= self.patience and self.scale < 1.0:
+            self.scale = min(1.0, self.scale * self.grow)
+            self._agree_run = 0
+        return True
+
+
+def as_step_size(step_size: Any) -> float | AdaptiveStepSize:
+    """``step_size`` as a positive float or an :class:`AdaptiveStepSize` (naming it if bad).
+
+    ``"auto"`` is a fresh :class:`AdaptiveStepSize` with its defaults.
+    """
+    if isinstance(step_size, AdaptiveStepSize):
+        return step_size
+    if isinstance(step_size, str):
+        if step_size == "auto":
+            return AdaptiveStepSize()
+        raise InvalidArgumentError(
+            f"step_size must be a positive number or 'auto', got the string {step_size!r}"
+            + (" (give the number itself, not a string)" if _is_number_text(step_size) else ""))
+    x = _number(step_size, "step_size", low=0.0, high=math.inf, high_open=True)
+    assert x is not None
+    return x
+
+
+def _is_number_text(text: str) -> bool:
+    try:
+        float(text)
+    except ValueError:
+        return False
+    return True
