@@ -80,7 +80,12 @@ class Faulty:
 
 
 def _text(driver, element_id):
-    return driver.find_element("id", element_id).text
+    """The element's text, read in one call (the page redraws between polls)."""
+    text = driver.execute_script(
+        "const e = document.getElementById(arguments[0]); return e ? e.textContent : null;",
+        element_id)
+    assert text is not None, f"no element #{element_id} on the page"
+    return text.strip()
 
 
 def _wait_text(driver, element_id, want, timeout=20.0):

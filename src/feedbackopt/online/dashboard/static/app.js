@@ -2,7 +2,7 @@
 "use strict";
 const COLORS = ["#1f77b4", "#d62728", "#2ca02c", "#9467bd", "#ff7f0e", "#17becf", "#8c564b", "#e377c2"];
 const MAX_LINES = 8;
-const state = { rows: {}, n: 0, meta: null, polls: 0 };
+const state = { rows: {}, n: 0, meta: null, polls: 0, status: null };
 const params = new URLSearchParams(window.location.search);
 const interval = Math.max(100, Number(params.get("interval") || 1000));
 
@@ -155,7 +155,13 @@ async function poll() {
     else {
       err.hidden = true;
       if (payload.n_rows < state.n) { state.rows = {}; state.n = 0; }  // a new log: start again
-      else { if (payload.meta) state.meta = payload.meta; append(payload); render(payload); }
+      else {
+        if (payload.meta) state.meta = payload.meta;
+        const fresh = (payload.rows.tick || []).length > 0 || payload.status !== state.status;
+        append(payload);
+        state.status = payload.status;
+        if (fresh) render(payload);  // redraw only when something changed
+      }
     }
   } catch (e) {
     const err = document.getElementById("error");
