@@ -7,7 +7,7 @@ so they work headless and never open a window.
 from __future__ import annotations
 
 from collections.abc import Iterable, Sequence
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
 
 import numpy as np
 
@@ -18,12 +18,30 @@ if TYPE_CHECKING:
     from matplotlib.figure import Figure
 
     from .problem import Problem
-    from .result import Result
+
+
+@runtime_checkable
+class PlottedRun(Protocol):
+    """What the plots read of a run: a :class:`feedbackopt.Result` (``simulate``'s) has it.
+
+    Plotting sits above the loop and reads runs; it imports nothing of the loop's (the
+    result module calls plotting, never the other way round).
+    """
+
+    u: Any
+    y: Any
+    cost: Any
+    violation: Any
+    status: str
+    n_steps: int
+    controller: str
+    step_size: float
+
 
 __all__ = ["output_limits", "plot_result", "plot_results"]
 
 
-def plot_result(result: Result, *, problem: Problem | None = None, title: str | None = None,
+def plot_result(result: PlottedRun, *, problem: Problem | None = None, title: str | None = None,
                 **figure_kwargs: Any) -> Figure:
     """Plot inputs, outputs, cost and output violation of one run against the step.
 
@@ -48,9 +66,7 @@ def plot_result(result: Result, *, problem: Problem | None = None, title: str | 
     InvalidTypeError
         If ``result`` is not a :class:`~feedbackopt.Result`.
     """
-    from .result import Result
-
-    if not isinstance(result, Result):
+    if not isinstance(result, PlottedRun):
         hint = ("; for several runs use plot_results"
                 if isinstance(result, (list, tuple)) else "")
         raise InvalidTypeError(f"result must be a Result of feedbackopt.simulate, got "
@@ -58,11 +74,9 @@ def plot_result(result: Result, *, problem: Problem | None = None, title: str | 
     return plot_results([result], problem=problem, title=title, **figure_kwargs)
 
 
-def _check_results(results: Any, labels: Any) -> tuple[list[Result], list[str] | None]:
+def _check_results(results: Any, labels: Any) -> tuple[list[PlottedRun], list[str] | None]:
     """``results`` as a non-empty list of Result and ``labels`` as one str per result."""
-    from .result import Result
-
-    if isinstance(results, Result):
+    if isinstance(results, PlottedRun):
         raise InvalidTypeError("results must be a sequence of Result, got one Result; "
                                "use plot_result for one run or pass [result]")
     if isinstance(results, (str, bytes)) or not isinstance(results, Iterable):
@@ -73,7 +87,7 @@ def _check_results(results: Any, labels: Any) -> tuple[list[Result], list[str] |
         raise InvalidArgumentError("results must hold at least one Result, got an empty "
                                    "sequence")
     for i, r in enumerate(runs):
-        if not isinstance(r, Result):
+        if not isinstance(r, PlottedRun):
             raise InvalidTypeError(f"results[{i}] must be a Result of feedbackopt.simulate, "
                                    f"got {type(r).__name__}")
     if labels is None:
@@ -90,7 +104,7 @@ def _check_results(results: Any, labels: Any) -> tuple[list[Result], list[str] |
 
 
 def plot_results(
-    results: Sequence[Result], *, labels: Sequence[str] | None = None,
+    results: Sequence[PlottedRun], *, labels: Sequence[str] | None = None,
     problem: Problem | None = None, title: str | None = None, **figure_kwargs: Any
 ) -> Figure:
     """Plot several runs on shared axes (inputs, outputs, cost, output violation).
@@ -230,7 +244,7 @@ def _draw_output_limits(ax: Any, problem: Problem) -> None:
         ax.axhline(v, color="grey", ls="--", lw=0.8, label="Y: limits" if n == 0 else "_limit")
 
 
-def _violation_axis(ax: Any, results: Sequence[Result]) -> None:
+def _violation_axis(ax: Any, results: Sequence[PlottedRun]) -> None:
     """Symmetric-log axis for violations: zeros at 0, positive values by decade."""
     positive = np.concatenate([r.violation[r.violation > 0] for r in results] or [np.empty(0)])
     if positive.size == 0:
