@@ -14,7 +14,14 @@ STUDIES = {
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    """Add the arguments of ``feedbackopt reproduce`` to ``parser``."""
+    """Add the arguments of ``feedbackopt reproduce`` to ``parser``.
+
+    Parameters
+    ----------
+    parser : argparse.ArgumentParser
+        The ``reproduce`` subcommand's parser: it gets the study name, ``--out``,
+        ``--tuning``, ``--quick`` and ``--quiet``.
+    """
     parser.add_argument("study", choices=sorted(STUDIES),
                         help="; ".join(f"{k}: {v}" for k, v in STUDIES.items()))
     parser.add_argument("--out", type=Path, required=True, metavar="DIR",
@@ -28,7 +35,28 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    """Run the chosen study; print where the files went and the measured claims."""
+    """Run the chosen study; print where the files went and the measured claims.
+
+    The command line is the one place that prints: the study itself
+    (:func:`feedbackopt.reproduce.haberle2021.run_study`) returns what it wrote and found.
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+        The parsed arguments of :func:`add_arguments`: ``study``, ``out`` (a folder,
+        checked before the run), ``tuning``, ``quick`` and ``quiet`` (no progress bar and
+        no report).
+
+    Returns
+    -------
+    int
+        The exit status, 0.
+
+    Raises
+    ------
+    InvalidArgumentError
+        If ``--out`` cannot be a folder to write to (named as ``--out``).
+    """
     import matplotlib
 
     from ..cli import check_output_dir
