@@ -2,12 +2,15 @@
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 
 pytest.importorskip("power_grid_model")
 
 from feedbackopt import grid
+from feedbackopt.errors import InvalidArgumentError
 from feedbackopt.grid.day import (
     STRATEGIES,
     plot_day,
@@ -155,3 +158,112 @@ def test_cli_day_on_an_unknown_simbench_code_is_one_error_line(
     assert main(["grid", "1-MV-nowhere--0-sw", "--day", "--profile", "simbench"]) == 2
     err = capsys.readouterr().err
     assert "'1-MV-nowhere--0-sw' is not a SimBench grid code" in err and err.count("\n") == 1
+
+
+# -- failures show, any network (issue 21 items 4 and 5) ------------------------------------
+
+
+def test_projection_failure_names_the_solver_the_set_and_why(monkeypatch):
+    """A failed projection onto a flat U says which solver, which set and that U is flat."""
+    import feedbackopt as fo
+    from feedbackopt.controllers import primal_dual
+    from feedbackopt.errors import SolverError
+
+    plant = grid.GridPlant(grid.example_network("simple_example"))
+    units = plant.units.copy()
+    plant.units["p_max"] = 0.0   # rated at 0: P fixed, the capability polygon flat
+    plant.units["p_norm"] = 0.0
+    problem = grid.grid_problem(plant, facets=8)
+    plant.units = units
+
+    def fail(*args, **kwargs):  # noqa: ANN002, ANN003
+        raise SolverError("projection onto the set failed (failed)")
+
+    monkeypatch.setattr(primal_dual, "project_onto", fail)
+    ctrl = fo.PrimalDual(problem, 0.5, dual_step_size=2000.0)
+    res = fo.simulate(plant, ctrl, problem.input_set.project(plant.initial_input()), 3)
+    assert res.status == "solver_error"
+    msg = res.message
+    assert "projection of the primal step onto U failed" in msg
+    assert "solver 'daqp' (solver='auto')" in msg
+    assert f"CapabilitySet of {problem.input_set.lower_rows.size} rows in {plant.n_inputs}" in msg
+    assert f"U is flat: {plant.n_units} of {plant.n_inputs} inputs can take one value" in msg
+
+
+def test_a_day_keeps_the_failures_and_the_cli_counts_them(monkeypatch, capsys):
+    import dataclasses
+
+    import feedbackopt as fo
+    from feedbackopt import cli
+    from feedbackopt.grid import day
+
+    calls = {"n": 0}
+
+    original = fo.simulate
+
+    def flaky(plant, ctrl, u0, n_steps, **kw):  # noqa: ANN001, ANN003
+        calls["n"] += 1
+        if type(ctrl).__name__ == "PrimalDual" and calls["n"] % 2:
+            res = original(plant, ctrl, u0, n_steps, **kw)
+            return dataclasses.replace(res, status="solver_error", message="the QP said no")
+        return original(plant, ctrl, u0, n_steps, **kw)
+
+    monkeypatch.setattr(fo, "simulate", flaky)
+    plant = grid.GridPlant(grid.example_network("simple_example"))
+    r = day.simulate_day(plant, "primal-dual", profile=day.synthetic_day(6), steps_per_interval=2)
+    assert r.statuses.count("solver_error") == 3 and len(r.messages) == 6
+    assert r.failures() == {"solver_error: the QP said no": 3}
+    assert r.metrics()["failed_intervals"] == 3
+    calls["n"] = 0
+    code = cli.main(["grid", "simple_example", "--day", "--intervals", "6",
+                     "--steps-per-interval", "2"])
+    out = capsys.readouterr().out
+    assert code == 0
+    (row,) = [ln for ln in out.splitlines() if ln.startswith("| primal-dual |")]
+    assert row.rstrip().endswith("| 3 |")
+    assert "primal-dual: 3 intervals ended solver_error: the QP said no" in out
+
+
+def test_a_day_on_a_pandapower_net_of_rated_but_unscaled_units():
+    """mv_oberrhein's load scenario: every sgen at scaling 0; the day scales their ratings."""
+    pn = pytest.importorskip("pandapower.networks")
+    from feedbackopt.grid import day
+
+    net = pn.mv_oberrhein(scenario="load")
+    assert (net.sgen["scaling"] == 0).all()
+    with pytest.warns(UserWarning, match="every unit's active power is fixed at 0 .* scaling is 0"):
+        plant = grid.GridPlant(net)
+    rated = day.rated_power(plant)
+    assert rated.sum() == pytest.approx(net.sgen["p_mw"].sum() * 1e6)
+    for engine in ("power-grid-model", "pandapower"):
+        with pytest.warns(UserWarning, match="fixed at 0"):
+            p = grid.GridPlant(net, engine=engine)
+        r = day.simulate_day(p, "projected-gradient", profile=day.synthetic_day(4),
+                             steps_per_interval=2)
+        noon = int(np.argmax(day.synthetic_day(4)["pv"].to_numpy()))
+        expected = rated * day.synthetic_day(4)["pv"].iloc[noon] / p.unit_scale
+        np.testing.assert_allclose(r.p_available[noon], expected)
+        assert r.p_available[noon].sum() > 0 and not r.failures()
+        # the plant is restored: its units' limits and its loads
+        assert (p.units["p_max"] == 0).all()
+    r = day.simulate_day(net, "no-control", profile=day.synthetic_day(2))  # a net itself
+    assert r.v_max.shape == (2,)
+
+
+def test_simulate_day_names_what_it_takes():
+    from feedbackopt.grid import day
+
+    with pytest.raises(InvalidArgumentError, match=r"GridPlant\(grid.load_network\('lv_97bus'\)\)"):
+        day.simulate_day("lv_97bus", "no-control")
+
+
+def test_cli_day_on_a_pandapower_networks_name(capsys):
+    pytest.importorskip("pandapower.networks")
+    from feedbackopt import cli
+
+    code = cli.main(["grid", "mv_oberrhein", "--day", "--intervals", "4",
+                     "--steps-per-interval", "1", "--json"])
+    out = json.loads(capsys.readouterr().out)
+    assert code == 0 and set(out["strategies"]) == {"no-control", "volt-var", "primal-dual",
+                                                    "projected-gradient"}
+    assert out["strategies"]["no-control"]["pv_kwh"] > 0

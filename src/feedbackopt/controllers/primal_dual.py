@@ -75,10 +75,40 @@ def penalized_primal_step(ctrl: Controller, u: FloatArray, y: FloatArray,
         if matrix is None:  # once, not at every projection (see project_onto)
             matrix = sparse_if_large_and_mostly_zero(inp.matrix)
             ctrl._input_matrix = matrix  # type: ignore[attr-defined]
-        u_next = project_onto(target, matrix, inp.lower_rows, inp.upper_rows, solver=ctrl.solver)
+        try:
+            u_next = project_onto(target, matrix, inp.lower_rows, inp.upper_rows,
+                                  solver=ctrl.solver)
+        except SolverError as exc:
+            raise SolverError(_projection_failure(ctrl, inp, matrix, exc, u)) from exc
     if not np.isfinite(u_next).all():
         raise SolverError(f"the primal step is not finite ({ctrl._where(u)})")
     return np.asarray(u_next, dtype=np.float64), g_rows
+
+
+def _projection_failure(ctrl: Any, inp: Any, matrix: Any, exc: Exception, u: FloatArray) -> str:
+    """Why the projection onto U failed, in words: the solver, the set and what is odd about it."""
+    from .._qp import resolve_solver
+    from ..sets import ConstraintSet
+
+    sparse = hasattr(matrix, "tocsc")
+    solver = resolve_solver(ctrl.solver, n_vars=inp.dim, sparse=sparse)
+    text = (f"{type(ctrl).__name__}: the projection of the primal step onto U failed "
+            f"({exc}); solver {solver!r}"
+            + (" (solver='auto')" if ctrl.solver == "auto" else "")
+            + f", U a {type(inp).__name__} of {inp.lower_rows.size} rows in {inp.dim} "
+            f"variables ({'sparse' if sparse else 'dense'})")
+    # the general bounding box costs 2 * dim LPs: only for small sets or a set's own cheap one
+    cheap = type(inp).bounding_box is not ConstraintSet.bounding_box or inp.dim <= 50
+    if cheap:
+        lo, hi = inp.bounding_box()
+        flat = np.flatnonzero(np.isfinite(lo) & (hi - lo <= 1e-12 * np.maximum(1.0, np.abs(lo))))
+        if flat.size:
+            names = getattr(ctrl.problem, "input_names", None) or []
+            first = names[int(flat[0])] if len(names) > int(flat[0]) else f"u[{int(flat[0])}]"
+            text += (f"; U is flat: {flat.size} of {inp.dim} inputs can take one value only "
+                     f"(e.g. {first} = {lo[flat[0]]:g}), so U has no interior, which some "
+                     "QP solvers fail on (fix the bounds, e.g. a unit rated at 0)")
+    return f"{text} ({ctrl._where(u)})"
 
 
 @register_controller("primal-dual")

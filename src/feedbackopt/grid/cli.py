@@ -139,9 +139,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "network",
         help="a network file (grid-feedback-optimizer JSON or XLSX, pandapower JSON), the name "
-             "of a shipped example (lv_97bus, simple_example, simple_example_with_transformer) "
-             "or of a pandapower.networks function; with --day also a SimBench grid code "
-             "(e.g. 1-MV-rural--2-sw)")
+             "of a shipped example (lv_97bus, simple_example, simple_example_with_transformer), "
+             "of a pandapower.networks function (e.g. mv_oberrhein) or a SimBench grid code "
+             "(e.g. 1-MV-rural--2-sw; needs simbench); one run and --day take each of them")
     run = parser.add_argument_group("one closed-loop run")
     run.add_argument("--algorithm", choices=algorithms, default=None,
                      help="the controller (default projected-gradient: the paper's)")
@@ -332,12 +332,15 @@ def _print_day(out: dict[str, Any]) -> None:
     print(f"{out['network']}: a day in {plural(out['intervals'], 'interval')}, "
           f"{plural(out['steps_per_interval'], 'step')} per interval")
     print("| strategy | voltage violation (h) | loading violation (h) | max violation "
-          "| curtailed (kWh) | reactive (kvarh) |")
-    print("|---|---:|---:|---:|---:|---:|")
+          "| curtailed (kWh) | reactive (kvarh) | failed intervals |")
+    print("|---|---:|---:|---:|---:|---:|---:|")
     for name, r in out["strategies"].items():
         print(f"| {name} | {r['voltage_violation_h']:.2f} | {r['loading_violation_h']:.2f} | "
               f"{r['max_violation']:.3g} | {r['curtailed_kwh']:.1f} | "
-              f"{r['reactive_kvarh']:.1f} |")
+              f"{r['reactive_kvarh']:.1f} | {r['failed_intervals']:.0f} |")
+    for name, failures in out.get("failures", {}).items():
+        for message, count in failures.items():
+            print(f"  {name}: {plural(count, 'interval')} ended {message}")
 
 
 # -- the pieces of a run -------------------------------------------------------------------
@@ -659,10 +662,10 @@ def run_day(network: Any, *, intervals: int = 96, steps_per_interval: int = 5,
 
     Parameters
     ----------
-    network : str, path or GridNetwork
-        See :func:`feedbackopt.grid.load_network` (a pandapower net is converted), or a
-        SimBench grid code such as ``"1-MV-rural--2-sw"``
-        (:func:`~feedbackopt.grid.day.simbench_plant`).
+    network : str, path, GridNetwork or pandapowerNet
+        See :func:`feedbackopt.grid.load_network` (files, shipped examples,
+        ``pandapower.networks`` names, pandapower nets), or a SimBench grid code such as
+        ``"1-MV-rural--2-sw"`` (:func:`~feedbackopt.grid.day.simbench_plant`).
     intervals : int
         Intervals of the day.
     steps_per_interval : int
@@ -682,7 +685,9 @@ def run_day(network: Any, *, intervals: int = 96, steps_per_interval: int = 5,
     Returns
     -------
     dict
-        ``strategies``: metrics per strategy; ``"_results"``: the
+        ``strategies``: metrics per strategy (``failed_intervals`` among them);
+        ``failures``: per strategy whose closed loop failed in some interval, each message
+        and how many intervals ended with it; ``"_results"``: the
         :class:`~feedbackopt.grid.day.DayResult` list; ``"_plant"``.
     """
     return _day(network, say=_as_argument, intervals=intervals,
@@ -756,4 +761,5 @@ def _day(network: Any, *, say: Say, intervals: int = 96, steps_per_interval: int
     return {"network": str(getattr(network, "name", network)), "intervals": intervals,
             "profile": profile, "steps_per_interval": steps_per_interval,
             "strategies": {r.strategy: r.metrics() for r in results},
+            "failures": {r.strategy: r.failures() for r in results if r.failures()},
             "_results": results, "_plant": plant}

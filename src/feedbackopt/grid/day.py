@@ -240,6 +240,19 @@ def _nominal_loads(plant: GridPlant) -> tuple[FloatArray, FloatArray]:
                                "pandapower net")
 
 
+def _unit_bus_positions(plant: GridPlant) -> NDArray[np.int64]:
+    """Each unit's bus as a position among the plant's voltage outputs."""
+    bus = plant.units["bus"].to_numpy()
+    if type(plant.network).__name__ != "pandapowerNet":  # a GridNetwork: positions already
+        return bus.astype(np.int64)
+    where = {label: i for i, label in enumerate(plant.bus_labels)}
+    missing = [b for b in bus if str(b) not in where]
+    if missing:
+        raise InvalidArgumentError(f"simulate_day: unit bus {missing[0]} is not among the "
+                                   "plant's measured buses")
+    return np.array([where[str(b)] for b in bus], dtype=np.int64)
+
+
 def rated_power(plant: GridPlant) -> FloatArray:
     """Each unit's rated active power (W): what a day's PV profile scales.
 
@@ -343,6 +356,7 @@ def _run_day(plant: GridPlant, strategy: str, prof: pd.DataFrame | DayProfile, t
     sc = plant.unit_scale
     base_units = plant.units.copy()
     p_rated = rated_power(plant)
+    unit_bus = _unit_bus_positions(plant)
     s_rated = base_units["s_inv"].to_numpy() / sc
     y_set = voltage_loading_set(plant, v_min=v_min, v_max=v_max, max_loading=max_loading)
     lo, hi = y_set.lower, y_set.upper
@@ -369,8 +383,7 @@ def _run_day(plant: GridPlant, strategy: str, prof: pd.DataFrame | DayProfile, t
                 if strategy == "volt-var":
                     for _ in range(steps_per_interval):
                         q_cap = np.sqrt(np.maximum(s_rated**2 - u[:m] ** 2, 0.0))
-                        target = volt_var_curve(y[plant.voltage_slice][
-                            plant.units["bus"].to_numpy()]) * s_rated
+                        target = volt_var_curve(y[plant.voltage_slice][unit_bus]) * s_rated
                         q_new = u[m:] + 0.5 * (np.clip(target, -q_cap, q_cap) - u[m:])
                         u = np.concatenate([u[:m], q_new])
                         y = plant.apply(u)
