@@ -110,13 +110,14 @@ def read_profiles(path: str | Path = PROFILES_FILE) -> pd.DataFrame:
 
 def model_plant(net: Any, row: pd.Series, *, controlled: tuple[int, ...] = CONTROLLED,
                 v_max: float | None = None, engine: str = "pandapower",
-                **engine_options: Any) -> Any:
+                power_unit: str = "MW", **engine_options: Any) -> Any:
     """A :class:`~feedbackopt.grid.GridPlant` of ``net`` at one row of the profiles (MW, Mvar).
 
     The net's loads become one load per bus and its uncontrolled PV one fixed sgen per
     bus, at the row's values (what the mosaik grid gets through its buses); the
     controlled sgens keep their rating ``sn_mva`` and get ``max_p_mw`` = the row's
     ``P_avail_sgen<i>``. ``v_max`` (pu) replaces every bus's upper voltage limit;
+    ``power_unit`` is the plant's (MW, mosaik-pandapower-2's unit, by default);
     ``engine_options`` go to the engine (``tolerance_mva=1e-8`` is mosaik-pandapower-2's,
     pandapower's default).
     """
@@ -144,7 +145,8 @@ def model_plant(net: Any, row: pd.Series, *, controlled: tuple[int, ...] = CONTR
         model.bus["max_vm_pu"] = float(v_max)
     with warnings.catch_warnings():
         warnings.filterwarnings("ignore", message=".*not controlled.*")
-        return GridPlant(model, engine=engine, power_unit="MW", **engine_options)
+        return GridPlant(model, engine=engine, power_unit=power_unit,  # type: ignore[arg-type]
+                         **engine_options)
 
 
 def grid_net(net: Any, *, tolerance_mva: float | None = None) -> Any:
