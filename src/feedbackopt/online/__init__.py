@@ -5,8 +5,10 @@ measurements and a :class:`Sink` for set-points where ``simulate`` has a plant, 
 it has a loop counter, the same controllers, :class:`~feedbackopt.Result` and statuses.
 """
 
+from ._resume import resume, resume_point
 from .clocks import Clock, SimulatedClock, WallClock
 from .log import read_log, to_parquet
+from .plotting import plot_log
 from .protocols import (
     AsyncSink,
     AsyncSource,
@@ -18,7 +20,6 @@ from .protocols import (
     is_async_source,
 )
 from .result import FAULTS, OnlineResult
-from .resume import resume, resume_point
 from .runner import Runner
 
 __all__ = [
@@ -28,6 +29,7 @@ __all__ = [
     "Runner",
     "SimulatedClock",
     "WallClock",
+    "plot_log",
     "read_log",
     "resume",
     "resume_point",

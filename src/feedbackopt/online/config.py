@@ -293,7 +293,7 @@ def build(cfg: OnlineConfig, *, resume_from: str | None = None) -> tuple[Any, di
                  "dashboard_port": _number(cfg.data.get("dashboard", {}), "dashboard", "port", where,
                                            integer=True, positive=False)}
     if resume_from is not None:
-        from .resume import resume
+        from ._resume import resume
 
         options.pop("period", None)
         runner = _named(where, "[run]", lambda: resume(resume_from, controller, source, sink,
