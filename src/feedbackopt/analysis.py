@@ -15,6 +15,12 @@ from numpy.typing import ArrayLike, NDArray
 
 from ._validation import as_vector, check_int, check_positive
 from .problem import Problem
+from .sensitivity_check import (
+    SensitivityCheck,
+    check_sensitivity,
+    finite_difference_jacobian,
+    sensitivity_suggestion,
+)
 
 FloatArray = NDArray[np.float64]
 MapLike = Callable[[FloatArray], ArrayLike]
@@ -26,6 +32,10 @@ __all__ = [
     "step_size_bound",
     "lyapunov",
     "transient_violation_bound",
+    "SensitivityCheck",
+    "check_sensitivity",
+    "finite_difference_jacobian",
+    "sensitivity_suggestion",
 ]
 
 
