@@ -1,0 +1,181 @@
+"""Render the benchmarks' result files into README and the docs pages.
+
+Every measured number in README.md and docs/*.md sits between two markers::
+
+    <!-- BEGIN bench_step:step -->
+    ... (written by this script) ...
+    <!-- END bench_step:step -->
+
+The name is ``<results file>:<table>`` (a table of ``benchmarks/results/<file>.json``) or
+``<results file>:figures`` (its headline figures as a two-column table). Run::
+
+    python benchmarks/render.py            # rewrite every block from benchmarks/results/*.json
+    python benchmarks/render.py --check    # exit 1 and name the blocks that are out of date
+
+Each block ends with a line naming the file, the command that produced it, the commit it was
+measured at and the machine (cores, CPU, load average before and after the run). Dates and clock
+times are not rendered: the file keeps them, git keeps the history.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import re
+import sys
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
+
+ROOT = Path(__file__).resolve().parents[1]
+RESULTS_DIR = ROOT / "benchmarks" / "results"
+BLOCK = re.compile(r"(<!-- BEGIN (?P<name>[\w.:-]+) -->\n)(?P<body>.*?)(<!-- END (?P=name) -->)",
+                   re.S)
+
+Column = tuple[str, str, str | None]  # key in the row, header, format spec (None: as text)
+
+#: how a table is shown: its columns (key, header, format); a table without an entry shows every
+#: column with numbers to 4 significant digits
+TABLES: dict[str, list[Column]] = {
+    "bench_step:step": [("implementation", "implementation", None),
+                        ("us_per_step", "µs / step", ".1f"),
+                        ("ratio", "ratio to bare DAQP", ".2f")],
+    "bench_step_parts:parts": [("piece", "piece of one step", None), ("us", "µs", ".2f")],
+    "bench_scale:scale": [("kind", "problem", None), ("p", "p", "d"), ("solver", "solver", None),
+                          ("ms_step", "ms / step", ".3f"), ("ms_floor", "floor (bare solver)", ".3f"),
+                          ("ratio", "step / floor", ".2f"), ("kept_rows", "kept rows", ".0f")],
+    "bench_scale_quick:scale": [("kind", "problem", None), ("p", "p", "d"),
+                                ("solver", "solver", None), ("ms_step", "ms / step", ".3f"),
+                                ("ms_floor", "floor (bare solver)", ".3f"),
+                                ("ratio", "step / floor", ".2f"),
+                                ("kept_rows", "kept rows", ".0f")],
+    "bench_busy:busy": [("case", "case", None), ("limit", "BLAS threads", None),
+                        ("idle_ms", "idle ms / step", ".3f"),
+                        ("loaded_ms", "loaded ms / step", ".3f"),
+                        ("ratio", "loaded / idle", ".2f")],
+    "bench_grid_peer:lv_97bus": [("implementation", "implementation", None),
+                                 ("iterations", "iterations", "d"),
+                                 ("ms_per_iteration", "ms / iteration", ".2f"),
+                                 ("speedup_vs_peer", "speed-up vs peer", ".1f"),
+                                 ("final_cost", "final cost (W^2)", ".6e"),
+                                 ("cost_vs_peer_percent", "cost vs peer (%)", "+.3f"),
+                                 ("max_voltage_violation", "max voltage viol. (pu)", ".1e"),
+                                 ("max_loading_violation", "max loading viol.", ".1e"),
+                                 ("status", "status", None)],
+    "bench_grid_scale:factorized": [("net", "net", None), ("buses", "buses", "d"),
+                                    ("inputs", "inputs", "d"), ("outputs", "output rows", "d"),
+                                    ("ms_step", "ms / step", ".1f"),
+                                    ("peak_mb", "peak MB", ".0f")],
+}
+
+#: the rows a table shows (default: all): a predicate on the row
+ROW_FILTERS: dict[str, Callable[[dict[str, Any]], bool]] = {
+    "bench_scale_quick:scale": lambda r: bool(r.get("auto")) and not r.get("skipped"),
+    "bench_scale:scale": lambda r: bool(r.get("auto")) and not r.get("skipped"),
+}
+
+
+def _cell(value: Any, spec: str | None) -> str:
+    if value is None:
+        return "–"
+    if isinstance(value, bool):
+        return "yes" if value else "no"
+    if isinstance(value, (int, float)):
+        if spec is None:
+            spec = "d" if isinstance(value, int) else ".4g"
+        if spec == "d" and isinstance(value, float):
+            spec = ".0f" if value.is_integer() else ".4g"
+        return format(value, spec)
+    return " ".join(str(value).split()).replace("|", "/")
+
+
+def _provenance(name: str, data: dict[str, Any]) -> str:
+    machine = data.get("machine", {})
+    load = machine.get("load") or {}
+    commit = (data.get("commit") or "unknown")
+    short = commit[:10] + ("+dirty" if commit.endswith("+dirty") else "")
+    loads = (f", load average {load.get('before')} before and {load.get('after')} after"
+             if load else "")
+    notes = f" {data['notes'].rstrip('.')}." if data.get("notes") else ""
+    return (f"_From `benchmarks/results/{name}.json`: `{data.get('command')}` at commit "
+            f"{short} on {machine.get('cores')} cores ({machine.get('cpu')}, Python "
+            f"{machine.get('python')}){loads}.{notes}_")
+
+
+def render_table(rows: Sequence[dict[str, Any]], columns: Sequence[Column] | None) -> str:
+    """A markdown table of ``rows`` (every key of the first row when ``columns`` is empty)."""
+    if not rows:
+        return "_(no rows)_"
+    if not columns:
+        keys = list(dict.fromkeys(k for r in rows for k in r))
+        columns = [(k, k, None) for k in keys]
+    head = "| " + " | ".join(h for _, h, _ in columns) + " |"
+    align = "|" + "|".join("---" if spec is None else "---:" for _, _, spec in columns) + "|"
+    body = ["| " + " | ".join(_cell(r.get(k), spec) for k, _, spec in columns) + " |"
+            for r in rows]
+    return "\n".join([head, align, *body])
+
+
+def render_block(name: str, *, results_dir: Path = RESULTS_DIR) -> str:
+    """The text of the block ``name`` (``file:table`` or ``file:figures``), provenance last."""
+    stem, _, table = name.partition(":")
+    path = results_dir / f"{stem}.json"
+    if not path.is_file():
+        return (f"_Not measured yet: `benchmarks/results/{stem}.json` is missing; run the "
+                f"benchmark, then `python benchmarks/render.py`._\n")
+    data = json.loads(path.read_text(encoding="utf-8"))
+    if table in ("", "figures"):
+        figures = data.get("figures", {})
+        rows = [{"figure": k, "value": v} for k, v in figures.items()]
+        text = render_table(rows, [("figure", "figure", None), ("value", "value", ".4g")])
+    else:
+        rows = data.get("tables", {}).get(table)
+        if rows is None:
+            raise KeyError(f"{path.name} has no table {table!r} (it has "
+                           f"{sorted(data.get('tables', {}))})")
+        keep = ROW_FILTERS.get(name)
+        rows = [r for r in rows if keep is None or keep(r)]
+        text = render_table(rows, TABLES.get(name))
+    return f"{text}\n\n{_provenance(stem, data)}\n"
+
+
+def render_text(text: str, *, results_dir: Path = RESULTS_DIR) -> str:
+    """``text`` with every block re-rendered."""
+    def replace(m: re.Match[str]) -> str:
+        return m.group(1) + render_block(m.group("name"), results_dir=results_dir) + m.group(4)
+
+    return BLOCK.sub(replace, text)
+
+
+def pages() -> list[Path]:
+    """README.md and every docs page."""
+    return [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]
+
+
+def block_names(text: str) -> list[str]:
+    """The names of the blocks in ``text``."""
+    return [m.group("name") for m in BLOCK.finditer(text)]
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Rewrite (or, with --check, compare) every page's blocks; return the exit status."""
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--check", action="store_true",
+                        help="only say which blocks are out of date (exit 1 if any)")
+    args = parser.parse_args(argv)
+    stale = []
+    for page in pages():
+        text = page.read_text(encoding="utf-8")
+        new = render_text(text)
+        if new != text:
+            stale.append(f"{page.relative_to(ROOT)}: {', '.join(block_names(text))}")
+            if not args.check:
+                page.write_text(new, encoding="utf-8")
+    verb = "out of date" if args.check else "rendered"
+    for line in stale:
+        print(f"{verb}: {line}")
+    return 1 if (args.check and stale) else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
