@@ -103,3 +103,75 @@ def test_bad_files_and_logs(tmp_path, capsys):
     assert "online.resume" in capsys.readouterr().err
     assert main(["online", "a.toml", "b.toml"]) == 2
     assert "one configuration file" in capsys.readouterr().err
+
+
+GRID_CONFIG = """
+[problem]
+network = "simple_example_with_transformer"
+v_max = 1.04
+[controller]
+step_size = 0.5
+[run]
+period = 1.0
+clock = "simulated"
+n_steps = 15
+log = "{log}"
+"""
+
+
+def test_a_grid_network_runs_as_simulate_does(tmp_path, capsys):
+    pytest.importorskip("power_grid_model")
+    from feedbackopt.grid.cli import _prepare
+
+    log = tmp_path / "log"
+    assert main(["online", write(tmp_path, GRID_CONFIG.format(log=log))]) == 0
+    assert capsys.readouterr().out.startswith("max_steps: 16 ticks, 15 steps, faults: none")
+    df = online.read_log(log)
+    meta = df.attrs["meta"][0]
+    assert meta["output_labels"][:3] == ["vm[0]", "vm[1]", "vm[2]"] and meta["output_upper"][0] == 1.04
+    prep = _prepare("simple_example_with_transformer", say=str, v_max=1.04, step_size=0.5)
+    ref = fo.simulate(prep.plant, prep.controller, prep.plant.initial_input(), 15, tol=0)
+    steps = df[df["event"] == "step"]
+    applied = steps[[f"u_applied:{s}" for s in meta["input_labels"]]].to_numpy()
+    m = ref.n_steps
+    np.testing.assert_allclose(applied[:m], ref.u[1:], rtol=0, atol=1e-9)
+
+
+WALL_CONFIG = """
+[problem]
+example = "haberle2021"
+[run]
+period = 0.02
+n_steps = 1000000
+u0 = [0.9, -0.9]
+log = "{log}"
+"""
+
+
+def test_sigterm_to_the_command_ends_interrupted_with_the_log_closed(tmp_path):
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    log = tmp_path / "log"
+    cfg = write(tmp_path, WALL_CONFIG.format(log=log))
+    proc = subprocess.Popen([sys.executable, "-m", "feedbackopt.cli", "online", cfg],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 60
+    try:
+        while time.monotonic() < deadline and proc.poll() is None:
+            if (log / "segment-0000.arrows").exists() and len(online.read_log(log)) >= 10:
+                break
+            time.sleep(0.05)
+        proc.send_signal(signal.SIGTERM)
+        out, err = proc.communicate(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 130, err
+    assert out.startswith("interrupted: ") and out.count("\n") == 1 and err == ""
+    df = online.read_log(log)
+    assert df.attrs["truncated"] == []
+    assert df.iloc[-1]["event"] == "end" and df.iloc[-1]["status"] == "interrupted"
+    assert "SIGTERM" in df.iloc[-1]["reason"]

@@ -180,3 +180,32 @@ def test_resume_refuses_what_comes_from_the_log(tmp_path):
         online.resume(log, fo.ProjectedGradient(example.problem, 0.1), io, io,
                       clock=online.SimulatedClock()).run(1)
     assert os.path.isdir(log)
+
+
+def test_plot_log_draws_the_logged_run(tmp_path):
+    pytest.importorskip("matplotlib")
+    example = ex.make()
+    io = online.PlantIO(example.plant)
+
+    class Wild:
+        reads = 0
+
+        def read(self):
+            Wild.reads += 1
+            y = io.read()
+            return y * 0 + 1e3 if Wild.reads == 4 else y
+
+    online.Runner(fo.ProjectedGradient(example.problem, 0.1, sensitivity=ex.jacobian), Wild(), io,
+                  period=1.0, u0=U0, clock=online.SimulatedClock(), log=tmp_path / "log",
+                  output_bounds=(-10, 10)).run(8)
+    fig = online.plot_log(tmp_path / "log", title="t")
+    top, mid, bottom = fig.axes
+    df = online.read_log(tmp_path / "log")
+    ticks = df[df["event"] != "end"]
+    y = top.lines[0].get_ydata().astype(float)
+    want = ticks["y:y[0]"].to_numpy().copy()
+    want[3] = np.nan  # the rejected reading is not drawn
+    np.testing.assert_array_equal(y, want)
+    assert [line.get_linestyle() for line in top.lines[1:3]] == ["--", "--"]  # the limits 0 and 1
+    assert {t.get_text() for t in top.get_legend().get_texts()} >= {"out_of_bounds (1)"}
+    assert len(mid.lines) == 4 and bottom.get_yscale() == "log"

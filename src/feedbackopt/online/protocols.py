@@ -161,10 +161,8 @@ class PlantIO:
             raise InvalidTypeError(f"plant must have an apply(u) method, got {type(plant).__name__}")
         self.plant = plant
         self._y: FloatArray | None = None
-        names = getattr(plant, "output_names", None)
-        self.labels: list[str] | None = list(names) if names is not None else None
-        in_names = getattr(plant, "input_names", None)
-        self.input_labels: list[str] | None = list(in_names) if in_names is not None else None
+        self.labels: list[str] | None = _names(plant, "output_names")
+        self.input_labels: list[str] | None = _names(plant, "input_names")
         if reset and callable(getattr(plant, "reset", None)):
             plant.reset()
         if u0 is not None:
@@ -181,6 +179,17 @@ class PlantIO:
         u = np.array(u, dtype=np.float64)
         self._y = np.asarray(self.plant.apply(u), dtype=np.float64)
         return u
+
+
+def _names(plant: Any, attr: str) -> list[str] | None:
+    """``plant.<attr>`` (a list, or a method returning one) as strings; None if it has none."""
+    names = getattr(plant, attr, None)
+    try:
+        if callable(names):
+            names = names()
+        return None if names is None else [str(v) for v in names]
+    except Exception:  # noqa: BLE001 - names are a convenience: the entries get numbered instead
+        return None
 
 
 def labels_of(obj: Any, size: int, prefix: str) -> list[str]:
