@@ -2,6 +2,11 @@
 
 from __future__ import annotations
 
+import socket
+import subprocess
+import sys
+import time
+
 import numpy as np
 import pandas as pd
 import pytest
@@ -36,11 +41,9 @@ def setup(tmp_path_factory):
     with open(path, "w") as f:
         f.write(sc.PROFILE_MODEL + "\n")
         const.to_csv(f, float_format="%.17g", date_format="%Y-%m-%d %H:%M:%S")
-    plant = sc.model_plant(net, row, v_max=V_MAX, tolerance_mva=TOL_MVA)
-    rows = np.r_[np.arange(plant.n_buses), plant.n_buses + np.arange(plant.n_lines)]
-    view, problem = sc.measured_problem(plant, rows)
-    u0 = plant.initial_input()
-    jac = view.jacobian(u0)  # a constant model sensitivity, as in the field
+    # the model at the same row: a constant sensitivity at u0, as in the field
+    plant, view, problem, u0, jac = sc.scenario_problem(profiles=path, v_max=V_MAX,
+                                                        tolerance_mva=TOL_MVA)
     return dict(net=net, path=path, plant=plant, view=view, problem=problem, u0=u0, jac=jac)
 
 
@@ -118,3 +121,46 @@ def test_meta_declares_every_label_and_bad_parameters_are_named(setup):
         args.update(kwargs)
         with pytest.raises(InvalidArgumentError, match=match):
             ControllerSimulator().init("C-0", 1.0, **args)
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+@pytest.mark.slow
+def test_the_controller_runs_as_its_own_process_with_the_cmd_and_connect_starters(setup):
+    s = setup
+    args = dict(profiles=str(s["path"]), v_max=V_MAX, tolerance_mva=TOL_MVA, step_size=0.5)
+    common = dict(u0=s["u0"], view=s["view"], net=s["net"], profiles=s["path"], until=60 * 6,
+                  period=60, tolerance_mva=TOL_MVA)
+    local = sc.run_world(controller=sc.scenario_controller(**args)[0], **common)
+    # cmd: mosaik starts the process, which connects back to mosaik's port on 127.0.0.1
+    cmd = sc.run_world(starter={"cmd": "%(python)s -m feedbackopt.cosim %(addr)s"},
+                       factory="feedbackopt.cosim.scenario:scenario_controller",
+                       factory_args=args, start_timeout=120, **common)
+    assert cmd.history["u"] == local.history["u"]  # the same numbers over mosaik's JSON
+    # connect: the simulator listens on 127.0.0.1 and mosaik connects to it
+    port = _free_port()
+    proc = subprocess.Popen([sys.executable, "-m", "feedbackopt.cosim", f"127.0.0.1:{port}",
+                             "--remote"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        time.sleep(0.5)
+        conn = None
+        for _ in range(240):
+            try:
+                conn = sc.run_world(starter={"connect": f"127.0.0.1:{port}"},
+                                    factory="feedbackopt.cosim.scenario:scenario_controller",
+                                    factory_args=args, **common)
+                break
+            except (Exception, SystemExit):  # noqa: BLE001 - not listening yet
+                if proc.poll() is not None:
+                    raise
+                time.sleep(0.5)
+        assert conn is not None and conn.history["u"] == local.history["u"]
+        assert proc.wait(timeout=30) == 0  # it ends with the world
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait(timeout=10)

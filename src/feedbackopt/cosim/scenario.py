@@ -35,7 +35,7 @@ from ..grid.measured import MeasuredOutputs, measured_problem
 FloatArray = NDArray[np.float64]
 
 __all__ = ["CODE", "CONTROLLED", "DATA_DIR", "load_net", "read_profiles", "write_scenario_data",
-           "model_plant", "grid_net", "MeasuredOutputs", "measured_problem", "run_world",
+           "model_plant", "grid_net", "scenario_problem", "scenario_controller", "run_world",
            "WorldRun"]
 
 #: the SimBench code of the grid
@@ -168,6 +168,52 @@ def grid_net(net: Any, *, tolerance_mva: float | None = None) -> Any:
     return out
 
 
+def scenario_problem(*, profiles: str | Path = PROFILES_FILE, row: int = 0, v_max: float = 1.028,
+                     tolerance_mva: float | None = None) -> tuple[Any, MeasuredOutputs, Any,
+                                                                  FloatArray, FloatArray]:
+    """The controller's side of the scenario at one row of the profiles.
+
+    Returns
+    -------
+    plant : GridPlant
+        :func:`model_plant` at row ``row`` (MW, Mvar) with the upper voltage limit ``v_max``.
+    view : MeasuredOutputs
+        Its bus voltages and line loadings: what mosaik-pandapower-2 reports.
+    problem : Problem
+        :func:`~feedbackopt.grid.measured.measured_problem` on them.
+    u0 : ndarray
+        The plant's initial input (no curtailment, no reactive power).
+    jacobian : ndarray
+        The sensitivity of the measured outputs at ``u0`` (a constant model, as in the field).
+    """
+    net = load_net()
+    table = read_profiles(profiles)
+    if isinstance(row, bool) or not isinstance(row, int) or not -len(table) <= row < len(table):
+        raise InvalidArgumentError(f"row must be an int index of the {len(table)} profile rows, "
+                                   f"got {row!r}")
+    options: dict[str, Any] = {} if tolerance_mva is None else {"tolerance_mva": float(tolerance_mva)}
+    plant = model_plant(net, table.iloc[row], v_max=v_max, **options)
+    rows = np.r_[np.arange(plant.n_buses), plant.n_buses + np.arange(plant.n_lines)]
+    view, problem = measured_problem(plant, rows)
+    u0 = plant.initial_input()
+    return plant, view, problem, u0, np.asarray(view.jacobian(u0), dtype=float)
+
+
+def scenario_controller(*, step_size: float = 0.5, profiles: str | Path = PROFILES_FILE,
+                        row: int = 0, v_max: float = 1.028,
+                        tolerance_mva: float | None = None) -> tuple[Any, FloatArray]:
+    """``(ProjectedGradient, u0)`` for the scenario: the factory a controller simulator in its
+    own process calls (``factory="feedbackopt.cosim.scenario:scenario_controller"``).
+
+    The arguments are those of :func:`scenario_problem` and the step size alpha of eq. (6).
+    """
+    from ..controllers import ProjectedGradient
+
+    _, _, problem, u0, jac = scenario_problem(profiles=profiles, row=row, v_max=v_max,
+                                              tolerance_mva=tolerance_mva)
+    return ProjectedGradient(problem, step_size, sensitivity=jac), u0
+
+
 @dataclass
 class WorldRun:
     """What a mosaik run of the scenario left.
@@ -193,16 +239,21 @@ def _table(record: dict[int, Any], attr: str) -> pd.DataFrame:
     return pd.DataFrame.from_dict(rows, orient="index").sort_index()
 
 
-def run_world(*, controller: Any, u0: ArrayLike, view: MeasuredOutputs, net: Any,
+def run_world(*, controller: Any = None, u0: ArrayLike, view: MeasuredOutputs, net: Any,
               profiles: str | Path = PROFILES_FILE, until: int, period: int = 60,
               sim_start: str | None = None, controlled: tuple[int, ...] = CONTROLLED,
-              tolerance_mva: float | None = None) -> WorldRun:
-    """Run the world in-process for ``until`` seconds and return what it recorded.
+              tolerance_mva: float | None = None, starter: dict[str, str] | None = None,
+              factory: str | None = None, factory_args: dict[str, Any] | None = None,
+              start_timeout: float = 60.0) -> WorldRun:
+    """Run the world for ``until`` seconds and return what it recorded.
+
+    The grid, the profiles and the recorder run in-process; the controller too, unless
+    ``starter`` says otherwise.
 
     Parameters
     ----------
-    controller : Controller
-        With its sensitivity set; its problem's outputs are ``view``'s labels.
+    controller : Controller, optional
+        With its sensitivity set; its problem's outputs are ``view``'s labels (in-process).
     u0 : array_like
         The set-points before the first measurement.
     view : MeasuredOutputs
@@ -220,6 +271,18 @@ def run_world(*, controller: Any, u0: ArrayLike, view: MeasuredOutputs, net: Any
         The controlled sgens, in the order of the plant's units.
     tolerance_mva : float, optional
         The grid's power-flow tolerance (see :func:`grid_net`).
+    starter : dict, optional
+        mosaik's starter of the controller simulator: ``{"cmd": "%(python)s -m
+        feedbackopt.cosim %(addr)s"}`` (mosaik starts it as a process and it connects back to
+        127.0.0.1), ``{"connect": "127.0.0.1:PORT"}`` (it runs already, started with
+        ``python -m feedbackopt.cosim 127.0.0.1:PORT --remote``), or the default
+        ``{"python": "feedbackopt.cosim.mosaik:ControllerSimulator"}`` (in-process).
+    factory, factory_args : str, dict, optional
+        Instead of ``controller``: the ``"module:function"`` that builds ``(controller, u0)``
+        in the simulator's process, and its keywords (JSON values), e.g.
+        :func:`scenario_controller`.
+    start_timeout : float
+        Seconds mosaik waits for a simulator process to connect.
     """
     import mosaik
 
@@ -229,7 +292,7 @@ def run_world(*, controller: Any, u0: ArrayLike, view: MeasuredOutputs, net: Any
     sim_config: dict[str, Any] = {
         "Grid": {"python": "mosaik_components.pandapower:Simulator"},
         "CSV": {"python": "mosaik_csv:CSV"},
-        "Controller": {"python": "feedbackopt.cosim.mosaik:ControllerSimulator"},
+        "Controller": dict(starter or {"python": "feedbackopt.cosim.mosaik:ControllerSimulator"}),
         "Collector": {"python": "mosaik.basic_simulators:OutputSimulator"},
     }
     m = len(controlled)
@@ -237,11 +300,16 @@ def run_world(*, controller: Any, u0: ArrayLike, view: MeasuredOutputs, net: Any
     buses = [int(b) for b in net.sgen.bus[list(controlled)]]
     if len(set(buses)) != len(buses):
         raise InvalidArgumentError("two controlled sgens share a bus; give one per bus")
-    with mosaik.World(sim_config, skip_greetings=True) as world:
+    if (controller is None) == (factory is None):
+        raise InvalidArgumentError("give either controller= (in-process) or factory=")
+    made = ({"controller": controller, "u0": u0} if factory is None
+            else {"factory": factory, "factory_args": dict(factory_args or {})})
+    with mosaik.World(sim_config, skip_greetings=True,  # type: ignore[arg-type]
+                      mosaik_config={"start_timeout": float(start_timeout)}) as world:
         grid = world.start("Grid", step_size=period).Grid(net=grid_net(net, tolerance_mva=tolerance_mva))
         csv = world.start("CSV", sim_start=sim_start, datafile=str(profiles)).Profiles.create(1)[0]
         ctrl_sim = world.start("Controller", step_size=period, inputs=view.labels,
-                               outputs=outputs, controller=controller, u0=u0,
+                               outputs=outputs, **made,
                                input_scale={lab: 0.01 for lab in view.labels
                                             if lab.startswith("line_loading")})
         ctrl = ctrl_sim.Controller()
