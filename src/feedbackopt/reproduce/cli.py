@@ -10,6 +10,7 @@ from pathlib import Path
 #: study name -> one-line description
 STUDIES = {
     "haberle2021": "Häberle et al. (2021), section V: Figs. 2 and 3, summary and claims",
+    "robustness": "the new and the saddle-point scheme with a wrong sensitivity (issue 20)",
 }
 
 
@@ -63,6 +64,8 @@ def run(args: argparse.Namespace) -> int:
 
     check_output_dir(args.out, flag="--out")  # before the run, not after it
     matplotlib.use("Agg")
+    if args.study == "robustness":
+        return _run_robustness(args)
     from .haberle2021 import run_study
 
     if not args.quiet:
@@ -85,5 +88,18 @@ def run(args: argparse.Namespace) -> int:
         print("claims:")
         for claim in out["claims"]:
             print(f"  [{claim.verdict}] {claim.claim}")
+    sys.stdout.flush()
+    return 0
+
+
+def _run_robustness(args: argparse.Namespace) -> int:
+    """``feedbackopt reproduce robustness``: the wrong-sensitivity study; one line per verdict."""
+    from .robustness import run_study as run_robustness
+
+    cmd = "feedbackopt reproduce robustness --out DIR" + (" --quick" if args.quick else "")
+    out = run_robustness(args.out, quick=args.quick, command=cmd)
+    if not args.quiet:
+        print(f"wrote {len(out['files'])} files to {args.out} in {out['elapsed_s']:.1f} s: "
+              + ", ".join(sorted(out["files"])))
     sys.stdout.flush()
     return 0
