@@ -57,6 +57,9 @@ NEAR_EXTRA = 32
 ADD_MIN = 64
 #: most generation rounds in one step (each adds at least one row; never reached in practice)
 MAX_ROUNDS = 200
+#: solve the QP in the reduced space of separable 2-D input rows (feedbackopt._qp.structured)
+#: where it applies; False: DAQP on the working set as it is (benchmarks compare the two)
+STRUCTURED = True
 
 
 class WorkingSetQP:
@@ -135,6 +138,11 @@ class WorkingSetQP:
         self._last_change: FloatArray | None = None
         self._last_u: FloatArray | None = None
         self.last_rounds = 0
+        # the reduced-space solver of separable input rows (None: not built yet, False: does
+        # not apply), and whether the metric last seen is the identity
+        self._structured: Any = None
+        self._metric_checked: Any = None
+        self._metric_is_eye = False
 
     def clip_to_bounds(self, u: FloatArray) -> FloatArray:
         """``u`` clipped to the simple bounds (the single-variable rows of U), in place."""
@@ -222,6 +230,7 @@ class WorkingSetQP:
                     raise SolverError("the relaxed step QP failed: the input constraints "
                                       f"alone are infeasible ({where()})")
             w = sol["w"]
+            w_in = sol.get("w_in", w_in)  # (the structured QP holds every input row)
             pred = my + alpha * self._predict(op, w, where)
             tol = 1e-9 * (1.0 + np.abs(my))
             bad_out = (pred > self._ohi + tol) | (pred < self._olo - tol)
@@ -265,6 +274,11 @@ class WorkingSetQP:
         vlo, vhi = (self._lb - u) / alpha, (self._ub - u) / alpha
         k = w_out.size
         if not relax:
+            fast = self._structured_qp(u, gen_u, f, metric, r_out, lo_out, hi_out, w_out, w_in,
+                                       alpha, vlo, vhi)
+            if fast is not None:
+                fast["out"] = fast["out"] * s_out
+                return fast
             rows = np.vstack((r_in, r_out))
             lower = np.concatenate((vlo, lo_in, lo_out))
             upper = np.concatenate((vhi, hi_in, hi_out))
@@ -278,6 +292,7 @@ class WorkingSetQP:
             if sol.x is None:
                 raise SolverError("the step QP solver 'daqp' failed on the working set")
             lam = sol.multipliers
+            self._warm_structured(u, gen_u, alpha, vlo, vhi, lam[:p], lam[p:p + w_in.size], w_in)
             return {"w": sol.x, "bounds": lam[:p], "in": lam[p:p + w_in.size] * s_in,
                     "out": lam[p + w_in.size:] * s_out, "slack": None}
         # relaxed: variables [w; s], rows lo - s <= r w, r w - s <= hi (s >= 0, one per row)
@@ -303,6 +318,57 @@ class WorkingSetQP:
         return {"w": sol.x[:p], "bounds": lam[:p], "in": lam[p + k:p + k + ni] * s_in,
                 "out": mu * s_out, "slack": slack,
                 "slack_side": np.where(lam[p + k + ni + k:] < 0, -1.0, 1.0)}
+
+    def _structured_qp(self, u: FloatArray, gen_u: FloatArray, f: FloatArray, metric: FloatArray,
+                       r_out: FloatArray, lo_out: FloatArray, hi_out: FloatArray,
+                       w_out: IntArray, w_in: IntArray, alpha: float, vlo: FloatArray,
+                       vhi: FloatArray) -> dict[str, Any] | None:
+        """The working-set QP by :class:`feedbackopt._qp.structured.SeparableQP` (all input
+        rows, the output rows of the working set), or None where it does not apply (a
+        metric other than the identity, input rows that are not 2-D polygons) or gives no
+        verified answer: then DAQP solves the QP as it is."""
+        if not (STRUCTURED and self._gen_index.size) or self._structured is False:
+            return None
+        if metric is not self._metric_checked:
+            self._metric_checked = metric
+            self._metric_is_eye = bool(np.array_equal(metric, np.eye(self.n_inputs)))
+        if not self._metric_is_eye:
+            return None
+        if self._structured is None:
+            from ..._qp.structured import SeparableQP
+
+            try:
+                self._structured = SeparableQP(
+                    self.n_inputs, sp.diags(self._gen_scale) @ self._gen)
+            except ValueError:
+                self._structured = False
+                return None
+        if self._step <= 1:  # cold: DAQP (a good guess of the faces is what this one lacks)
+            return None
+        sq = self._structured
+        s_g = self._gen_scale
+        lo_g = (self._gen_lo - gen_u) * (s_g / alpha)
+        hi_g = (self._gen_hi - gen_u) * (s_g / alpha)
+        start = np.array([self._sign_out.get(i, 0.0) for i in w_out.tolist()])
+        sol = sq.solve(f, vlo, vhi, lo_g, hi_g, r_out, lo_out, hi_out, rows_start=start)
+        if sol is None:
+            return None
+        act = np.union1d(w_in, np.flatnonzero(sol.lam_gen)).astype(np.intp)
+        return {"w": sol.x, "bounds": sol.lam_bounds, "in": sol.lam_gen[act] * s_g[act],
+                "out": sol.lam_rows, "slack": None, "w_in": act}
+
+    def _warm_structured(self, u: FloatArray, gen_u: FloatArray, alpha: float, vlo: FloatArray,
+                         vhi: FloatArray, lam_b: FloatArray, lam_in: FloatArray,
+                         w_in: IntArray) -> None:
+        """Hand DAQP's active set to the structured solver (its faces for the next step)."""
+        sq = self._structured
+        if not (STRUCTURED and sq):
+            return
+        s_g = self._gen_scale
+        lam_g = np.zeros(s_g.size)
+        lam_g[w_in] = lam_in
+        sq.warm_start(vlo, vhi, (self._gen_lo - gen_u) * (s_g / alpha),
+                      (self._gen_hi - gen_u) * (s_g / alpha), lam_b, lam_g)
 
     def _record(self, sol: dict[str, Any], w_out: IntArray, w_in: IntArray,
                 rounds: int, alpha: float) -> dict[str, Any]:
