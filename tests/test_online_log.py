@@ -209,3 +209,14 @@ def test_plot_log_draws_the_logged_run(tmp_path):
     assert [line.get_linestyle() for line in top.lines[1:3]] == ["--", "--"]  # the limits 0 and 1
     assert {t.get_text() for t in top.get_legend().get_texts()} >= {"out_of_bounds (1)"}
     assert len(mid.lines) == 4 and bottom.get_yscale() == "log"
+
+
+def test_a_new_run_refuses_a_log_that_holds_one(tmp_path):
+    example = ex.make()
+    io = online.PlantIO(example.plant)
+    log = tmp_path / "log"
+    online.Runner(primal_dual(example), io, io, period=1.0, u0=U0, clock=online.SimulatedClock(),
+                  log=log).run(2)
+    with pytest.raises(InvalidArgumentError, match="already holds a run"):
+        online.Runner(primal_dual(example), io, io, period=1.0, u0=U0, log=log)
+    assert len(online.read_log(log)) == 4  # untouched: 3 ticks and the end row

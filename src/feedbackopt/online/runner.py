@@ -15,6 +15,7 @@ import math
 import signal
 import threading
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -28,7 +29,7 @@ from ..simulate import _call_back, _check_input, _controller_step, _observe, _Ru
 from ._record import Record
 from .clocks import Clock, WallClock
 from .faults import MissingPolicy, Screen, check_applied
-from .log import LogWriter
+from .log import LogWriter, log_segments
 from .protocols import PlantIO, labels_of
 from .result import FAULTS, OnlineResult
 
@@ -90,8 +91,10 @@ class Runner:
         :class:`~feedbackopt.online.WallClock` (default) or
         :class:`~feedbackopt.online.SimulatedClock`.
     log : path-like, optional
-        A log directory: every tick is appended to a new segment as it happens
-        (see :mod:`feedbackopt.online.log`).
+        A new log directory: every tick is written as it happens (see
+        :mod:`feedbackopt.online.log`). A log that cannot be written ends the run with its
+        ``OSError`` raised (nothing runs unlogged); a directory that already holds a run is
+        refused (:func:`~feedbackopt.online.resume` appends to it).
     read_timeout : float, optional
         A measurement that arrives later than this after the tick began is ``late``: dropped,
         the set-point held. An asyncio read is cancelled at the timeout on a real clock; a
@@ -162,6 +165,10 @@ class Runner:
                                        f"{worst}; start from a point of U")
         self.u0 = u
         self.log = log
+        self.start_tick = check_int(start_tick, "start_tick", minimum=0)
+        if log is not None and self.start_tick == 0 and Path(log).is_dir() and log_segments(log):
+            raise InvalidArgumentError(f"log {str(log)!r} already holds a run: resume it with "
+                                       "online.resume(log, ...) or give a new directory")
         self.read_timeout = (None if read_timeout is None
                              else check_positive(read_timeout, "read_timeout"))
         if missing not in ("skip", "hold"):
@@ -178,7 +185,6 @@ class Runner:
         self.write_initial, self.handle_signals = bool(write_initial), bool(handle_signals)
         self.clip_tol = check_positive(clip_tol, "clip_tol", allow_zero=True)
         self.fsync = bool(fsync)
-        self.start_tick = check_int(start_tick, "start_tick", minimum=0)
         self.meta = dict(meta or {})
         self.dual_restore: FloatArray | None = None  # set by resume()
         self._used = False
@@ -339,6 +345,8 @@ class _RunState:
             try:
                 self.writer.append({"tick": -1, "time": self.r.clock.now(),
                                     "event": "end", "status": self.status, "reason": self.message})
+            except OSError:  # the log failed (disk full?): the error that ended the run stands
+                pass
             finally:
                 self.writer.close()
 
