@@ -4,7 +4,13 @@ from .base import Controller, StepInfo
 from .penalty import Penalty
 from .primal_dual import PrimalDual
 from .projected_gradient import ProjectedGradient
-from .registry import controller_class, controller_names, make_controller, register_controller
+from .registry import (
+    controller_class,
+    controller_names,
+    controller_options,
+    make_controller,
+    register_controller,
+)
 from .zeroth_order import ZerothOrder
 
 __all__ = [
@@ -17,5 +23,6 @@ __all__ = [
     "register_controller",
     "controller_class",
     "controller_names",
+    "controller_options",
     "make_controller",
 ]

@@ -188,7 +188,18 @@ class Controller(ABC):
     #: name used in results and tables
     name: str = "controller"
     #: whether Lemma 4's transient bound (eq. (17)) applies to this controller's steps
+    lemma4_applies: bool = False
+    #: older name of :attr:`lemma4_applies` (a subclass may set either; both then agree)
     lemma3_applies: bool = False
+
+    def __init_subclass__(cls, **kwargs: Any) -> None:
+        """Keep ``lemma4_applies`` and its older name ``lemma3_applies`` equal in subclasses."""
+        super().__init_subclass__(**kwargs)
+        own = cls.__dict__
+        if "lemma4_applies" in own:
+            cls.lemma3_applies = bool(own["lemma4_applies"])
+        elif "lemma3_applies" in own:
+            cls.lemma4_applies = bool(own["lemma3_applies"])
 
     def __init__(self, problem: Problem, step_size: float, *, sensitivity: SensitivityLike = None,
                  solver: str = "auto") -> None:

@@ -1,6 +1,11 @@
 """The registry of controllers: one place that the CLI, the day of operation, the examples
 and the reproduction read, so that a new controller reaches all of them by one decorator.
 
+Controllers of other packages register through the entry-point group
+``feedbackopt.controllers`` (:mod:`feedbackopt._plugins`), loaded at the registry's first
+use. :func:`controller_options` reads what a controller's constructor really takes,
+following ``**options`` that it forwards to a base class through its MRO.
+
 >>> from feedbackopt.controllers import controller_names
 >>> controller_names()
 ['penalty', 'primal-dual', 'projected-gradient', 'zeroth-order']
@@ -8,16 +13,19 @@ and the reproduction read, so that a new controller reaches all of them by one d
 
 from __future__ import annotations
 
+import inspect
 from collections.abc import Callable
 from typing import TYPE_CHECKING, Any, TypeVar
 
+from .._plugins import CONTROLLER_GROUP, load_entry_points
 from ..errors import InvalidArgumentError, InvalidTypeError
 
 if TYPE_CHECKING:
     from ..problem import Problem
     from .base import Controller
 
-__all__ = ["register_controller", "controller_class", "controller_names", "make_controller"]
+__all__ = ["register_controller", "controller_class", "controller_names", "controller_options",
+           "make_controller"]
 
 _REGISTRY: dict[str, type] = {}
 
@@ -58,13 +66,31 @@ def register_controller(name: str) -> Callable[[C], C]:
     return decorate
 
 
+def _register_plugin(name: str, obj: Any) -> None:
+    """An entry point of ``feedbackopt.controllers``: a controller class, or a module of them."""
+    if inspect.ismodule(obj):
+        return  # importing it ran its @register_controller decorators
+    from .base import Controller
+
+    if not (inspect.isclass(obj) and issubclass(obj, Controller)):
+        raise InvalidTypeError(f"entry point {name!r} must name a Controller subclass or a "
+                               f"module, got {type(obj).__name__}")
+    if obj not in _REGISTRY.values():
+        register_controller(name)(obj)
+
+
+def _load_plugins() -> None:
+    load_entry_points(CONTROLLER_GROUP, _register_plugin)
+
+
 def controller_names() -> list[str]:
-    """The registered controller names, sorted.
+    """The registered controller names (plugins included), sorted.
 
     Returns
     -------
     list of str
     """
+    _load_plugins()
     return sorted(_REGISTRY)
 
 
@@ -86,12 +112,59 @@ def controller_class(name: str) -> type[Controller]:
     InvalidArgumentError
         If no controller has that name (the message lists the names).
     """
+    _load_plugins()
     try:
         return _REGISTRY[name]  # type: ignore[return-value]
     except (KeyError, TypeError):
         raise InvalidArgumentError(
             f"unknown controller {name!r}; the controllers are {controller_names()}"
         ) from None
+
+
+def controller_options(cls: type) -> tuple[dict[str, inspect.Parameter], bool]:
+    """The options a controller class takes after ``problem`` and ``step_size``.
+
+    A constructor that takes ``**options`` and forwards them to its base class takes what
+    the base takes: the parameters are read along the class's MRO, from each ``__init__``
+    that takes ``**options``, to the first one that does not.
+
+    Parameters
+    ----------
+    cls : type
+        A controller class.
+
+    Returns
+    -------
+    (dict, bool)
+        The option parameters by name (in the order found), and whether the class takes
+        any keyword at all (every ``__init__`` up to ``object`` takes ``**options``).
+    """
+    found: dict[str, inspect.Parameter] = {}
+    positional: list[str] = []
+    for klass in cls.__mro__:
+        init = klass.__dict__.get("__init__")
+        if init is None:
+            continue
+        if klass is object:
+            return _options_after(found, positional), True
+        forwards = False
+        for param in list(inspect.signature(init).parameters.values())[1:]:  # after self
+            if param.kind is inspect.Parameter.VAR_KEYWORD:
+                forwards = True
+            elif param.kind is not inspect.Parameter.VAR_POSITIONAL and param.name not in found:
+                found[param.name] = param
+                if param.kind is not inspect.Parameter.KEYWORD_ONLY:
+                    positional.append(param.name)
+        if not forwards:
+            return _options_after(found, positional), False
+    return _options_after(found, positional), True  # pragma: no cover - object ends every MRO
+
+
+def _options_after(found: dict[str, inspect.Parameter], positional: list[str]
+                   ) -> dict[str, inspect.Parameter]:
+    """``found`` without the two leading positional parameters (problem, step_size)."""
+    first = set(positional[:2])
+    return {n: p for n, p in found.items() if n not in first}
 
 
 def make_controller(name: str, problem: Problem, *, step_size: float, **options: Any) -> Controller:

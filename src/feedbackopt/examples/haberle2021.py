@@ -11,7 +11,6 @@ through its feasible set ``U~ = {u in U : 0 <= h(u) <= 1}``.
 
 from __future__ import annotations
 
-import inspect
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
@@ -223,10 +222,10 @@ def run(
     InvalidArgumentError
         If ``method`` is not a registered controller name (the message lists the names).
     """
-    from ..controllers import controller_class, make_controller
+    from ..controllers import controller_class, controller_options, make_controller
     from ..simulate import simulate
 
-    accepted = inspect.signature(controller_class(method)).parameters
+    accepted, _ = controller_options(controller_class(method))
     ex = make(measurement_noise, seed)
     known = {"dual_step_size": dual_step_size, "augmentation": augmentation, "weight": weight}
     opts = {k: v for k, v in known.items() if k in accepted} | options

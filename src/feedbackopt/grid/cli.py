@@ -425,9 +425,10 @@ def _check_solver(solver: Any, say: Say) -> None:
 def _make_controller(algorithm: str, problem: Any, step_size: float, sensitivity: Any,
                      given: dict[str, Any], say: Say) -> Any:
     """The registered controller, with the options its constructor takes."""
+    from ..controllers import controller_options
+
     cls = _controller_class(algorithm)
-    params = inspect.signature(cls).parameters
-    takes_any = any(p.kind is inspect.Parameter.VAR_KEYWORD for p in params.values())
+    params, takes_any = controller_options(cls)  # what it takes, **options forwarded or not
     defaults = {"dual_step_size": DEFAULT_DUAL_STEP_SIZE, "penalty_weight": DEFAULT_PENALTY_WEIGHT,
                 "on_infeasible": "raise", "solver": "auto"}
     kwargs: dict[str, Any] = {"sensitivity": sensitivity}
@@ -444,9 +445,8 @@ def _make_controller(algorithm: str, problem: Any, step_size: float, sensitivity
         elif value is not None:
             raise InvalidArgumentError(
                 f"{say(option)} does not apply to {say('algorithm')} {algorithm}")
-    missing = [n for n, p in list(params.items())[2:]
-               if p.default is inspect.Parameter.empty and n not in kwargs
-               and p.kind not in (inspect.Parameter.VAR_POSITIONAL, inspect.Parameter.VAR_KEYWORD)]
+    missing = [n for n, p in params.items()
+               if p.default is inspect.Parameter.empty and n not in kwargs]
     if missing:
         raise InvalidArgumentError(
             f"{say('algorithm')} {algorithm} needs the option {missing[0]!r}, which this "
