@@ -244,3 +244,37 @@ def test_bad_arguments_are_named(world):
         SetpointGuard([0.0], [1.0], safe_setpoint=[2.0])
     with pytest.raises(InvalidArgumentError, match="finite"):
         SetpointGuard([0.0], [np.inf], safe_setpoint=[0.0])
+
+
+def test_source_and_sink_from_the_online_commands_tables(world, server):
+    from feedbackopt.devices import from_config
+
+    shared: dict = {}
+    conn = {"type": "sunspec", "host": "127.0.0.1", "port": server.port, "unit_ids": IDS,
+            "timeout": 0.5}
+    problem = world["problem"]
+    source = from_config(conn, role="source", problem=problem, shared=shared)
+    sink = from_config({**conn, "max_rate": 100.0, "stale_after": 30.0, "p_max": 50.0},
+                       role="sink", problem=problem, shared=shared)
+    try:
+        assert sink.fleet is source.fleet and sink.source is source  # one connection
+        assert sink.guard.stale_after == 30.0 and sink.guard.max_rate.tolist() == [100.0] * 8
+        ctrl = fo.ProjectedGradient(problem, 0.5, sensitivity=world["jac"])
+        result = online.Runner(ctrl, source, sink, period=1.0, u0=world["u0"],
+                               clock=online.SimulatedClock(), handle_signals=False,
+                               clip_tol=1e-3).run(40)  # the registers quantize by < 1e-3
+        np.testing.assert_allclose(result.u[-1], world["ref"].u_final, rtol=0, atol=0.1)
+        assert result.n_faults == 0
+    finally:
+        source.fleet.close()
+    for table, role, match in [
+        ({**conn, "colour": 1}, "source", "source.colour is not a key"),
+        ({**conn, "port": "x"}, "source", "source.port must be an int"),
+        ({**conn, "unit_ids": [1, 1]}, "sink", "sink.unit_ids must be a list of distinct"),
+        ({**conn, "unit_ids": [1, 2]}, "source", "source.unit_ids: 2 inverters give 2 voltages"),
+        ({**conn, "max_rate": "fast"}, "sink", "sink.max_rate must be a number"),
+        ({**conn, "stale_after": 5.0}, "sink", "sink.stale_after needs a .source."),
+        ({**conn, "type": "modbus"}, "sink", "sink.type must be"),
+    ]:
+        with pytest.raises(InvalidArgumentError, match=match):
+            from_config(table, role=role, problem=problem, shared={})

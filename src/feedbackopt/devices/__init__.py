@@ -12,7 +12,9 @@
   on 127.0.0.1 with a SunSpec map per unit id) with a grid power flow behind it.
 
 Source and sink meet :mod:`feedbackopt.online.protocols`: run them with
-:class:`feedbackopt.online.Runner`. pymodbus and pysunspec2 are imported on first use.
+:class:`feedbackopt.online.Runner`, or name them in the ``[source]`` and ``[sink]`` tables of
+``feedbackopt online`` (:func:`~feedbackopt.devices.config.from_config`). pymodbus and
+pysunspec2 are imported on first use.
 """
 
 from __future__ import annotations
@@ -22,7 +24,7 @@ from typing import Any
 _NAMES = {
     "SunSpecFleet": "sunspec", "SunSpecSource": "sunspec", "SunSpecSink": "sunspec",
     "DeviceError": "sunspec", "read_ratings": "sunspec", "SetpointGuard": "safety",
-    "InverterFleetServer": "server", "demo_plant": "demo",
+    "InverterFleetServer": "server", "demo_plant": "demo", "from_config": "config",
 }
 
 __all__ = sorted(_NAMES)

@@ -1,0 +1,172 @@
+"""SunSpec sources and sinks from the ``[source]`` and ``[sink]`` tables of ``feedbackopt online``.
+
+::
+
+    [source]
+    type = "sunspec"
+    host = "127.0.0.1"
+    port = 1502
+    unit_ids = [1, 2, 3, 4]        # one inverter each; y = their voltages (pu)
+    timeout = 1.0                  # seconds per reply
+    retries = 1
+    # v_nominal = 230.0            # default: each inverter's VNomRtg (model 702)
+
+    [sink]
+    type = "sunspec"               # the same connection when host, port and unit_ids agree
+    host = "127.0.0.1"
+    port = 1502
+    unit_ids = [1, 2, 3, 4]        # u = [p per unit..., q per unit...]
+    unit_scale = 1000.0            # W per input unit (kW)
+    p_max = [15.0, 30.0, 8.0, 10.0]
+    max_rate = 1.0                 # input units per second
+    stale_after = 30.0             # seconds; the safe set-point when measurements are older
+    safe_setpoint = [20.9, 41.29, 9.57, 12.02, 0.0, 0.0, 0.0, 0.0]
+    watchdog = 10.0                # seconds without a write: the safe set-point
+
+An error names the key (``sink.max_rate must be a number > 0 or a list of numbers``).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from typing import Any
+
+from ..errors import InvalidArgumentError
+
+__all__ = ["from_config", "SOURCE_KEYS", "SINK_KEYS"]
+
+_CONNECTION = {"type", "host", "port", "unit_ids", "timeout", "retries"}
+#: the keys of a ``[source]`` table of type "sunspec"
+SOURCE_KEYS = _CONNECTION | {"v_nominal"}
+#: the keys of a ``[sink]`` table of type "sunspec"
+SINK_KEYS = _CONNECTION | {"unit_scale", "p_min", "p_max", "q_min", "q_max", "max_rate",
+                           "safe_setpoint", "stale_after", "read_back", "watchdog"}
+
+
+def _number(table: Mapping[str, Any], role: str, key: str, *, positive: bool = True,
+            default: float | None = None) -> float | None:
+    if key not in table:
+        return default
+    value = table[key]
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) \
+            or (positive and value <= 0):
+        raise InvalidArgumentError(f"{role}.{key} must be a number{' > 0' if positive else ''}, "
+                                   f"got {value!r}")
+    return float(value)
+
+
+def _numbers(table: Mapping[str, Any], role: str, key: str, size: int) -> Any:
+    if key not in table:
+        return None
+    value = table[key]
+    ok_scalar = isinstance(value, (int, float)) and not isinstance(value, bool)
+    ok_list = (isinstance(value, list) and len(value) == size
+               and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in value))
+    if not (ok_scalar or ok_list):
+        raise InvalidArgumentError(f"{role}.{key} must be a number or a list of {size} numbers, "
+                                   f"got {value!r}")
+    return value
+
+
+def _connection(table: Mapping[str, Any], role: str) -> tuple[str, int, list[int], float, int]:
+    host = table.get("host", "127.0.0.1")
+    if not isinstance(host, str) or not host:
+        raise InvalidArgumentError(f"{role}.host must be a host name or address, got {host!r}")
+    if "port" not in table:
+        raise InvalidArgumentError(f"{role}.port is required (the Modbus TCP port)")
+    port = table["port"]
+    if isinstance(port, bool) or not isinstance(port, int) or not 0 < port <= 65535:
+        raise InvalidArgumentError(f"{role}.port must be an int in 1..65535, got {port!r}")
+    ids = table.get("unit_ids")
+    if not (isinstance(ids, list) and ids and all(isinstance(u, int) and not isinstance(u, bool)
+                                                  and 1 <= u <= 247 for u in ids)
+            and len(set(ids)) == len(ids)):
+        raise InvalidArgumentError(f"{role}.unit_ids must be a list of distinct Modbus unit ids "
+                                   f"in 1..247, got {ids!r}")
+    timeout = _number(table, role, "timeout", default=1.0)
+    retries = table.get("retries", 1)
+    if isinstance(retries, bool) or not isinstance(retries, int) or retries < 0:
+        raise InvalidArgumentError(f"{role}.retries must be an int >= 0, got {retries!r}")
+    assert timeout is not None
+    return host, port, list(ids), timeout, retries
+
+
+def from_config(table: Mapping[str, Any], *, role: str, problem: Any,
+                shared: dict[str, Any]) -> Any:
+    """A :class:`~feedbackopt.devices.sunspec.SunSpecSource` or ``SunSpecSink`` from a table.
+
+    Parameters
+    ----------
+    table : mapping
+        The ``[source]`` or ``[sink]`` table (``type = "sunspec"``; keys in
+        :data:`SOURCE_KEYS` / :data:`SINK_KEYS`).
+    role : {"source", "sink"}
+        Which one to build.
+    problem : Problem
+        The configured problem: a source gives ``problem.n_outputs`` voltages (one per unit),
+        a sink takes ``problem.n_inputs = 2 * units`` set-points.
+    shared : dict
+        State shared by the source and the sink of one run (one connection per fleet).
+
+    Returns
+    -------
+    SunSpecSource or SunSpecSink
+        Connected (the sink with its watchdog started when ``watchdog`` is given).
+    """
+    from .sunspec import SunSpecFleet, SunSpecSink, SunSpecSource
+
+    if role not in ("source", "sink"):
+        raise InvalidArgumentError(f"role must be 'source' or 'sink', got {role!r}")
+    kind = table.get("type")
+    if kind != "sunspec":
+        raise InvalidArgumentError(f"{role}.type must be 'plant' or 'sunspec', got {kind!r}")
+    keys = SOURCE_KEYS if role == "source" else SINK_KEYS
+    extra = sorted(set(table) - keys)
+    if extra:
+        raise InvalidArgumentError(f"{role}.{extra[0]} is not a key of {role}.type = 'sunspec' "
+                                   f"(keys: {', '.join(sorted(keys - {'type'}))})")
+    host, port, ids, timeout, retries = _connection(table, role)
+    m = len(ids)
+    if role == "source" and problem.n_outputs != m:
+        raise InvalidArgumentError(f"source.unit_ids: {m} inverters give {m} voltages, the "
+                                   f"problem has {problem.n_outputs} outputs")
+    if role == "sink" and problem.n_inputs != 2 * m:
+        raise InvalidArgumentError(f"sink.unit_ids: {m} inverters take {2 * m} set-points (P and "
+                                   f"Q each), the problem has {problem.n_inputs} inputs")
+    key = f"sunspec://{host}:{port}/{','.join(map(str, ids))}"
+    fleet = shared.get(key)
+    if fleet is None:
+        fleet = SunSpecFleet(host, port, ids, timeout=timeout, retries=retries).connect()
+        shared[key] = fleet
+    if role == "source":
+        v_nominal = _numbers(table, role, "v_nominal", m)
+        made = SunSpecSource(fleet, v_nominal=v_nominal)
+        shared[key + "#source"] = made
+        return made
+    stale_after = _number(table, role, "stale_after")
+    source = shared.get(key + "#source")
+    if stale_after is not None and source is None:
+        raise InvalidArgumentError("sink.stale_after needs a [source] of type 'sunspec' on the same "
+                                   "host, port and unit_ids")
+    read_back = table.get("read_back", True)
+    if not isinstance(read_back, bool):
+        raise InvalidArgumentError(f"sink.read_back must be true or false, got {read_back!r}")
+    limits = {k: _numbers(table, role, k, m) for k in ("p_min", "p_max", "q_min", "q_max")}
+    max_rate = _numbers(table, role, "max_rate", 2 * m)
+    safe = table.get("safe_setpoint")
+    if safe is not None:
+        safe = _numbers(table, role, "safe_setpoint", 2 * m)
+        if not isinstance(safe, list):
+            raise InvalidArgumentError(f"sink.safe_setpoint must be a list of {2 * m} numbers")
+    try:
+        sink = SunSpecSink(fleet, unit_scale=_number(table, role, "unit_scale", default=1e3) or 1e3,
+                           max_rate=max_rate, safe_setpoint=safe, stale_after=stale_after,
+                           source=source if stale_after is not None else None,
+                           read_back=read_back, **limits)
+    except InvalidArgumentError as exc:
+        raise InvalidArgumentError(f"[sink]: {exc}") from exc
+    watchdog = _number(table, role, "watchdog")
+    if watchdog is not None:
+        sink.start_watchdog(watchdog)
+    return sink
