@@ -143,3 +143,35 @@ def test_lemma4_applies_and_its_older_name_agree() -> None:
     assert New.lemma3_applies is True and Old.lemma4_applies is True
     docs = (Path(__file__).resolve().parent.parent / "docs" / "extending.md").read_text()
     assert "`lemma4_applies = True`" in docs and "feedbackopt.controllers" in docs
+
+
+def test_an_entry_point_registers_an_engine(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """An engine of another package (here power-grid-model's under another name) through
+    feedbackopt.engines: the registry, GridPlant and the CLI's --engine find it."""
+    pytest.importorskip("power_grid_model")
+    from feedbackopt import grid
+    from feedbackopt.grid.engines import base, engine_names, plugins
+
+    (tmp_path / "fo_test_engine.py").write_text(
+        "from feedbackopt.grid.engines import PowerGridModelEngine\n\n\n"
+        "class Twin(PowerGridModelEngine):\n    pass\n")
+    info = tmp_path / "fo_test_engine-0.1.dist-info"
+    info.mkdir()
+    (info / "METADATA").write_text("Metadata-Version: 2.1\nName: fo-test-engine\nVersion: 0.1\n")
+    (info / "entry_points.txt").write_text("[feedbackopt.engines]\ntwin = fo_test_engine:Twin\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    importlib.invalidate_caches()
+    engine_names()  # the package's own engines discovered first
+    monkeypatch.setattr(base, "_REGISTRY", dict(base._REGISTRY))
+    _plugins.forget(_plugins.ENGINE_GROUP)
+    try:
+        plugins.load_engine_plugins()
+        assert "twin" in engine_names() and engine_names()[0] == base.DEFAULT_ENGINE
+        net = grid.example_network("simple_example")
+        a = grid.GridPlant(net, engine="twin")
+        b = grid.GridPlant(net, engine="power-grid-model")
+        u = a.initial_input()
+        np.testing.assert_array_equal(a.apply(u), b.apply(u))
+    finally:
+        _plugins.forget(_plugins.ENGINE_GROUP)
+        sys.modules.pop("fo_test_engine", None)
