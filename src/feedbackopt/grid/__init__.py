@@ -11,7 +11,10 @@ imported when a plant or loader needs them (``pip install 'feedbackopt[grid]'``)
   voltages (pu) and branch loadings (fraction) out, on power-grid-model (default)
   or pandapower, with the analytic sensitivity of the power flow;
 * :func:`grid_problem` and its parts :func:`capability_set`, :func:`voltage_loading_set`,
-  :func:`setpoint_cost`.
+  :func:`setpoint_cost`;
+* :class:`ThreePhaseGridPlant` and :func:`three_phase_problem`: unbalanced three-phase
+  nets (per-phase set-points, phase voltages, per-phase loadings, VUF), see
+  :mod:`feedbackopt.grid.three_phase`.
 """
 
 from .io import (
@@ -26,6 +29,8 @@ from .network import GridNetwork
 from .peer import to_peer_json
 from .plant import GridPlant, PowerFlowSensitivity, finite_difference_jacobian
 from .problems import capability_set, grid_problem, setpoint_cost, voltage_loading_set
+from .three_phase.plant import ThreePhaseGridPlant
+from .three_phase.problems import three_phase_problem
 
 __all__ = [
     "DATA_DIR",
@@ -43,4 +48,6 @@ __all__ = [
     "voltage_loading_set",
     "setpoint_cost",
     "grid_problem",
+    "ThreePhaseGridPlant",
+    "three_phase_problem",
 ]
