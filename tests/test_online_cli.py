@@ -175,3 +175,28 @@ def test_sigterm_to_the_command_ends_interrupted_with_the_log_closed(tmp_path):
     assert df.attrs["truncated"] == []
     assert df.iloc[-1]["event"] == "end" and df.iloc[-1]["status"] == "interrupted"
     assert "SIGTERM" in df.iloc[-1]["reason"]
+
+
+def test_dashboard_command_serves_a_log(tmp_path):
+    import json
+    import signal
+    import subprocess
+    import sys
+    import urllib.request
+
+    log = tmp_path / "log"
+    assert main(["online", write(tmp_path, CONFIG.format(log=log)), "--n-steps", "4"]) == 0
+    proc = subprocess.Popen([sys.executable, "-m", "feedbackopt.cli", "online", "dashboard", str(log),
+                             "--dashboard", "0"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        line = proc.stdout.readline()
+        url = line.split(" at ")[1].split(" ")[0]
+        assert url.startswith("http://127.0.0.1:")
+        payload = json.loads(urllib.request.urlopen(url + "api/log", timeout=10).read())
+        assert payload["n_rows"] == 6 and payload["status"] == "max_steps"
+        proc.send_signal(signal.SIGINT)
+        proc.wait(timeout=20)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 0

@@ -1,8 +1,10 @@
-"""``feedbackopt online CONFIG.toml`` and ``feedbackopt online resume LOG``.
+"""``feedbackopt online CONFIG.toml``, ``feedbackopt online resume LOG`` and
+``feedbackopt online dashboard LOG``.
 
 The first runs the loop a TOML file configures (see :mod:`feedbackopt.online.config`); the
-second resumes a logged run with the configuration its log stores. Both print one line: the
-status, ticks, steps, faults and the log. Errors name the key of the file.
+second resumes a logged run with the configuration its log stores; both print one line: the
+status, ticks, steps, faults and the log. Errors name the key of the file. The third serves
+the dashboard of a log (live while another process writes it) until interrupted.
 """
 
 from __future__ import annotations
@@ -24,8 +26,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser : argparse.ArgumentParser
         The subcommand's parser.
     """
-    parser.add_argument("target", nargs="+", metavar="CONFIG.toml | resume LOG",
-                        help="a TOML file configuring the loop, or 'resume' and a log directory")
+    parser.add_argument("target", nargs="+", metavar="CONFIG.toml | resume LOG | dashboard LOG",
+                        help="a TOML file configuring the loop, 'resume' and a log directory, or "
+                             "'dashboard' and a log directory to watch")
     parser.add_argument("--n-steps", type=int, default=None, metavar="N",
                         help="ticks to step (overrides run.n_steps; for resume: this many more)")
     parser.add_argument("--dashboard", type=int, default=None, metavar="PORT",
@@ -64,6 +67,8 @@ def run(args: argparse.Namespace) -> int:
 
     words = list(args.target)
     resume_log = None
+    if words[0] == "dashboard":
+        return _serve(words, args.dashboard)
     if words[0] == "resume":
         if len(words) != 2:
             raise InvalidArgumentError("usage: feedbackopt online resume LOG (one log directory)")
@@ -98,3 +103,23 @@ def run(args: argparse.Namespace) -> int:
     if res.status in ("converged", "max_steps", "stopped"):
         return 0
     return 130 if res.status == "interrupted" else 1
+
+
+def _serve(words: list[str], port: int | None) -> int:
+    from pathlib import Path
+
+    from .dashboard import Dashboard
+
+    if len(words) != 2:
+        raise InvalidArgumentError("usage: feedbackopt online dashboard LOG [--dashboard PORT]")
+    if not Path(words[1]).is_dir():
+        raise InvalidArgumentError(f"log {words[1]!r} is not a directory")
+    board = Dashboard(words[1], port=8050 if port is None else port).start()
+    print(f"feedbackopt online: dashboard of {words[1]} at {board.url} (Ctrl-C ends it)", flush=True)
+    try:
+        board.serve_forever()
+    except KeyboardInterrupt:
+        pass
+    finally:
+        board.stop()
+    return 0
