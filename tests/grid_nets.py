@@ -32,8 +32,9 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["NETS", "INFO", "SKIPPED", "FdReport", "NetInfo", "add_pv", "build_net", "fd_check",
-           "fd_columns", "line_end_loadings", "simbench_codes", "net_names"]
+__all__ = ["NETS", "INFO", "SKIPPED", "FdReport", "NetInfo", "add_pv", "build_net",
+           "build_simbench", "fd_check", "fd_voltage_move", "fd_columns", "line_end_loadings",
+           "simbench_codes", "net_names"]
 
 
 def simbench_codes() -> list[str]:
@@ -213,6 +214,41 @@ SKIPPED: dict[str, str] = {
 }
 
 
+def build_simbench(code: str) -> Any:
+    """A fresh copy of the SimBench net ``code`` (any scenario; built once per process and
+    pickled on disk like :func:`build_net`), its profiles dropped.
+
+    Parameters
+    ----------
+    code : str
+        A SimBench grid code, e.g. ``"1-MV-rural--2-sw"``.
+
+    Returns
+    -------
+    pandapowerNet
+    """
+    if code in NETS:
+        return build_net(code)
+    key = "simbench:" + code
+    if key not in _MEMORY:
+        file = _cache_dir() / (code.replace("/", "_") + ".pkl")
+        net = None
+        if file.exists():
+            try:
+                with file.open("rb") as fh:
+                    net = pickle.load(fh)
+            except Exception:  # a stale or broken cache file: rebuild
+                net = None
+        if net is None:
+            net = _simbench(code)
+            tmp = file.with_suffix(f".{os.getpid()}.tmp")
+            with tmp.open("wb") as fh:
+                pickle.dump(net, fh)
+            tmp.replace(file)
+        _MEMORY[key] = net
+    return copy.deepcopy(_MEMORY[key])
+
+
 def net_names(*, large: bool | None = None) -> list[str]:
     """Names of the covered nets (all, only the large ones, or only the others)."""
     return [n for n, i in INFO.items() if large is None or i.large == large]
@@ -270,6 +306,21 @@ def build_net(name: str) -> Any:
     return copy.deepcopy(_MEMORY[name])
 
 
+def fd_voltage_move(plant: Any) -> float:
+    """How far (pu) a finite-difference step moves the voltages on ``plant``'s engine.
+
+    5e-6 pu at a power-flow tolerance of 1e-10 (pu on power-grid-model, MVA on
+    pandapower, about pu on its 1 MVA base) and in proportion to a looser one: a power
+    flow solved to ``tol`` is jagged by about ``tol`` from run to run, and that noise over
+    the step is the difference's error (on 1-MV-rural--0-sw at power-grid-model's 1e-9 pu
+    a 5e-6 pu step leaves 1.4e-4 of the transformer block's largest entry, 5e-5 pu a tenth
+    of that); the curvature's error (quadratic in the step) stays far below it.
+    """
+    engine = plant.engine
+    tol = float(getattr(engine, "tolerance", getattr(engine, "tolerance_mva", 1e-10)))
+    return 5e-6 * max(1.0, tol / 1e-10)
+
+
 #: the closed loop of the walk: the CLI's defaults (projected gradient, step size 0.5,
 #: tol 1e-6, sensitivity every step, grid_problem's defaults), at most this many steps
 STEPS = {"small": 200, "large": 2}
@@ -277,16 +328,18 @@ TOL = 1e-6
 STEP_SIZE = 0.5
 #: tight power flows, so that finite differences through the engine resolve 1e-4 (at
 #: power-grid-model's default 1e-8 pu a transformer loading of 1-MV-rural--0-sw moves by
-#: 2e-3 of itself from run to run); not tighter: 1e-11 MVA is at the rounding floor of the
-#: MV nets (on mv_oberrhein Newton stalls above 1e-12 from any start and misses 1e-11 from
-#: some)
+#: 2e-3 of itself from run to run), with a margin over the floating-point floor on any CPU:
+#: power-grid-model's Newton stalls at 1.6e-10 pu on 1-MVLV-urban-all, 1-MV-rural and
+#: 1-MV-urban on one 2-core AMD EPYC (1e-10 failed there) and at 2.7e-10 pu on
+#: 1-MVLV-urban-6.309-0-sw here, so it runs at 2e-9 pu (7x over the worst seen), with
+#: 50 iterations; pandapower at 1e-10 MVA (on mv_oberrhein Newton stalls above 1e-12 MVA).
+#: The finite differences scale their step with the tolerance (:func:`fd_voltage_move`).
 ENGINE_OPTIONS: dict[str, dict[str, Any]] = {
-    "pandapower": {"tolerance_mva": 1e-10},
-    "power-grid-model": {"tolerance": 1e-10},
+    "pandapower": {"tolerance_mva": 1e-10, "max_iterations": 50},
+    "power-grid-model": {"tolerance": 2e-9, "max_iterations": 50},
 }
-#: nets whose power-grid-model power flow stalls above 1e-10 pu (1-MVLV-urban-6.309-0-sw:
-#: 2.7e-10 after 30 iterations at some finite-difference points): the tightest it reaches
-PGM_TOLERANCE = {"1-MVLV-urban-6.309-0-sw": 1e-9}
+#: per-net power-grid-model tolerances that differ from ENGINE_OPTIONS (none at present)
+PGM_TOLERANCE: dict[str, float] = {}
 
 
 @dataclass
@@ -452,7 +505,8 @@ class FdReport:
 def fd_check(run: WalkRun, u: np.ndarray, columns: np.ndarray) -> FdReport:
     """The analytic ``dy/du`` against central differences through the engine, per block.
 
-    Each column's step moves the voltages by about 5e-6 pu (well above the power flow's own
+    Each column's step moves the voltages by about :func:`fd_voltage_move` (5e-6 pu at a
+    power-flow tolerance of 1e-10, in proportion above it: well above the power flow's own
     error, below the curvature), at least 1e-4 and at most 1 times the unit's rating. On an
     engine that warm-starts (pandapower) both power flows of a difference start from the
     solution at ``u``: Newton stops at the first iterate within ``tolerance_mva``, whose
@@ -499,7 +553,7 @@ def fd_check(run: WalkRun, u: np.ndarray, columns: np.ndarray) -> FdReport:
     size = size[columns % m] / plant.unit_scale
     vs = plant.voltage_slice
     sens = np.maximum(np.abs(jac[vs]).max(axis=0), 1e-300)
-    h = np.clip(5e-6 / sens, 1e-4 * size, size)
+    h = np.clip(fd_voltage_move(plant) / sens, 1e-4 * size, size)
 
     return _fd_check(plant, jac, u, columns, h, bool(getattr(plant.engine, "warm_start", False)))
 
