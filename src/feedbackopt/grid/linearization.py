@@ -29,7 +29,7 @@ from numpy.typing import NDArray
 from ..errors import ModelError
 
 __all__ = ["Linearization", "BranchLoading", "Branch3Loading", "JacobianPattern",
-           "FactorizedLinearization", "output_jacobian", "voltage_jacobian"]
+           "FactorizedLinearization", "end_specs", "output_jacobian", "voltage_jacobian"]
 
 FloatArray = NDArray[np.float64]
 ComplexArray = NDArray[np.complex128]
@@ -57,6 +57,15 @@ class BranchLoading:
     rating_from: FloatArray
     rating_to: FloatArray
     kind: str = "current"
+
+
+def end_specs(spec: BranchLoading) -> tuple[BranchLoading, BranchLoading]:
+    """The loading at each end of ``spec``'s branches alone: ``q_from / rating_from`` and
+    ``q_to / rating_to``, each smooth where their maximum has a kink (the other end's rating
+    set to infinity, so that it never counts as the worse end)."""
+    inf = np.full(spec.rows.size, np.inf)
+    return (BranchLoading(spec.rows, spec.rating_from, inf, spec.kind),
+            BranchLoading(spec.rows, inf, spec.rating_to, spec.kind))
 
 
 @dataclass(frozen=True)
@@ -369,9 +378,11 @@ def _source_power_jacobian(lin: Linearization, dv: ComplexArray) -> ComplexArray
 
 
 def output_jacobian(lin: Linearization, *, losses: bool = False, loss_scale: float = 1.0,
-                    input_scale: float = 1.0, source_power: bool = False) -> FloatArray:
+                    input_scale: float = 1.0, source_power: bool = False,
+                    line_ends: bool = False) -> FloatArray:
     """``dy/du`` for ``y = [|V| (pu), line loading, transformer loading (two-, then
-    three-winding), (losses), (P, Q from the upstream grid)]``.
+    three-winding), (losses), (P, Q from the upstream grid), (line loading at the from
+    ends, at the to ends)]``.
 
     Parameters
     ----------
@@ -387,6 +398,9 @@ def output_jacobian(lin: Linearization, *, losses: bool = False, loss_scale: flo
     source_power : bool
         Append the rows of the active and reactive power drawn from the upstream grid
         (scaled like the losses).
+    line_ends : bool
+        Append each line's loading at its from end, then at its to end: smooth rows where
+        the line loading ``max(from, to)`` has a kink.
 
     Returns
     -------
@@ -409,6 +423,8 @@ def output_jacobian(lin: Linearization, *, losses: bool = False, loss_scale: flo
     if source_power:
         ds = loss_scale * _source_power_jacobian(lin, dv)
         blocks.append(np.vstack([ds.real, ds.imag]))
+    if line_ends:
+        blocks += [_loading_jacobian(lin, end, dv, dvm, i_f, i_t) for end in end_specs(lin.lines)]
     return np.vstack(blocks)
 
 
@@ -430,15 +446,19 @@ class FactorizedLinearization:
         The solved operating point.
     input_scale : float
         Size of one input unit in the units of ``lin.power_scale``.
+    line_ends : bool
+        Append each line's loading at its from end, then at its to end.
 
     Notes
     -----
-    Outputs are ``[|V| of lin.output_bus, line loadings, transformer loadings]`` as in
-    :func:`output_jacobian` (no losses, no source power rows). Loading rows are
-    differentiated at the branch's worse end, as there.
+    Outputs are ``[|V| of lin.output_bus, line loadings, transformer loadings, (line
+    loadings at the from ends, at the to ends)]`` as in :func:`output_jacobian` (no losses,
+    no source power rows). Loading rows are differentiated at the branch's worse end, as
+    there.
     """
 
-    def __init__(self, lin: Linearization, *, input_scale: float = 1.0) -> None:
+    def __init__(self, lin: Linearization, *, input_scale: float = 1.0,
+                 line_ends: bool = False) -> None:
         pat, self._lu = _factorize(lin, "COLAMD")
         self._adjoint_solver: Any = None
         self._row_cache: dict[int, FloatArray] = {}
@@ -469,6 +489,8 @@ class FactorizedLinearization:
             rows3 = t3.rows[pick, k3]
             specs.append(BranchLoading(rows3, t3.rating[pick, k3], np.full(rows3.size, np.inf),
                                        t3.kind))
+        if line_ends:
+            specs += end_specs(lin.lines)
         self._branch_rows = np.concatenate([s.rows for s in specs]).astype(np.int64)
         self.n_outputs = self.n_voltage + self._branch_rows.size
         # per loading row: the worse end, its current, its two-port coefficients, rating, kind

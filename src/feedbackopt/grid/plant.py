@@ -41,6 +41,12 @@ class GridPlant:
     source_power : bool
         Append the active and reactive power drawn from the upstream grid (summed over
         the sources, in ``power_unit``; negative when the grid feeds back) after them.
+    line_ends : bool
+        Append each line's loading at its from end, then at its to end (outputs
+        ``line_loading[3 from]``, ``line_loading[3 to]``), last. The line loading
+        ``max(from, to)`` has a kink where the worse end changes; each end's loading is
+        smooth, and :func:`~feedbackopt.grid.grid_problem` then limits the two ends instead
+        of their maximum (the same feasible set, two smooth rows per line).
     **engine_options
         Passed to the engine (``tolerance``, ``max_iterations``, for pandapower
         ``units``).
@@ -53,10 +59,10 @@ class GridPlant:
         ``2 m``: the input is ``u = [p_1 .. p_m, q_1 .. q_m]`` in ``power_unit``
         (kW and kvar by default; generation positive).
     n_outputs : int
-        ``n_buses + n_lines + n_transformers (+ 1) (+ 2)``: the output is
+        ``n_buses + n_lines + n_transformers (+ 1) (+ 2) (+ 2 n_lines)``: the output is
         ``y = [|V| (pu) of every bus, line loading, transformer loading, (losses),
-        (P, Q from the upstream grid)]``, loadings as fractions (1.0 = 100 %) the way
-        the engine reports them.
+        (P, Q from the upstream grid), (line loading at the from ends, at the to ends)]``,
+        loadings as fractions (1.0 = 100 %) the way the engine reports them.
     units : pandas.DataFrame
         Per unit: ``bus`` and the limits and cost coefficients of
         :class:`~feedbackopt.grid.network.GridNetwork.generators`, in SI units (W).
@@ -72,7 +78,8 @@ class GridPlant:
 
     def __init__(self, network: Any, *, engine: str = DEFAULT_ENGINE,
                  power_unit: Literal["kW", "W", "MW"] = "kW", losses: bool = False,
-                 source_power: bool = False, **engine_options: Any) -> None:
+                 source_power: bool = False, line_ends: bool = False,
+                 **engine_options: Any) -> None:
         scales = {"W": 1.0, "kW": 1e3, "MW": 1e6}
         if power_unit not in scales:
             raise InvalidArgumentError(
@@ -91,10 +98,11 @@ class GridPlant:
         self.n_inputs = 2 * self.n_units
         self.with_losses = bool(losses)
         self.with_source_power = bool(source_power)
+        self.with_line_ends = bool(line_ends)
         self._describe()
         _warn_if_no_capability(self.units, self.unit_scale, self.power_unit)
         self.n_outputs = (self.n_buses + self.n_lines + self.n_transformers + int(losses)
-                          + 2 * int(source_power))
+                          + 2 * int(source_power) + 2 * self.n_lines * int(line_ends))
         self._u: FloatArray | None = None
         self._y: FloatArray | None = None
         self._jac: FloatArray | None = None
@@ -133,7 +141,8 @@ class GridPlant:
                  f"{self.n_buses} bus voltages, {self.n_lines} line and {self.n_transformers} "
                  "transformer loadings"
                  + (", losses" if self.with_losses else "")
-                 + (", source P and Q" if self.with_source_power else "")]
+                 + (", source P and Q" if self.with_source_power else "")
+                 + (", line loadings at both ends" if self.with_line_ends else "")]
         lines += [f"- {note}" for note in self.description.notes]
         return "\n".join(lines)
 
@@ -165,10 +174,20 @@ class GridPlant:
         """Where P and Q from the upstream grid are in ``y`` (None if not outputs)."""
         if not self.with_source_power:
             return None
-        return slice(self.n_outputs - 2, self.n_outputs)
+        end = self.n_outputs - 2 * self.n_lines * int(self.with_line_ends)
+        return slice(end - 2, end)
+
+    @property
+    def line_end_slice(self) -> slice | None:
+        """Where the line loadings at the from ends, then at the to ends, are in ``y``
+        (None if not outputs)."""
+        if not self.with_line_ends:
+            return None
+        return slice(self.n_outputs - 2 * self.n_lines, self.n_outputs)
 
     def output_names(self) -> list[str]:
-        """A name for every output, e.g. ``"vm[3]"``, ``"line_loading[0]"``."""
+        """A name for every output, e.g. ``"vm[3]"``, ``"line_loading[0]"``,
+        ``"line_loading[0 from]"``."""
         names = [f"vm[{b}]" for b in self.bus_labels]
         names += [f"line_loading[{i}]" for i in self.line_labels]
         names += [f"transformer_loading[{i}]" for i in self.transformer_labels]
@@ -176,6 +195,9 @@ class GridPlant:
             names.append("losses")
         if self.with_source_power:
             names += ["source_p", "source_q"]
+        if self.with_line_ends:
+            names += [f"line_loading[{i} {end}]" for end in ("from", "to")
+                      for i in self.line_labels]
         return names
 
     def input_names(self) -> list[str]:
@@ -218,6 +240,12 @@ class GridPlant:
         if self.with_source_power:
             s = res.source_power / self.unit_scale
             parts.append(np.array([s.real, s.imag]))
+        if self.with_line_ends:
+            if res.line_loading_from is None or res.line_loading_to is None:
+                raise InvalidArgumentError(
+                    f"line_ends=True: the {self.engine_name} engine does not report the "
+                    "loading at each end of a line; build the plant with line_ends=False")
+            parts += [res.line_loading_from, res.line_loading_to]
         y = np.concatenate(parts)
         self._u = u.copy()
         self._y = y
@@ -257,7 +285,8 @@ class GridPlant:
         self._jac = output_jacobian(lin, losses=self.with_losses,
                                     loss_scale=1.0 / (lin.power_scale * self.unit_scale),
                                     input_scale=self.unit_scale,
-                                    source_power=self.with_source_power)
+                                    source_power=self.with_source_power,
+                                    line_ends=self.with_line_ends)
         return self._jac
 
     def factorized_linearization(self, u: ArrayLike) -> FactorizedLinearization:
@@ -280,7 +309,8 @@ class GridPlant:
             )
         u = as_vector(u, "u", size=self.n_inputs)
         self._solved_at(u)
-        return FactorizedLinearization(self.engine.linearization(), input_scale=self.unit_scale)
+        return FactorizedLinearization(self.engine.linearization(), input_scale=self.unit_scale,
+                                       line_ends=self.with_line_ends)
 
     @property
     def jacobian(self) -> Callable[[FloatArray], FloatArray]:

@@ -211,7 +211,10 @@ def voltage_loading_set(plant: GridPlant, *, v_min: float | ArrayLike | None = N
     Returns
     -------
     Box
-        ``[v_min, v_max]`` per bus, ``[-inf, max]`` per branch, unbounded losses.
+        ``[v_min, v_max]`` per bus, ``[-inf, max]`` per branch, unbounded losses. On a
+        plant with ``line_ends=True`` the limit of each line is on its two ends (the rows
+        ``line_loading[i from]``, ``line_loading[i to]``) and its ``max(from, to)`` row is
+        free: the same feasible set, without the kink in the QP's rows.
     """
     lo_v = _per_element(v_min, plant.v_min, "v_min")
     hi_v = _per_element(v_max, plant.v_max, "v_max")
@@ -227,10 +230,15 @@ def voltage_loading_set(plant: GridPlant, *, v_min: float | ArrayLike | None = N
     for name, arr in (("max_loading", line), ("max_transformer_loading", trafo)):
         if np.any(arr <= 0):
             raise InvalidArgumentError(f"{name} must be > 0")
-    n_extra = plant.n_outputs - plant.n_buses - plant.n_lines - plant.n_transformers
-    lower = np.concatenate([lo_v, np.full(plant.n_lines + plant.n_transformers + n_extra,
-                                          -np.inf)])
-    upper = np.concatenate([hi_v, line, trafo, np.full(n_extra, np.inf)])
+    ends = plant.line_end_slice
+    n_ends = 0 if ends is None else 2 * plant.n_lines
+    n_extra = plant.n_outputs - plant.n_buses - plant.n_lines - plant.n_transformers - n_ends
+    lower = np.concatenate([lo_v, np.full(plant.n_outputs - plant.n_buses, -np.inf)])
+    if ends is None:
+        upper = np.concatenate([hi_v, line, trafo, np.full(n_extra, np.inf)])
+    else:  # each end limited on its own (smooth rows); their maximum left free
+        upper = np.concatenate([hi_v, np.full(plant.n_lines, np.inf), trafo,
+                                np.full(n_extra, np.inf), line, line])
     return Box(lower, upper)
 
 

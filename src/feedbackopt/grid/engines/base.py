@@ -31,8 +31,8 @@ if TYPE_CHECKING:
 
     from ..linearization import Linearization
 
-__all__ = ["DEFAULT_ENGINE", "Engine", "EngineDescription", "PowerFlowResult", "engine_class",
-           "engine_names", "make_engine", "register_engine"]
+__all__ = ["DEFAULT_ENGINE", "Engine", "EngineDescription", "PowerFlowResult", "end_loadings",
+           "engine_class", "engine_names", "make_engine", "register_engine"]
 
 FloatArray = NDArray[np.float64]
 
@@ -54,6 +54,9 @@ class PowerFlowResult:
         Active-power losses of all branches (W).
     source_power : complex
         Power drawn from the upstream grid, summed over the sources (W + j var).
+    line_loading_from, line_loading_to : ndarray, optional
+        Each line's loading at its from end and at its to end (``line_loading`` is their
+        maximum), from the engine's own branch currents; None if the engine does not say.
     """
 
     vm_pu: FloatArray
@@ -61,6 +64,18 @@ class PowerFlowResult:
     transformer_loading: FloatArray
     losses: float
     source_power: complex = 0j
+    line_loading_from: FloatArray | None = None
+    line_loading_to: FloatArray | None = None
+
+
+def end_loadings(loading: FloatArray, i_from: FloatArray, i_to: FloatArray
+                 ) -> tuple[FloatArray, FloatArray]:
+    """Each end's loading from the engine's loading ``max(i_from, i_to) / rating`` (same
+    rating at both ends) and the two end currents: ``loading * i_end / max(i_from, i_to)``
+    (0 where both currents are 0)."""
+    top = np.maximum(i_from, i_to)
+    per_current = np.divide(loading, top, out=np.zeros_like(top, dtype=float), where=top > 0)
+    return per_current * i_from, per_current * i_to
 
 
 @dataclass(frozen=True)

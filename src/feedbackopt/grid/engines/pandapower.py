@@ -29,7 +29,7 @@ from ...errors import InvalidArgumentError, PlantError, require_module
 from ..io import check_pandapower_net
 from ..linearization import Branch3Loading, BranchLoading, Linearization
 from ..network import GridNetwork
-from .base import EngineDescription, PowerFlowResult, register_engine
+from .base import EngineDescription, PowerFlowResult, end_loadings, register_engine
 
 __all__ = ["PandapowerEngine", "numba_available"]
 
@@ -383,7 +383,10 @@ class PandapowerEngine:
                 losses += float(np.nansum(net[f"res_{element}"]["pl_mw"].to_numpy(dtype=float)))
         eg = net.res_ext_grid
         source = complex(float(eg["p_mw"].sum()), float(eg["q_mvar"].sum())) * 1e6
-        return PowerFlowResult(vm, ll / 100.0, tl / 100.0, losses * 1e6, source)
+        lp = self._branch_pos["line"]
+        ends = end_loadings(ll / 100.0, net.res_line["i_from_ka"].to_numpy(dtype=float)[lp],
+                            net.res_line["i_to_ka"].to_numpy(dtype=float)[lp])
+        return PowerFlowResult(vm, ll / 100.0, tl / 100.0, losses * 1e6, source, *ends)
 
     def linearization(self) -> Linearization:
         """The :class:`Linearization` of the last ``runpp`` solution (from its ppc).

@@ -24,7 +24,7 @@ from ..admittance import pgm_admittance
 from ..linearization import Branch3Loading, BranchLoading, JacobianPattern, Linearization
 from ..network import GridNetwork
 from ._pgm_input import PgmSpec, spec_from_grid_network, spec_from_pandapower
-from .base import EngineDescription, PowerFlowResult, register_engine
+from .base import EngineDescription, PowerFlowResult, end_loadings, register_engine
 
 __all__ = ["PowerGridModelEngine"]
 
@@ -441,6 +441,9 @@ class PowerGridModelEngine:
                 losses += float(np.sum(out[comp]["p_from"] + out[comp]["p_to"]))
         line_loading = out[ct.line]["loading"][self._out_line].astype(float) \
             if ct.line in out else np.zeros(0)
+        ends = (end_loadings(line_loading, out[ct.line]["i_from"][self._out_line].astype(float),
+                             out[ct.line]["i_to"][self._out_line].astype(float))
+                if ct.line in out else (np.zeros(0), np.zeros(0)))
         t_loading = [np.zeros(0)]
         if ct.transformer in out:
             tr = out[ct.transformer][self._out_trafo]
@@ -461,7 +464,7 @@ class PowerGridModelEngine:
         src = out[ct.source]
         return PowerFlowResult(node["u_pu"][self._out_node].astype(float), line_loading,
                                np.concatenate(t_loading), losses,
-                               complex(float(src["p"].sum()), float(src["q"].sum())))
+                               complex(float(src["p"].sum()), float(src["q"].sum())), *ends)
 
     def _load_dvm(self, v: np.ndarray) -> np.ndarray | None:
         """``d S_load / d|V|`` of the constant-impedance and constant-current loads and gens."""
