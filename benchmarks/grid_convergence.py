@@ -1,0 +1,500 @@
+"""The convergence table: the standard networks, with PV scaled, on both engines (issue 17).
+
+Run: ``python benchmarks/grid_convergence.py [--quick] [--engine pandapower|power-grid-model]
+[--step-size 0.5] [--tol 1e-6] [--max-steps 1500] [--timeout 300] [--workers 2]
+[--render]``.
+
+Rows: every SimBench LV, MV and MVLV code (with switches) in scenarios 0, 1 and 2, and
+every distribution net of ``pandapower.networks`` that the coverage walk has
+(``tests/grid_nets.py``), each with its PV (``sgen.p_mw`` and ``sn_mva``) times 1, 2 and 3,
+``sgen.scaling`` folded into ``p_mw`` first. ``--quick``: the 30 runs of issue 17 (the
+SimBench LV and MV codes, scenarios 0-2, PV x 3).
+
+Each row builds ``GridPlant(net, engine=...)`` with the engine's defaults, the problem
+``grid_problem(plant, v_min=0.95, v_max=1.05, max_loading=1.0)`` and the controller
+``ProjectedGradient(problem)`` with its defaults (``--step-size`` passes a constant step
+instead), and runs :func:`feedbackopt.simulate` from ``plant.initial_input()`` for at most
+``--max-steps`` steps (``--tol`` passed only when given). Columns: status, steps, final
+output violation, the cost gap ``(cost - ref) / |ref|`` to the AC OPF of
+:func:`feedbackopt.grid.opf.reference_optimum` (SLSQP from the initial set-points on the same
+engine, computed once per row and engine and kept in the table ``reference``; nets with more
+than ``--reference-max-inputs`` inputs have none), and the mean wall time per step over the
+whole run (the first step, with its set-ups, included).
+
+Every row runs in a child process (``--workers`` at a time, at most 2 on this machine);
+a run still going after ``--timeout`` seconds stops there (status ``timeout``, its steps and
+violation so far kept), a child still alive after twice that plus 2 minutes (the build and
+the reference included) is killed. Results go to
+``benchmarks/results/grid_convergence.json`` after every row, in the table ``defaults``
+(no ``--step-size``) or ``step_size_<value>``; a rerun skips the rows a table already has
+(``--redo`` runs them again). ``--render`` writes the tables into ``docs/convergence.md``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import sys
+import time
+import warnings
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+HERE = Path(__file__).resolve().parent
+sys.path.insert(0, str(HERE.parents[0] / "tests"))
+sys.path.insert(0, str(HERE))
+
+NAME = "grid_convergence"
+ENGINES = ("pandapower", "power-grid-model")
+PV_FACTORS = (1, 2, 3)
+SCENARIOS = (0, 1, 2)
+#: the problem of every row
+LIMITS = {"v_min": 0.95, "v_max": 1.05, "max_loading": 1.0}
+#: a reference whose own violation exceeds this is not a feasible optimum (gap left out)
+REFERENCE_FEASIBLE = 1e-6
+DOC = HERE.parent / "docs" / "convergence.md"
+
+
+@dataclass(frozen=True)
+class RowSpec:
+    """One network of the table: the net's name, its SimBench scenario and the PV factor."""
+
+    net: str
+    scenario: int | None
+    pv: int
+
+    @property
+    def key(self) -> str:
+        scen = "-" if self.scenario is None else str(self.scenario)
+        return f"{self.net}|{scen}|x{self.pv}"
+
+
+def simbench_code(code0: str, scenario: int) -> str:
+    """The SimBench code of ``code0`` (a scenario-0 code) in ``scenario``."""
+    parts = code0.split("-")
+    parts[-2] = str(scenario)
+    return "-".join(parts)
+
+
+def row_specs(*, quick: bool = False) -> list[RowSpec]:
+    """The rows of the table: issue 17's 30 runs first (the SimBench LV and MV codes,
+    scenarios 0-2, PV x 3), then the other small nets, the large ones (the MVLV ``all``
+    nets, lv_schutterwald) last."""
+    from grid_nets import INFO, net_names, simbench_codes
+
+    first: list[RowSpec] = []
+    rows: list[RowSpec] = []
+    large: list[RowSpec] = []
+    for code in simbench_codes():
+        family = code.split("-")[1]
+        for scenario in SCENARIOS:
+            for pv in PV_FACTORS:
+                spec = RowSpec(simbench_code(code, scenario), scenario, pv)
+                if family in ("LV", "MV") and pv == 3:
+                    first.append(spec)
+                else:
+                    (large if INFO[code].large else rows).append(spec)
+    for name in net_names():
+        if INFO[name].family == "pandapower":
+            for pv in PV_FACTORS:
+                (large if INFO[name].large else rows).append(RowSpec(name, None, pv))
+    return first if quick else first + rows + large
+
+
+def scale_pv(net: Any, factor: float) -> Any:
+    """``sgen.p_mw`` and ``sn_mva`` times ``factor``, with ``scaling`` folded in (set to 1)."""
+    sgen = net.sgen
+    if len(sgen):
+        sgen["p_mw"] = sgen["p_mw"] * sgen["scaling"] * factor
+        sgen["q_mvar"] = sgen["q_mvar"] * sgen["scaling"]
+        sgen["sn_mva"] = sgen["sn_mva"] * factor
+        sgen["scaling"] = 1.0
+    return net
+
+
+def build(spec: RowSpec) -> Any:
+    """The pandapower net of a row, PV scaled."""
+    from grid_nets import build_net, build_simbench
+
+    net = build_net(spec.net) if spec.scenario is None else build_simbench(spec.net)
+    return scale_pv(net, spec.pv)
+
+
+def _reference(plant: Any, problem: Any, u_final: Any) -> dict[str, Any]:
+    """The OPF reference: SLSQP from the initial set-points, then (if that fails) from the
+    run's final ones; the feasible result of lower cost."""
+    from feedbackopt.grid.opf import reference_optimum
+
+    best: dict[str, Any] | None = None
+    t0 = time.perf_counter()
+    for start in ("initial", "final"):
+        u0 = plant.initial_input() if start == "initial" else u_final
+        try:
+            ref = reference_optimum(plant, problem, u0)
+        except Exception as exc:  # the row says so
+            cand = {"ref_cost": None, "ref_success": False, "ref_violation": None,
+                    "ref_message": f"{type(exc).__name__}: {exc}"[:200], "ref_start": start}
+        else:
+            cand = {"ref_cost": ref.cost, "ref_success": ref.success,
+                    "ref_violation": ref.violation, "ref_message": ref.message[:200],
+                    "ref_start": start}
+        # SLSQP's "positive directional derivative": its line search found no descent at the
+        # cost's rounding floor (see reference_optimum); a feasible point there counts
+        done = cand["ref_success"] or str(cand["ref_message"]).startswith("Positive directional")
+        ok = bool(done) and cand["ref_violation"] is not None and (
+            cand["ref_violation"] <= REFERENCE_FEASIBLE)
+        if best is None or (ok and (not best["ref_ok"] or cand["ref_cost"] < best["ref_cost"])):
+            best = {**cand, "ref_ok": bool(ok)}
+        if ok:
+            break
+    assert best is not None
+    best["ref_seconds"] = time.perf_counter() - t0
+    return best
+
+
+def run_row(spec: RowSpec, engine: str, options: dict[str, Any],
+            reference: dict[str, Any] | None) -> tuple[dict[str, Any], Any]:
+    """One row on one engine: the closed loop's row, and (plant, problem, final input) when
+    the row still needs its reference (none is known yet and the net is small enough)."""
+    import numpy as np
+
+    import feedbackopt as fo
+    from feedbackopt import grid
+    from feedbackopt.errors import FeedbackOptError
+
+    row: dict[str, Any] = {"net": spec.net, "scenario": spec.scenario, "pv": spec.pv,
+                           "engine": engine}
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        net = build(spec)
+        row["buses"] = len(net.bus)
+        t0 = time.perf_counter()
+        try:
+            plant = grid.GridPlant(net, engine=engine)
+        except FeedbackOptError as exc:
+            return {**row, "status": "refused", "message": str(exc)[:300]}, None
+        problem = grid.grid_problem(plant, **LIMITS)
+        step = options.get("step_size")
+        ctrl = fo.ProjectedGradient(problem) if step is None else fo.ProjectedGradient(
+            problem, step)
+        t1 = time.perf_counter()
+        kwargs = {"tol": options["tol"]} if options.get("tol") is not None else {}
+        deadline = t1 + options["timeout"]
+
+        def out_of_time(*_: Any) -> bool:
+            return time.perf_counter() > deadline
+
+        res = fo.simulate(plant, ctrl, plant.initial_input(), options["max_steps"],
+                          callback=out_of_time, **kwargs)
+        t2 = time.perf_counter()
+    steps = int(res.n_steps)
+    cost = float(res.cost[-1]) if np.isfinite(res.cost[-1]) else None
+    row.update({
+        "units": plant.n_units, "inputs": plant.n_inputs, "status": res.status, "steps": steps,
+        "violation": float(res.violation[-1]), "max_violation": float(np.nanmax(res.violation)),
+        "cost": cost, "ms_per_step": 1e3 * (t2 - t1) / max(steps, 1),
+        "build_s": t1 - t0, "message": " ".join(str(res.message).split())[:300],
+    })
+    if res.status == "stopped":  # the time budget, not a callback of the user's
+        row["status"] = "timeout"
+        row["message"] = (f"stopped after {options['timeout']:.0f} s at step {steps} "
+                          f"(violation {row['violation']:.2e})")
+    if reference is None and plant.n_inputs <= options["reference_max_inputs"]:
+        return row, (plant, problem, res.u_final)
+    return row, None
+
+
+# -- the results file ------------------------------------------------------------------------
+def table_name(step_size: float | None) -> str:
+    """``defaults``, or ``step_size_<value>`` for a constant step."""
+    return "defaults" if step_size is None else f"step_size_{step_size:g}"
+
+
+def _key(row: dict[str, Any]) -> str:
+    return RowSpec(row["net"], row["scenario"], row["pv"]).key + "@" + row["engine"]
+
+
+def load() -> dict[str, Any]:
+    """The results file's contents (empty tables when there is none yet)."""
+    path = HERE / "results" / f"{NAME}.json"
+    if path.exists():
+        return json.loads(path.read_text(encoding="utf-8"))
+    return {"tables": {}, "figures": {}}
+
+
+def with_gap(row: dict[str, Any], refs: dict[str, dict[str, Any]]) -> dict[str, Any]:
+    """The row with its cost gap to the reference (None without a feasible reference)."""
+    ref = refs.get(_key(row))
+    gap = None
+    if ref and ref.get("ref_ok") and row.get("cost") is not None:
+        gap = (row["cost"] - ref["ref_cost"]) / max(abs(ref["ref_cost"]), 1e-300)
+    return {**row, "cost_gap": gap, "ref_start": ref.get("ref_start") if ref else None}
+
+
+def counts(rows: list[dict[str, Any]]) -> dict[str, int]:
+    """Rows per status."""
+    out: dict[str, int] = {}
+    for r in rows:
+        out[r["status"]] = out.get(r["status"], 0) + 1
+    return dict(sorted(out.items()))
+
+
+def save(data: dict[str, Any], command: str) -> None:
+    """Write the tables and their counts per engine (figures) to the results file."""
+    from _results import write_results
+
+    tables = data["tables"]
+    refs = {r["key"] + "@" + r["engine"]: r for r in tables.get("reference", [])}
+    figures: dict[str, Any] = {}
+    for name, rows in tables.items():
+        if name in ("reference", "runs"):
+            continue
+        tables[name] = [with_gap(r, refs) for r in rows]
+        for engine in ENGINES:
+            mine = [r for r in rows if r["engine"] == engine]
+            for status, n in counts(mine).items():
+                figures[f"{name}.{engine}.{status}"] = n
+            figures[f"{name}.{engine}.rows"] = len(mine)
+    write_results(NAME, figures=figures, tables=tables, command=command,
+                  notes="one child process per row; ms per step: wall time of simulate over "
+                        "its steps (mean over the whole run)")
+
+
+# -- the pool --------------------------------------------------------------------------------
+def _child(send: Any, spec: RowSpec, engine: str, options: dict[str, Any],
+           reference: dict[str, Any] | None) -> None:
+    """Send the row, then (if it needs one) its reference: a reference that runs out of time
+    leaves the row."""
+    try:
+        row, context = run_row(spec, engine, options, reference)
+    except BaseException as exc:  # the row records it
+        send.send({"net": spec.net, "scenario": spec.scenario, "pv": spec.pv, "engine": engine,
+                   "status": "error", "message": f"{type(exc).__name__}: {exc}"[:300]})
+        return
+    send.send(row)
+    if context is not None:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            send.send({"key": spec.key, "engine": engine, **_reference(*context)})
+
+
+def run_pool(jobs: list[tuple[RowSpec, str]], options: dict[str, Any], workers: int,
+             timeout: float, on_row: Any, refs: dict[str, dict[str, Any]]) -> None:
+    """Run ``jobs`` in forked children, ``workers`` at a time; a child still alive after
+    ``2 timeout + 120`` s is killed (its row kept if it sent one)."""
+    import multiprocessing as mp
+
+    ctx = mp.get_context("fork")
+    pending = list(jobs)
+    running: list[dict[str, Any]] = []
+    limit = 2 * timeout + 120
+    while pending or running:
+        while pending and len(running) < workers:
+            spec, engine = pending.pop(0)
+            recv, send = ctx.Pipe(duplex=False)
+            ref = refs.get(spec.key + "@" + engine)
+            proc = ctx.Process(target=_child, args=(send, spec, engine, options, ref))
+            proc.start()
+            send.close()
+            running.append({"proc": proc, "recv": recv, "spec": spec, "engine": engine,
+                            "started": time.perf_counter(), "row": None, "needs_ref": False})
+        time.sleep(0.2)
+        for job in list(running):
+            proc, recv = job["proc"], job["recv"]
+            finished = False
+            try:
+                while recv.poll():
+                    msg = recv.recv()
+                    if job["row"] is None:
+                        job["row"] = msg
+                        job["needs_ref"] = msg.get("inputs", 1 << 30) <= options[
+                            "reference_max_inputs"] and msg["status"] not in ("refused", "error")
+                        job["needs_ref"] &= ref_missing(refs, msg)
+                        finished = not job["needs_ref"]
+                    else:
+                        job["row"]["_reference"] = msg
+                        finished = True
+            except EOFError:
+                finished = True
+            elapsed = time.perf_counter() - job["started"]
+            if not finished and proc.is_alive() and elapsed < limit:
+                continue
+            if proc.is_alive():
+                proc.kill()
+            proc.join()
+            row = job["row"]
+            spec, engine = job["spec"], job["engine"]
+            if row is None:
+                late = elapsed >= limit
+                what = (f"killed after {elapsed:.0f} s (build and run)" if late
+                        else f"child died (exit code {proc.exitcode})")
+                row = {"net": spec.net, "scenario": spec.scenario, "pv": spec.pv,
+                       "engine": engine, "status": "timeout" if late else "error",
+                       "message": what}
+            elif job["needs_ref"] and "_reference" not in row:
+                row["_reference"] = {"key": spec.key, "engine": engine, "ref_cost": None,
+                                     "ref_ok": False, "ref_success": False,
+                                     "ref_message": f"no reference in {elapsed:.0f} s"}
+            running.remove(job)
+            on_row(row)
+
+
+def ref_missing(refs: dict[str, dict[str, Any]], row: dict[str, Any]) -> bool:
+    """Whether the row's reference is still to be computed."""
+    return _key(row) not in refs
+
+
+def warm_up(engines: list[str]) -> None:
+    """One small power flow per engine in the parent, so the children inherit compiled code."""
+    from feedbackopt import grid
+    from grid_nets import build_net
+
+    for engine in engines:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            try:
+                grid.GridPlant(build_net("simple_four_bus_system"), engine=engine)
+            except Exception:
+                pass
+
+
+# -- the docs table --------------------------------------------------------------------------
+def _fmt(value: Any, spec: str) -> str:
+    return "–" if value is None else format(value, spec)
+
+
+def _cell(text: Any, limit: int = 90) -> str:
+    text = " ".join(str(text).split()).replace("|", "/")
+    return text if len(text) <= limit else text[:limit - 1] + "…"
+
+
+def markdown(data: dict[str, Any], table: str) -> str:
+    """One table of the results file as markdown: counts per engine, then every row."""
+    rows = data["tables"].get(table, [])
+    out = ["| engine | rows | " + " | ".join(STATUS_ORDER) + " |",
+           "|---|---:|" + "---:|" * len(STATUS_ORDER)]
+    for engine in ENGINES:
+        c = counts([r for r in rows if r["engine"] == engine])
+        n = sum(c.values())
+        out.append(f"| {engine} | {n} | " + " | ".join(str(c.get(s, 0)) for s in STATUS_ORDER)
+                   + " |")
+    others = sorted({r["status"] for r in rows} - set(STATUS_ORDER))
+    if others:
+        out.append(f"\nOther statuses: {', '.join(others)}.")
+    out += ["", "| net | scenario | PV | engine | status | steps | final violation | cost gap "
+            "| ms/step | message (not converged) |",
+            "|---|---:|---:|---|---|---:|---:|---:|---:|---|"]
+    order = {s.key: i for i, s in enumerate(row_specs())}
+    for r in sorted(rows, key=lambda r: (order.get(RowSpec(r["net"], r["scenario"],
+                                                           r["pv"]).key, 1 << 30),
+                                         r["net"], r["engine"])):
+        msg = "" if r["status"] == "converged" else _cell(r.get("message", ""))
+        scen = "–" if r["scenario"] is None else r["scenario"]
+        mark = " (f)" if r.get("ref_start") == "final" else ""
+        out.append(f"| {r['net']} | {scen} | x{r['pv']} | {r['engine']} | {r['status']} | "
+                   f"{_fmt(r.get('steps'), 'd')} | {_fmt(r.get('violation'), '.1e')} | "
+                   f"{_fmt(r.get('cost_gap'), '.1e')}{mark} | {_fmt(r.get('ms_per_step'), '.0f')} | "
+                   f"{msg} |")
+    return "\n".join(out)
+
+
+STATUS_ORDER = ("converged", "max_steps", "infeasible", "timeout", "refused", "error")
+
+
+def render(data: dict[str, Any], doc: Path) -> None:
+    """Write every table of ``data`` into ``doc`` between ``<!-- BEGIN grid_convergence:NAME -->``
+    and ``<!-- END grid_convergence:NAME -->`` (markers that are missing are appended)."""
+    text = doc.read_text(encoding="utf-8") if doc.exists() else ""
+    for table in data["tables"]:
+        if table in ("reference", "runs"):
+            continue
+        begin, end = f"<!-- BEGIN {NAME}:{table} -->", f"<!-- END {NAME}:{table} -->"
+        body = f"{begin}\n{markdown(data, table)}\n{end}"
+        if begin in text and end in text:
+            head, rest = text.split(begin, 1)
+            text = head + body + rest.split(end, 1)[1]
+        else:
+            text = text.rstrip("\n") + f"\n\n{body}\n"
+    doc.write_text(text, encoding="utf-8")
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run the table (or render it)."""
+    parser = argparse.ArgumentParser(description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--quick", action="store_true", help="issue 17's 30 runs only")
+    parser.add_argument("--engine", choices=ENGINES, action="append",
+                        help="run on this engine only (repeatable; default both)")
+    parser.add_argument("--nets", nargs="*", help="only rows whose net name contains one of these")
+    parser.add_argument("--step-size", type=float, default=None,
+                        help="a constant step size (default: the controller's default)")
+    parser.add_argument("--tol", type=float, default=None,
+                        help="simulate's tol (default: simulate's default)")
+    parser.add_argument("--max-steps", type=int, default=1500)
+    parser.add_argument("--timeout", type=float, default=300.0, help="seconds per row")
+    parser.add_argument("--workers", type=int, default=2, choices=(1, 2))
+    parser.add_argument("--reference-max-inputs", type=int, default=400)
+    parser.add_argument("--redo", action="store_true", help="rerun rows the table already has")
+    parser.add_argument("--table", default=None,
+                        help="the table's name (default: defaults or step_size_<value>)")
+    parser.add_argument("--code-note", default=None,
+                        help="what code the run measures, recorded in the table 'runs' (e.g. "
+                             "'commit 992ee60 through PYTHONPATH')")
+    parser.add_argument("--render", action="store_true",
+                        help="only write the tables of the results file into docs/convergence.md")
+    args = parser.parse_args(argv)
+    if args.render:
+        render(load(), DOC)
+        return 0
+    if args.step_size is not None and not (math.isfinite(args.step_size) and args.step_size > 0):
+        parser.error(f"--step-size must be a number > 0, got {args.step_size}")
+    engines = list(args.engine or ENGINES)
+    import feedbackopt
+
+    table = args.table or table_name(args.step_size)
+    data = load()
+    tables = data.setdefault("tables", {})
+    tables.setdefault("runs", []).append({
+        "table": table, "command": "python benchmarks/grid_convergence.py " + " ".join(
+            argv if argv is not None else sys.argv[1:]),
+        "feedbackopt": str(Path(feedbackopt.__file__).parent), "code": args.code_note,
+        "date": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())})
+    rows = tables.setdefault(table, [])
+    refs = {r["key"] + "@" + r["engine"]: r for r in tables.setdefault("reference", [])}
+    done = {_key(r) for r in rows}
+    specs = row_specs(quick=args.quick)
+    if args.nets:
+        specs = [s for s in specs if any(n in s.net for n in args.nets)]
+    jobs = [(s, e) for s in specs for e in engines
+            if args.redo or s.key + "@" + e not in done]
+    options = {"step_size": args.step_size, "tol": args.tol, "max_steps": args.max_steps,
+               "reference_max_inputs": args.reference_max_inputs, "timeout": args.timeout}
+    command = "python benchmarks/grid_convergence.py " + " ".join(argv if argv is not None
+                                                                   else sys.argv[1:])
+    print(f"{table}: {len(jobs)} runs ({len(done)} already in the table)", flush=True)
+    warm_up(engines)
+
+    def on_row(row: dict[str, Any]) -> None:
+        ref = row.pop("_reference", None)
+        if ref is not None:
+            tables["reference"] = [r for r in tables["reference"]
+                                   if r["key"] + "@" + r["engine"] != _key(row)] + [ref]
+            refs[_key(row)] = ref
+        tables[table] = [r for r in tables[table] if _key(r) != _key(row)] + [row]
+        save(data, command)
+        print(f"{row['net']} s{row['scenario']} x{row['pv']} {row['engine']}: {row['status']} "
+              f"{row.get('steps', '-')} steps, viol {row.get('violation', float('nan')):.1e}, "
+              f"{row.get('ms_per_step', float('nan')):.0f} ms/step", flush=True)
+
+    run_pool(jobs, options, args.workers, args.timeout, on_row, refs)
+    for engine in engines:
+        print(engine, counts([r for r in tables[table] if r["engine"] == engine]), flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    sys.exit(main())
