@@ -33,6 +33,7 @@ from .base import (
     take_deprecated_positional,
 )
 from .registry import register_controller
+from .step_size import AdaptiveStepSize, as_step_size, guarded_step
 from .steps.compiled import CompiledStep, box_step_end, compiled_step_applies
 from .steps.dense import DenseStep, Solution
 from .steps.relaxed import brief, infeasible_message, relaxed_failed, relaxed_step
@@ -74,8 +75,13 @@ class ProjectedGradient(Controller):
     ----------
     problem : Problem
         The problem, eq. (4).
-    step_size : float
-        alpha > 0, the only tuning parameter.
+    step_size : float, "auto" or AdaptiveStepSize
+        alpha > 0, the only tuning parameter. The default ``"auto"`` safeguards it from what
+        the loop measures (:class:`~feedbackopt.controllers.step_size.AdaptiveStepSize`):
+        alpha_0 from the model's curvature, shrunk when the measured change of V (eq. (10)),
+        of the violation or of the outputs disagrees with the step's prediction, grown back
+        slowly while they agree; a violated row is then corrected by the same fraction. A
+        float is the paper's constant alpha (Theorem 3 needs alpha < alpha*, eq. (11)).
     sensitivity : callable, array_like, scipy.sparse matrix or None
         Keyword-only. The controller's model of dh/du: a callable ``u -> (n, p)`` (dense
         or sparse), a constant ``(n, p)`` matrix, or None to use the plant's own jacobian.
@@ -133,7 +139,7 @@ class ProjectedGradient(Controller):
     def __init__(
         self,
         problem: Problem,
-        step_size: float,
+        step_size: float | str | AdaptiveStepSize = "auto",
         *args: Any,
         sensitivity: SensitivityLike = None,
         metric: MetricLike = None,
@@ -146,7 +152,13 @@ class ProjectedGradient(Controller):
         opts = take_deprecated_positional(
             "ProjectedGradient", args, ("sensitivity", "metric", "solver"),
             {"sensitivity": sensitivity, "metric": metric, "solver": solver}, _DEFAULTS)
-        super().__init__(problem, step_size, sensitivity=opts["sensitivity"], solver=opts["solver"])
+        rule = as_step_size(step_size)
+        #: the step-size safeguard (``step_size="auto"``), None for the paper's constant alpha
+        self.safeguard: AdaptiveStepSize | None = rule if isinstance(rule, AdaptiveStepSize) else None
+        super().__init__(problem, 1.0 if self.safeguard is not None else rule,
+                         sensitivity=opts["sensitivity"], solver=opts["solver"])
+        if self.safeguard is not None:
+            self.step_size = math.nan  # set at every step by the safeguard
         metric = opts["metric"]
         p = problem.n_inputs
         if on_infeasible not in ("raise", "relax"):
@@ -159,6 +171,7 @@ class ProjectedGradient(Controller):
         self.damping = check_positive(damping, "damping")
         if self.damping > 1.0:
             raise InvalidArgumentError(f"damping must be in (0, 1], got {damping!r}")
+        self._damping_user = self.damping
         self.relaxation_weight = check_positive(relaxation_weight, "relaxation_weight")
         self._metric_fun: Callable[[FloatArray], ArrayLike] | None = None
         self._metric_given = metric is not None
@@ -208,8 +221,14 @@ class ProjectedGradient(Controller):
         self._working: WorkingSetStep | None = None  # the working-set QP of operator sensitivities
 
     def reset(self) -> None:
-        """Forget the warm start and the row scaling."""
+        """Forget the warm start and the row scaling (and the safeguard's state)."""
         super().reset()
+        if self.safeguard is not None:
+            self.safeguard.reset()
+            self.step_size = math.nan
+            self.damping = self._damping_user
+            if getattr(self, "_metric_auto", False):  # estimated again at the next first step
+                self._metric, self._metric_auto = None, False
         self._reset_state()
 
     @property
@@ -287,6 +306,8 @@ class ProjectedGradient(Controller):
         SolverError
             If the QP solver fails or its answer does not verify.
         """
+        if self.safeguard is not None:
+            return guarded_step(self, u, y)
         alpha = self._step_size_now()
         if self._compiled is not None:
             return self._compiled.step(u, y, alpha)

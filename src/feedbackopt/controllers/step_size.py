@@ -50,6 +50,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from .._validation import check_positive
 from ..errors import InvalidArgumentError, InvalidTypeError
 
 FloatArray = NDArray[np.float64]
@@ -93,7 +94,15 @@ class AdaptiveStepSize:
     eta : float
         Sufficient-decrease fraction in (0, 1) of the V and violation tests; default 0.1.
     kappa : float
-        Largest relative error of the predicted output change, > 0; default 1.0.
+        Largest relative error of the predicted output change, > 0; default 0.5.
+    dead_zone : float
+        Output-row violations up to this size (output units) count as met in V and in the
+        violation test (a power flow's own accuracy is far below it); default 1e-6.
+    metric : {"curvature", "identity"}
+        Without a ``metric`` given to the controller: ``"curvature"`` uses a diagonal
+        metric from the model's curvature at the first step (see :func:`_curvature_metric`),
+        ``"identity"`` (default) keeps G = I (on SimBench nets the curvature metric enlarges the
+        reactive-power steps that drive transformer loadings nonlinearly).
 
     Notes
     -----
@@ -107,9 +116,16 @@ class AdaptiveStepSize:
     grow: float = 1.25
     patience: int = 5
     eta: float = 0.1
-    kappa: float = 1.0
+    kappa: float = 0.5
+    dead_zone: float = 1e-6
+    metric: str = "identity"
     # state
     scale: float = field(default=1.0, init=False)
+    beta_scale: float = field(default=1.0, init=False)
+    _scale_cap: float = field(default=1.0, init=False, repr=False)
+    _beta_scale_cap: float = field(default=1.0, init=False, repr=False)
+    _scale_held: int = field(default=0, init=False, repr=False)
+    _beta_scale_held: int = field(default=0, init=False, repr=False)
     alpha0: float | None = field(default=None, init=False)
     at_floor: int = field(default=0, init=False)
     n_shrunk: int = field(default=0, init=False)
@@ -131,12 +147,19 @@ class AdaptiveStepSize:
         self.eta = float(_number(self.eta, "step_size.eta", low=0.0, high=1.0, high_open=True))  # type: ignore[arg-type]
         self.kappa = float(_number(self.kappa, "step_size.kappa", low=0.0, high=math.inf,  # type: ignore[arg-type]
                                    high_open=True))
+        self.dead_zone = float(_number(self.dead_zone, "step_size.dead_zone", low=0.0,  # type: ignore[arg-type]
+                                       high=math.inf, low_open=False, high_open=True))
+        if self.metric not in ("curvature", "identity"):
+            raise InvalidArgumentError(
+                f"step_size.metric must be 'curvature' or 'identity', got {self.metric!r}")
         self.reset()
 
     # -- state ------------------------------------------------------------------------------------
     def reset(self) -> None:
         """Forget the run: scale 1, alpha_0 re-estimated at the next first step."""
-        self.scale = 1.0
+        self.scale = self.beta_scale = 1.0
+        self._scale_cap = self._beta_scale_cap = 1.0
+        self._scale_held = self._beta_scale_held = 0
         self.alpha0 = self.initial
         self.at_floor = 0
         self.n_shrunk = 0
@@ -153,7 +176,7 @@ class AdaptiveStepSize:
     @property
     def beta(self) -> float:
         """The fraction of a row's violation the next step corrects."""
-        return self.scale
+        return self.beta_scale
 
     # -- the first step size ----------------------------------------------------------------------
     def start(self, *, f: FloatArray, direction: FloatArray, gradient: Any, diameter: float) -> float:
@@ -221,7 +244,7 @@ class AdaptiveStepSize:
         dv = v_new - v0
         if not dv <= self.eta * dv_pred + noise:
             reasons.append(f"V changed by {dv:.3g}, predicted {dv_pred:.3g}")
-        vnoise = 1e-9 + 1e-6 * viol0
+        vnoise = 1e-12 + 1e-6 * viol0
         if viol0 > vnoise and not viol_sum_new <= viol0 * (1.0 - self.eta * beta) + vnoise:
             reasons.append(f"violation {viol0:.3g} -> {viol_sum_new:.3g}, predicted "
                            f"{viol0 * (1 - beta):.3g}")
@@ -237,22 +260,45 @@ class AdaptiveStepSize:
         if reasons:
             self.last_reason = "; ".join(reasons)
             self._agree_run = 0
-            if self.scale * self.shrink < self.floor:
-                if self.scale > self.floor:
-                    self.scale = self.floor
-                    self.n_shrunk += 1
-                else:
-                    self.at_floor += 1
-            else:
-                self.scale *= self.shrink
-                self.n_shrunk += 1
+            rows_failed = len(reasons) > 1 or not reasons[0].startswith("V ")
+            shrunk = self._shrink("scale")
+            if rows_failed:
+                shrunk = self._shrink("beta_scale") or shrunk
+            if not shrunk:
+                self.at_floor += 1
             return False
         self.at_floor = 0
         self._agree_run += 1
-        if self._agree_run >= self.patience and self.scale < 1.0:
-            self.scale = min(1.0, self.scale * self.grow)
+        if self._agree_run >= self.patience:
             self._agree_run = 0
+            self._grow("scale")
+            self._grow("beta_scale")
         return True
+
+    def _shrink(self, name: str) -> bool:
+        """Shrink a scale (and cap its regrowth below where it failed); False at the floor."""
+        now = getattr(self, name)
+        cap = f"_{name}_cap"
+        setattr(self, cap, min(getattr(self, cap), max(self.floor, 0.7 * now)))
+        if now <= self.floor:
+            return False
+        setattr(self, name, max(self.floor, now * self.shrink))
+        self.n_shrunk += 1
+        return True
+
+    def _grow(self, name: str) -> None:
+        """Grow a scale toward its cap; the cap itself rises after a long agreeing stretch."""
+        now = getattr(self, name)
+        cap = f"_{name}_cap"
+        ceiling = getattr(self, cap)
+        if now < ceiling:
+            setattr(self, name, min(ceiling, now * self.grow))
+        else:
+            held = f"_{name}_held"
+            setattr(self, held, getattr(self, held) + 1)
+            if getattr(self, held) >= 4:
+                setattr(self, held, 0)
+                setattr(self, cap, min(1.0, ceiling * self.grow))
 
 
 def as_step_size(step_size: Any) -> float | AdaptiveStepSize:
@@ -265,12 +311,10 @@ def as_step_size(step_size: Any) -> float | AdaptiveStepSize:
     if isinstance(step_size, str):
         if step_size == "auto":
             return AdaptiveStepSize()
-        raise InvalidArgumentError(
-            f"step_size must be a positive number or 'auto', got the string {step_size!r}"
+        raise InvalidTypeError(
+            f"step_size must be a real number or 'auto', got the string {step_size!r}"
             + (" (give the number itself, not a string)" if _is_number_text(step_size) else ""))
-    x = _number(step_size, "step_size", low=0.0, high=math.inf, high_open=True)
-    assert x is not None
-    return x
+    return check_positive(step_size, "step_size")
 
 
 def _is_number_text(text: str) -> bool:
@@ -279,3 +323,125 @@ def _is_number_text(text: str) -> bool:
     except ValueError:
         return False
     return True
+
+
+def _diameter(input_set: Any) -> float:
+    try:
+        lo, hi = input_set.bounding_box()
+        span = np.asarray(hi, dtype=np.float64) - np.asarray(lo, dtype=np.float64)
+        span = span[np.isfinite(span)]
+        return float(np.linalg.norm(span)) if span.size else math.inf
+    except Exception:  # noqa: BLE001 - no box: the probe falls back to the gradient's size
+        return math.inf
+
+
+def _apply(jac: Any, du: FloatArray) -> FloatArray:
+    """``J du`` for a matrix, a sparse matrix or a sensitivity operator."""
+    matvec = getattr(jac, "matvec", None)
+    if callable(matvec) and not isinstance(jac, np.ndarray) and not hasattr(jac, "tocsr"):
+        return np.asarray(matvec(du), dtype=np.float64).ravel()
+    return np.asarray(jac @ du, dtype=np.float64).ravel()
+
+
+def _curvature_metric(ctrl: Any, u: FloatArray, y: FloatArray, jac: Any, f: FloatArray) -> None:
+    """A diagonal metric ``G = diag(h)`` from the model's curvature of ``Phi~`` at the start.
+
+    ``h_i`` estimates the diagonal of ``grad^2 Phi~`` by two probes ``f(u + t d) - f(u)`` along
+    random sign vectors ``d`` scaled by the input set's box (exact for a separable cost,
+    such as a grid's set-point cost), with the output predicted by the sensitivity. Entries
+    are clipped to ``[1e-3, 1] * max h`` (non-convex or flat directions get the smallest), so
+    that ``G`` is SPD and its condition number at most 1e3. The paper's guarantees hold for
+    any SPD metric (Lemma 5 with ``lambda_min(G)``); the metric only equalizes the cost's
+    curvature across inputs, so one step size suits them all. Skipped (identity) above
+    2000 inputs, where a dense metric would cost the step more than it saves.
+    """
+    p = u.size
+    if p > 2000:
+        return
+    try:
+        lo, hi = ctrl.problem.input_set.bounding_box()
+        width = np.asarray(hi, dtype=np.float64) - np.asarray(lo, dtype=np.float64)
+    except Exception:  # noqa: BLE001
+        width = np.ones(p)
+    width = np.where(np.isfinite(width) & (width > 0), width, 1.0)
+    rng = np.random.default_rng(12345)
+    est = np.zeros(p)
+    for _ in range(2):
+        d = rng.choice([-1.0, 1.0], size=p) * width * 1e-4
+        y2 = y + _apply(jac, d)
+        try:
+            f2 = np.asarray(ctrl.cost_gradient(u + d, y2, jac), dtype=np.float64)
+        except Exception:  # noqa: BLE001 - a probe that fails leaves the identity
+            return
+        est += (f2 - f) / d / 2.0
+    if not np.all(np.isfinite(est)):
+        return
+    top = float(est.max())
+    if not top > 0:
+        return
+    h = np.clip(est, 1e-3 * top, top)
+    ctrl._metric = np.diag(h)
+    ctrl._metric_auto = True
+
+
+def guarded_step(ctrl: Any, u_in: Any, y_in: Any) -> Any:
+    """One step of ``ProjectedGradient`` under the safeguard ``ctrl.safeguard``.
+
+    Judges the previous step from the measurement ``(u, y)`` it led to, sets this step's
+    alpha and damping beta, takes the step on whichever strategy is bound, and keeps its
+    prediction (V, violation, output rows) for the next call.
+    """
+    guard: AdaptiveStepSize = ctrl.safeguard
+    u, y = ctrl._step_inputs(u_in, y_in)
+    problem = ctrl.problem
+    has_rows = problem.n_output_constraints > 0
+    rows_now = ctrl.output_row_values(y) if has_rows else None
+    # violations below the dead zone (output units) are met: V and the violation test ignore them
+    viol = float(np.maximum(rows_now - guard.dead_zone, 0.0).sum()) if rows_now is not None else 0.0
+    phi = float(problem.cost.fun(u, y))
+    if guard._pending is not None:
+        v_new = phi + guard.xi * viol  # the xi the prediction used
+        noise = 1e-9 * (abs(guard._pending[0]) + abs(v_new)) + 1e-12
+        guard.judge(v_new=v_new, viol_sum_new=viol, rows_new=rows_now, noise=noise)
+    jac = ctrl.sensitivity(u)
+    f = ctrl.cost_gradient(u, y, jac)
+    if guard.alpha0 is None:
+        if not ctrl._metric_given and guard.metric == "curvature":
+            _curvature_metric(ctrl, u, y, jac, f)
+        g = ctrl.metric(u)
+        direction = -np.linalg.solve(np.asarray(g.toarray() if hasattr(g, "toarray") else g), f) \
+            if ctrl._metric is not None else -f
+
+        def gradient(t: float) -> FloatArray:
+            du = t * direction
+            y2 = y + _apply(jac, du)
+            return np.asarray(ctrl.cost_gradient(u + du, y2, jac), dtype=np.float64)
+
+        guard.start(f=f, direction=direction, gradient=gradient,
+                    diameter=_diameter(problem.input_set))
+    alpha = guard.alpha
+    damping = ctrl._damping_user * guard.beta
+    if (damping == 1.0) != (ctrl.damping == 1.0) and ctrl._compiled is not None:
+        ctrl._leave_compiled_step()  # the lean call has no damping: bind the form again
+    ctrl.damping = damping
+    if ctrl._working is not None:
+        ctrl._working.qp.damp = ctrl.damped_row_values if damping < 1.0 else None
+    ctrl.step_size = alpha
+    if ctrl._compiled is not None:
+        info = ctrl._compiled.step(u, y, alpha)
+    else:
+        ctrl._step_index += 1
+        info = ctrl._project(u, y, jac, f, alpha)
+    du = info.u_next - u
+    dv_pred = float(f @ du)
+    rows_pred = None
+    if rows_now is not None:
+        dy = _apply(jac, du)
+        rows_pred = ctrl.output_row_values(y + dy)
+    mu = info.output_multipliers
+    mu_max = float(np.max(mu, initial=0.0)) if mu.size else 0.0
+    xi = max(guard.xi, 2.0 * mu_max)
+    beta = guard.beta
+    guard.predicted(v_start=phi + xi * viol, dv_pred=dv_pred - xi * beta * viol, viol_sum=viol,
+                    beta=beta, rows_now=rows_now, rows_pred=rows_pred, mu_max=mu_max)
+    return info
