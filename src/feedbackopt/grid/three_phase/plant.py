@@ -48,8 +48,10 @@ class ThreePhaseGridPlant(GridPlant):
         unit is one input channel on its phase; a balanced ``sgen`` is one channel split
         equally over the phases unless its phases are named (``"abc"``: one channel
         per phase).
+    losses, source_power : bool
+        Outputs of the balanced plant only: True is an error naming ``phases=1``.
     **engine_options
-        ``tolerance``, ``max_iterations``.
+        ``tolerance``, ``max_iterations`` (for pandapower also ``numba``).
 
     Attributes
     ----------
