@@ -254,11 +254,14 @@ def test_source_and_sink_from_the_online_commands_tables(world, server):
             "timeout": 0.5}
     problem = world["problem"]
     source = from_config(conn, role="source", problem=problem, shared=shared)
-    sink = from_config({**conn, "max_rate": 100.0, "stale_after": 30.0, "p_max": 50.0},
-                       role="sink", problem=problem, shared=shared)
+    sink = from_config({**conn, "stale_after": 30.0, "p_max": 50.0}, role="sink",
+                       problem=problem, shared=shared)
     try:
         assert sink.fleet is source.fleet and sink.source is source  # one connection
-        assert sink.guard.stale_after == 30.0 and sink.guard.max_rate.tolist() == [100.0] * 8
+        assert sink.guard.stale_after == 30.0
+        rated = from_config({**conn, "max_rate": 100.0}, role="sink", problem=problem,
+                            shared=shared)
+        assert rated.guard.max_rate.tolist() == [100.0] * 8  # (a wall-clock rate limit)
         ctrl = fo.ProjectedGradient(problem, 0.5, sensitivity=world["jac"])
         result = online.Runner(ctrl, source, sink, period=1.0, u0=world["u0"],
                                clock=online.SimulatedClock(), handle_signals=False,
