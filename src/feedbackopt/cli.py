@@ -53,6 +53,8 @@ _DEBUG_HINT = "rerun with --debug for the traceback"
 
 #: whether the command line being parsed asked for --json (set by :func:`main`)
 _JSON_REQUESTED: ContextVar[bool] = ContextVar("feedbackopt_json_requested", default=False)
+#: the words of the command line being parsed (for the parser's error messages)
+_WORDS: ContextVar[tuple[str, ...]] = ContextVar("feedbackopt_words", default=())
 
 
 class _Parser(argparse.ArgumentParser):
@@ -70,10 +72,32 @@ class _Parser(argparse.ArgumentParser):
         finds the error), the JSON error object ``{"status": "error", "message": ...}`` is
         printed on stdout first, as for every other error.
         """
+        prog = self.prog
+        if message.startswith("unrecognized arguments: ") and self.subcommand_parsers:
+            # argparse reports a subcommand's unknown flag from the top level: say it as the
+            # subcommand's, whose --help lists its flags, with the closest flag it has
+            sub = next((self.subcommand_parsers[w] for w in _WORDS.get()
+                        if w in self.subcommand_parsers), None)
+            if sub is not None:
+                prog = sub.prog
+                message += _closest_flags(sub, message.removeprefix("unrecognized arguments: "))
         if _JSON_REQUESTED.get():
             print(json.dumps({"status": "error", "message": _one_line(message)}))
-        self.exit(EXIT_ERROR, f"{self.prog}: error: {_one_line(message)} "
-                              f"(see '{self.prog} --help')\n")
+        self.exit(EXIT_ERROR, f"{prog}: error: {_one_line(message)} (see '{prog} --help')\n")
+
+
+def _closest_flags(parser: argparse.ArgumentParser, unknown: str) -> str:
+    """``" (did you mean --v-max?)"`` for unknown flags close to one of ``parser``'s, or ""."""
+    import difflib
+
+    flags = [o for action in parser._actions for o in action.option_strings if o.startswith("--")]
+    given = [w.split("=", 1)[0] for w in unknown.split() if w.startswith("-")]
+    hints = []
+    for flag in given:
+        close = difflib.get_close_matches(flag, flags, n=1, cutoff=0.7)
+        if close:
+            hints.append(f"{close[0]} for {flag}" if len(given) > 1 else close[0])
+    return f" (did you mean {', '.join(hints)}?)" if hints else ""
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -183,10 +207,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     words = list(sys.argv[1:] if argv is None else argv)
     token = _JSON_REQUESTED.set(_wants_json(parser, words))
+    words_token = _WORDS.set(tuple(words))
     try:
         args = parser.parse_args(words)
     finally:
         _JSON_REQUESTED.reset(token)
+        _WORDS.reset(words_token)
     if getattr(args, "_run", None) is None:
         parser.print_help(sys.stderr)
         return EXIT_ERROR
