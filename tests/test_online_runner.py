@@ -363,3 +363,30 @@ def test_bad_types(example):
     r.run(1)
     with pytest.raises(InvalidArgumentError, match="resume"):
         r.run(1)
+
+
+def test_a_hanging_blocking_read_is_given_up_at_the_timeout(example):
+    import time
+
+    io = online.PlantIO(example.plant)
+    calls = {"n": 0}
+
+    class Blocking:
+        jacobian = staticmethod(ex.jacobian)
+
+        def read(self):
+            calls["n"] += 1
+            if calls["n"] == 2:
+                time.sleep(0.6)  # hangs for several periods
+            return io.read()
+
+    t0 = time.monotonic()
+    res = online.Runner(controller(example), Blocking(), io, period=0.1, u0=U0,
+                        read_timeout=0.05).run(12)
+    took = time.monotonic() - t0
+    # the hung read is late, and so are the ticks while it still hangs (no read beside it)
+    assert res.faults["late"] >= 3
+    assert any("has not returned yet" in e[3] for e in res.events)
+    assert res.n_ticks == 13 and res.n_steps == 13 - 1 - res.faults["late"]
+    assert calls["n"] == 13 - (res.faults["late"] - 1)
+    assert took < 13 * 0.1 + 1.0  # the loop kept its schedule: no tick waited for the read

@@ -26,11 +26,12 @@ from .._validation import as_vector, check_int, check_positive, worst_row
 from ..controllers.base import Controller, StepInfo
 from ..errors import InvalidArgumentError, InvalidTypeError, MissingSensitivityError
 from ..simulate import _call_back, _check_input, _controller_step, _observe, _RunEnd
+from ._blocking import BlockingCall, StillRunning
 from ._record import Record
 from .clocks import Clock, WallClock
 from .faults import MissingPolicy, Screen, check_applied
 from .log import LogWriter, log_segments
-from .protocols import PlantIO, labels_of
+from .protocols import PlantIO, is_async_source, labels_of
 from .result import FAULTS, OnlineResult
 
 FloatArray = NDArray[np.float64]
@@ -97,8 +98,9 @@ class Runner:
         refused (:func:`~feedbackopt.online.resume` appends to it).
     read_timeout : float, optional
         A measurement that arrives later than this after the tick began is ``late``: dropped,
-        the set-point held. An asyncio read is cancelled at the timeout on a real clock; a
-        blocking read is only judged when it returns (give it its own timeout).
+        the set-point held. On a real clock an asyncio read is cancelled at the timeout, and a
+        blocking read runs in a daemon thread and is given up at the timeout (no second read
+        starts while it hangs; its late answer is dropped).
     missing : {"skip", "hold"}
         What a measurement with NaN entries does: skip the step, or use each entry's last
         good value if it is at most ``hold_periods`` periods old.
@@ -291,6 +293,7 @@ class _RunState:
         self.n_ticks = 0
         self.faulty_in_a_row = 0
         self.writer: LogWriter | None = None
+        self.blocking_read: BlockingCall | None = None
         self.names = _Names(runner.input_labels, runner.output_labels)
         dual = ctrl.dual_state()
         self.n_dual = 0 if dual is None else int(np.asarray(dual).size)
@@ -462,7 +465,14 @@ class _RunState:
         r = self.r
         timeout = r.read_timeout if getattr(r.clock, "real", False) else None
         try:
-            raw = await _call(r.source.read, timeout=timeout)
+            if timeout is not None and not is_async_source(r.source):
+                if self.blocking_read is None:
+                    self.blocking_read = BlockingCall(r.source.read)
+                raw = await self.blocking_read(timeout)
+            else:
+                raw = await _call(r.source.read, timeout=timeout)
+        except StillRunning:
+            return None, "late", "the previous read has not returned yet (no new read started)"
         except TimeoutError:
             return None, "late", f"no measurement within read_timeout = {r.read_timeout:g} s"
         except Exception as exc:  # noqa: BLE001 - a failed read is a fault, the loop goes on
