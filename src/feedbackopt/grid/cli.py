@@ -172,8 +172,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                      help="when the power-flow sensitivity is recomputed: every-step (default), "
                           "fixed (once, at the start), or an integer N (every N steps)")
     limits = parser.add_argument_group("tuning and limits (one run and --day)")
-    limits.add_argument("--step-size", type=positive_float, default=0.5, metavar="A",
-                        help="alpha (default 0.5: with the peer's c2 = 1 a Newton step)")
+    limits.add_argument("--step-size", type=_step_size_arg, default="auto", metavar="A",
+                        help="alpha, or auto (default: projected-gradient's safeguarded step "
+                             "size; 0.5 for the other algorithms)")
     limits.add_argument("--dual-step-size", type=positive_float, default=None, metavar="G",
                         help=f"gamma of primal-dual, in one run and in --day (default "
                              f"{DEFAULT_DUAL_STEP_SIZE:g})")
@@ -375,6 +376,16 @@ def _load(network: Any, say: Say) -> Any:
         raise InvalidArgumentError(f"{label}: {text}") from exc
 
 
+def _step_size_arg(text: str) -> float | str:
+    """An argparse ``type`` for --step-size: ``auto`` or a finite number > 0."""
+    return "auto" if text == "auto" else positive_float(text)
+
+
+def _check_step_size(value: Any, say: Say) -> None:
+    if value != "auto":
+        _check_number(value, "step_size", say)
+
+
 def _check_number(value: Any, name: str, say: Say, *, integer: bool = False,
                   low: float = 0.0) -> None:
     ok = (not isinstance(value, bool) and isinstance(value, (int, float, np.integer, np.floating))
@@ -422,7 +433,7 @@ def _check_solver(solver: Any, say: Say) -> None:
         raise type(exc)(f"{say('solver')}: {text}") from exc
 
 
-def _make_controller(algorithm: str, problem: Any, step_size: float, sensitivity: Any,
+def _make_controller(algorithm: str, problem: Any, step_size: float | str, sensitivity: Any,
                      given: dict[str, Any], say: Say) -> Any:
     """The registered controller, with the options its constructor takes."""
     from ..controllers import controller_options
@@ -451,6 +462,8 @@ def _make_controller(algorithm: str, problem: Any, step_size: float, sensitivity
         raise InvalidArgumentError(
             f"{say('algorithm')} {algorithm} needs the option {missing[0]!r}, which this "
             "command does not set")
+    if step_size == "auto" and not hasattr(cls, "safeguard") and algorithm != "projected-gradient":
+        step_size = 0.5  # a controller without the safeguard: the former default
     return cls(problem, step_size, **kwargs)
 
 
@@ -473,7 +486,7 @@ def _plant(network: Any, engine: str, transformer_loading: str | None, say: Say)
 
 
 def _prepare(network: Any, *, say: Say, algorithm: str = "projected-gradient",
-             step_size: float = 0.5, dual_step_size: float | None = None,
+             step_size: float | str = "auto", dual_step_size: float | None = None,
              penalty_weight: float | None = None, v_min: float | None = None,
              v_max: float | None = None, max_loading: float | None = None,
              engine: str | None = None, max_iter: int = 1000, tol: float = 1e-6,
@@ -501,7 +514,7 @@ def _prepare(network: Any, *, say: Say, algorithm: str = "projected-gradient",
     if transformer_loading is not None and engine != "power-grid-model":
         raise InvalidArgumentError(
             f"{say('transformer_loading')} applies to {say('engine')} power-grid-model only")
-    _check_number(step_size, "step_size", say)
+    _check_step_size(step_size, say)
     _check_number(max_iter, "max_iter", say, integer=True)
     _check_number(tol, "tol", say)
     for name, value in (("dual_step_size", dual_step_size), ("penalty_weight", penalty_weight)):
@@ -585,7 +598,8 @@ def _execute(prep: _Prepared, say: Say) -> dict[str, Any]:
     }
 
 
-def run_network(network: Any, *, algorithm: str = "projected-gradient", step_size: float = 0.5,
+def run_network(network: Any, *, algorithm: str = "projected-gradient",
+                step_size: float | str = "auto",
                 dual_step_size: float | None = None, penalty_weight: float | None = None,
                 v_min: float | None = None, v_max: float | None = None,
                 max_loading: float | None = None, engine: str | None = None,
@@ -602,8 +616,9 @@ def run_network(network: Any, *, algorithm: str = "projected-gradient", step_siz
     algorithm : str
         A registered controller (:func:`feedbackopt.controllers.controller_names`):
         "projected-gradient" (the paper's), "primal-dual", "penalty".
-    step_size : float
-        alpha.
+    step_size : float or "auto"
+        alpha; ``"auto"`` (default) is projected-gradient's safeguarded step size
+        (:class:`~feedbackopt.controllers.step_size.AdaptiveStepSize`), 0.5 for the others.
     dual_step_size : float, optional
         gamma, for a controller that takes ``dual_step_size`` (default 2000).
     penalty_weight : float, optional
@@ -697,7 +712,7 @@ def run_day(network: Any, *, intervals: int = 96, steps_per_interval: int = 5,
 
 
 def _day(network: Any, *, say: Say, intervals: int = 96, steps_per_interval: int = 5,
-         step_size: float = 0.5, dual_step_size: float = 2000.0, facets: int = 16,
+         step_size: float | str = 0.5, dual_step_size: float = 2000.0, facets: int = 16,
          v_min: float | None = None, v_max: float | None = None,
          max_loading: float | None = None, profile: str = "synthetic") -> dict[str, Any]:
     """run_day, with the options named by ``say``."""
@@ -715,6 +730,8 @@ def _day(network: Any, *, say: Say, intervals: int = 96, steps_per_interval: int
 
     for name, value in (("intervals", intervals), ("steps_per_interval", steps_per_interval)):
         _check_number(value, name, say, integer=True)
+    if step_size == "auto":
+        step_size = 0.5  # the day keeps a constant alpha for every strategy (comparable)
     _check_number(step_size, "step_size", say)
     _check_number(dual_step_size, "dual_step_size", say)
     if isinstance(facets, bool) or not isinstance(facets, (int, np.integer)) or facets < 4:
