@@ -13,6 +13,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from ._tracking import TrackingSummary, dynamic_regret, tracking_error, tracking_summary
 from ._validation import as_vector, check_int, check_positive
 from .problem import Problem
 from .sensitivity_check import (
@@ -26,6 +27,10 @@ FloatArray = NDArray[np.float64]
 MapLike = Callable[[FloatArray], ArrayLike]
 
 __all__ = [
+    "TrackingSummary",
+    "tracking_error",
+    "dynamic_regret",
+    "tracking_summary",
     "KKTResidual",
     "kkt_residual",
     "StepSizeBound",

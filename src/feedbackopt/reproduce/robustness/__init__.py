@@ -39,7 +39,8 @@ def run_study(out: Path | str, *, quick: bool = False,
     out : path
         The folder (created if missing).
     quick : bool
-        A coarse grid of errors and shorter budgets (a smoke test).
+        A coarse grid of errors and shorter budgets (a smoke test). ``lv_97bus`` always runs
+        the coarse grid.
     cases : tuple of str
         A subset of ``("paper", "lv_97bus")``.
     command : str, optional
@@ -67,7 +68,9 @@ def run_study(out: Path | str, *, quick: bool = False,
              for c in cases]
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", UserWarning)  # RLS excitation notes, relaxed steps
-        rows = run_all(built, perturbations(quick=quick))
+        # lv_97bus: the coarse grid always (a grid step costs ~100x the example's)
+        rows = run_all(built, {c.name: perturbations(quick=quick or c.name == "lv_97bus")
+                               for c in built})
     cmd = command or ("feedbackopt reproduce robustness --out DIR" + (" --quick" if quick else ""))
     files = [write_csv(rows, folder / "robustness.csv"),
              *write_figures(rows, folder),

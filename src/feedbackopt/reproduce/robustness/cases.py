@@ -48,6 +48,9 @@ class Case:
         The end of the segment ``u_star + t (far_point - u_star)`` of the frozen models.
     settings : dict
         Scheme -> (controller name, options, number of steps).
+    base_at_star : bool
+        The scaled, rotated and random models perturb the constant ``J(u_star)`` instead of
+        ``J(u)`` (the grid: a dense ``J(u)`` every step would dominate the study's time).
     """
 
     name: str
@@ -60,6 +63,14 @@ class Case:
     relative_gap: bool
     far_point: FloatArray
     settings: dict[str, tuple[str, dict[str, Any], int]] = field(default_factory=dict)
+    base_at_star: bool = False
+
+    def base_model(self) -> Jacobian:
+        """The model the scaled, rotated and random perturbations start from."""
+        if not self.base_at_star:
+            return self.jacobian
+        jac = np.array(self.jacobian(self.u_star), dtype=np.float64)
+        return lambda u: jac
 
     def reduced_cost(self, u: FloatArray) -> float:
         """``Phi~(u) = Phi(u, h(u))`` through the plant."""
@@ -98,7 +109,8 @@ def lv_97bus_case(*, quick: bool = False) -> Case:
 
     The reference optimum is the new scheme with the exact sensitivity converged to a step
     residual of 1e-10 (its KKT residual is reported with the study); the far point of the
-    frozen models is ``u = 0`` (no PV injection).
+    frozen models is ``u = 0`` (no PV injection). The scaled, rotated and random models perturb
+    the linearization at the optimum, held constant.
     """
     from ... import grid
     from ...controllers import ProjectedGradient
@@ -108,13 +120,13 @@ def lv_97bus_case(*, quick: bool = False) -> Case:
     problem = grid.grid_problem(plant, v_max=1.05, max_loading=1.0, facets=32)
     u0 = plant.initial_input()
     jac = plant.jacobian
-    ref = run_loop(plant, ProjectedGradient(problem, 0.5, sensitivity=jac), u0, 3000, tol=1e-10)
+    ref = run_loop(plant, ProjectedGradient(problem, 0.5), u0, 3000, tol=1e-10)
     u_star = ref.u[-1]
-    n_new, n_saddle = (150, 300) if quick else (600, 1500)
+    n_new, n_saddle = (150, 300) if quick else (300, 600)
     return Case(
         name="lv_97bus", problem=problem, plant=plant, jacobian=jac, u0=u0, u_star=u_star,
         cost_star=float(problem.cost.fun(u_star, plant.apply(u_star))), relative_gap=True,
-        far_point=np.zeros_like(u0),
+        far_point=np.zeros_like(u0), base_at_star=True,
         settings={"new scheme": ("projected-gradient", {"step_size": 0.5}, n_new),
                   "saddle point": ("primal-dual", {"step_size": 0.5, "dual_step_size": 2000.0},
                                    n_saddle)})
@@ -152,13 +164,17 @@ def _rotation(p: int, degrees: float, seed: int = 0) -> FloatArray:
 
 
 def _scaled(factor: float) -> Callable[[Case], Any]:
-    return lambda case: (lambda u: factor * case.jacobian(u))
+    def make(case: Case) -> Any:
+        base = case.base_model()
+        return lambda u: factor * np.asarray(base(u))
+    return make
 
 
 def _rotated(degrees: float) -> Callable[[Case], Any]:
     def make(case: Case) -> Any:
         rot = _rotation(case.problem.n_inputs, degrees)
-        return lambda u: case.jacobian(u) @ rot
+        base = case.base_model()
+        return lambda u: np.asarray(base(u)) @ rot
     return make
 
 
@@ -166,9 +182,10 @@ def _random(error: float) -> Callable[[Case], Any]:
     def make(case: Case) -> Any:
         n, p = case.problem.n_outputs, case.problem.n_inputs
         noise = np.random.default_rng(1).standard_normal((n, p))
+        base = case.base_model()
 
         def model(u: FloatArray) -> FloatArray:
-            jac = np.asarray(case.jacobian(u), dtype=np.float64)
+            jac = np.asarray(base(u), dtype=np.float64)
             # entrywise relative error: J_ij (1 + error E_ij), E standard normal (seed 1)
             return jac * (1.0 + error * noise)
         return model

@@ -54,7 +54,7 @@ class LoopRecord:
 
 
 def run_loop(plant: Any, controller: Any, u0: ArrayLike, n_steps: int, *,
-             tol: float = 1e-9) -> LoopRecord:
+             tol: float = 1e-9, hold: int = 1) -> LoopRecord:
     """Run ``y_k = plant(u_k)``, ``u_{k+1} = controller.step(u_k, y_k)`` for at most ``n_steps``.
 
     The plant and the controller are reset first; a learned sensitivity observes every pair
@@ -72,6 +72,9 @@ def run_loop(plant: Any, controller: Any, u0: ArrayLike, n_steps: int, *,
         The budget of controller steps.
     tol : float
         Convergence: ``||u+ - u|| <= tol (1 + ||u||)`` and violation ``<= tol``.
+    hold : int
+        Steps in a row the convergence test must pass (more than one for a dynamic plant,
+        whose state may still move while the input rests).
 
     Returns
     -------
@@ -88,6 +91,7 @@ def run_loop(plant: Any, controller: Any, u0: ArrayLike, n_steps: int, *,
     controller.observe(u, y)
     us, ys, viol = [u], [y], [problem.output_violation(y)]
     status, message = "max_steps", ""
+    held = 0
     for _ in range(int(n_steps)):
         try:
             u_next = np.asarray(controller.step(u, y).u_next, dtype=np.float64)
@@ -104,6 +108,10 @@ def run_loop(plant: Any, controller: Any, u0: ArrayLike, n_steps: int, *,
         ys.append(y)
         viol.append(problem.output_violation(y))
         if moved <= tol * (1.0 + float(np.linalg.norm(u))) and viol[-1] <= tol:
-            status = "converged"
-            break
+            held += 1
+            if held >= hold:
+                status = "converged"
+                break
+        else:
+            held = 0
     return LoopRecord(np.array(us), np.array(ys), np.array(viol), status, message)

@@ -103,8 +103,6 @@ def run_one(case: Case, scheme: str, pert: Perturbation) -> dict[str, Any]:
     error, at_star = _model_error(case, model)
     options = dict(opts)
     step_size = options.pop("step_size")
-    if name == "projected-gradient":
-        options["on_infeasible"] = "relax"
     ctrl = make_controller(name, case.problem, step_size=step_size, sensitivity=model, **options)
     rec = run_loop(case.plant, ctrl, case.u0, n_steps)
     u = rec.u[-1]
@@ -121,13 +119,19 @@ def run_one(case: Case, scheme: str, pert: Perturbation) -> dict[str, Any]:
             "kkt_residual_true": float(kkt), **pred}
 
 
-def run_all(cases: list[Case], perts: list[Perturbation],
+def run_all(cases: list[Case], perts: list[Perturbation] | dict[str, list[Perturbation]],
             progress: Any = None) -> list[dict[str, Any]]:
-    """Every case, scheme and perturbation; rows with a ``safe`` flag (see :data:`SAFE_TRANSIENT`)."""
+    """Every case, scheme and perturbation; rows with a ``safe`` flag (see :data:`SAFE_TRANSIENT`).
+
+    ``perts`` is one list for every case or a dict case name -> list. The new scheme runs with
+    its default ``on_infeasible="raise"``: a model that makes the step QP infeasible ends the
+    run with ``InfeasibleStepError`` as its status (not safe).
+    """
     rows: list[dict[str, Any]] = []
     for case in cases:
+        case_perts = perts[case.name] if isinstance(perts, dict) else perts
         for scheme in case.settings:
-            mine = [run_one(case, scheme, p) for p in perts]
+            mine = [run_one(case, scheme, p) for p in case_perts]
             if progress is not None:
                 progress(case.name, scheme)
             exact = [r for r in mine if r["family"] == "scaled" and r["size"] == 1.0]
