@@ -148,7 +148,14 @@ def check_callable(value: Any, name: str) -> Callable[..., Any]:
 
 
 def check_positive(value: Any, name: str, *, allow_zero: bool = False) -> float:
-    """Return ``value`` as a float, requiring it to be finite and positive."""
+    """Return ``value`` as a float, requiring it to be finite and positive.
+
+    A string is refused even when it reads as a number (``"0.1"``): ``float()`` would
+    accept it silently, and a number given as text is a mistake of the caller's.
+    """
+    if isinstance(value, (str, bytes)):
+        raise InvalidTypeError(f"{name} must be a real number, got the string {value!r}"
+                               + (" (give the number itself)" if _reads_as_number(value) else ""))
     try:
         x = float(value)
     except (TypeError, ValueError) as exc:
@@ -159,6 +166,14 @@ def check_positive(value: Any, name: str, *, allow_zero: bool = False) -> float:
         want = "a finite number >= 0" if allow_zero else "a finite number > 0"
         raise InvalidArgumentError(f"{name} must be {want}, got {value!r}")
     return x
+
+
+def _reads_as_number(text: str | bytes) -> bool:
+    try:
+        float(text)
+    except ValueError:
+        return False
+    return True
 
 
 def check_int(value: Any, name: str, *, minimum: int = 1) -> int:

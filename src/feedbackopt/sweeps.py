@@ -323,4 +323,4 @@ def _progress(items: Sequence[Any], enabled: bool, total: int) -> Any:
         return items
     from tqdm.auto import tqdm
 
-    return tqdm(items, total=total, leave=False)
+    return tqdm(items, total=total, leave=False, disable=None)  # None: on a terminal only

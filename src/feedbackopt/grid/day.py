@@ -432,7 +432,7 @@ def _run_day(plant: GridPlant, strategy: str, prof: pd.DataFrame | DayProfile, t
 
 
 def plot_day(results: list[DayResult], *, v_max: float | None = None,
-             title: str | None = None) -> Figure:
+             max_loading: float = 1.0, title: str | None = None) -> Figure:
     """Voltage, transformer loading, curtailment and reactive power over the day.
 
     Parameters
@@ -440,7 +440,10 @@ def plot_day(results: list[DayResult], *, v_max: float | None = None,
     results : list of DayResult
         One per strategy.
     v_max : float, optional
-        Upper voltage limit to draw.
+        Upper voltage limit to draw (with its legend entry).
+    max_loading : float
+        The transformer loading limit to draw, as a fraction (1.0 = 100 %; with its legend
+        entry).
     title : str, optional
         Figure title.
 
@@ -450,6 +453,9 @@ def plot_day(results: list[DayResult], *, v_max: float | None = None,
     """
     from matplotlib.figure import Figure
 
+    from .._validation import check_positive
+
+    max_loading = check_positive(max_loading, "max_loading")
     fig = Figure(figsize=(8.0, 9.0), layout="constrained")
     ax = fig.subplots(4, 1, sharex=True)
     for r in results:
@@ -460,7 +466,9 @@ def plot_day(results: list[DayResult], *, v_max: float | None = None,
         ax[3].plot(h, np.sum(r.q, axis=1), label=r.strategy)
     if v_max is not None:
         ax[0].axhline(v_max, color="grey", ls="--", lw=0.8, label=f"limit {v_max:g} pu")
-    ax[1].axhline(1.0, color="grey", ls="--", lw=0.8)
+    ax[1].axhline(max_loading, color="grey", ls="--", lw=0.8,
+                  label=f"limit {100 * max_loading:g} %")
+    ax[1].legend(loc="best", fontsize="small")
     ax[0].set_ylabel("max |V| (pu)")
     ax[1].set_ylabel("transformer loading")
     ax[2].set_ylabel("curtailed P (kW)")

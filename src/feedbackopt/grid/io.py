@@ -406,6 +406,18 @@ def _read_pandapower_json(path: Path) -> Any:
     return net
 
 
+def _did_you_mean(name: str, known: list[str]) -> str:
+    """``"; did you mean 'x'?"`` for the closest known name (case ignored), or ""."""
+    import difflib
+
+    lower = {k.lower(): k for k in known}
+    close = difflib.get_close_matches(name.lower(), list(lower), n=1, cutoff=0.75)
+    if not close:  # every word of the name in a known one ("cigre_mv": create_cigre_network_mv)
+        words = [w for w in re.split(r"[_\W]+", name.lower()) if w]
+        close = sorted((k for k in lower if words and all(w in k for w in words)), key=len)[:1]
+    return f"; did you mean {lower[close[0]]!r}?" if close else ""
+
+
 def _pandapower_networks(name: str) -> Any:
     import inspect
 
@@ -414,10 +426,13 @@ def _pandapower_networks(name: str) -> Any:
     pn = require_module("pandapower.networks", "grid")
     func = None if name.startswith("_") else getattr(pn, name, None)
     if func is None or not inspect.isfunction(func):
+        shipped = sorted(p.stem for p in DATA_DIR.glob("*.json"))
         raise InvalidArgumentError(
             f"network {name!r} is neither a file, a shipped example "
-            f"({', '.join(sorted(p.stem for p in DATA_DIR.glob('*.json')))}), a function "
+            f"({', '.join(shipped)}), a function "
             "of pandapower.networks nor a SimBench grid code (e.g. 1-MV-rural--0-sw)"
+            + _did_you_mean(name, shipped + [n for n, f in vars(pn).items()
+                                             if not n.startswith("_") and inspect.isfunction(f)])
         )
     try:
         net = func()

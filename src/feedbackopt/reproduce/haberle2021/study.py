@@ -25,7 +25,7 @@ def _progress(total: int, enabled: bool) -> tuple[Callable[[str], None], Callabl
         return (lambda what: None), (lambda: None)
     from tqdm.auto import tqdm
 
-    bar = tqdm(total=total, desc="haberle2021", unit="task")
+    bar = tqdm(total=total, desc="haberle2021", unit="task", disable=None)  # on a terminal only
 
     def tick(what: str) -> None:
         bar.set_postfix_str(what)

@@ -151,7 +151,8 @@ def tuning_sweep(reference: ReferenceOptimum, *, quick: bool = False, progress: 
     if progress:
         from tqdm.auto import tqdm
 
-        bar = tqdm(total=alphas.size + gammas.size * rhos.size, desc="tuning sweep", leave=False)
+        bar = tqdm(total=alphas.size + gammas.size * rhos.size, desc="tuning sweep", leave=False,
+                   disable=None)  # None: on a terminal only, no \r updates in a piped log
     new_it, new_v, ratio = np.empty(alphas.size), np.empty(alphas.size), np.empty(alphas.size)
     for i, a in enumerate(alphas):
         res = simulate(ex.plant, make_study_controller("new scheme", ex.problem, a), np.array(u0),
