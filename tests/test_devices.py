@@ -229,6 +229,31 @@ def test_the_sink_falls_back_on_stale_measurements_a_stopped_controller_and_clos
         fleet.close()
 
 
+def test_the_inverters_revert_by_themselves_when_the_controllers_process_is_gone(world, server):
+    fleet = _fleet(server)
+    safe = np.concatenate([world["u0"][:4] * 0.5, np.zeros(4)])
+    sink = SunSpecSink(fleet, safe_setpoint=safe, revert_after=3.0)
+    u = world["u0"].copy()
+    u[4:] = -1.0
+    np.testing.assert_allclose(sink.write(u), u, atol=0.005)
+    assert {(a, c) for _, a, c in server.writes} >= {fleet.address(1, 704, "VarSetRvrtTms")}
+    fleet.close()  # no watchdog, no close(): only the inverters' own timers remain
+    time.sleep(0.3)
+    np.testing.assert_allclose(server.injections(), u, atol=0.005)  # not yet
+    deadline = time.monotonic() + 10.0
+    while time.monotonic() < deadline and not np.allclose(server.injections(), safe, atol=0.005):
+        time.sleep(0.05)
+    np.testing.assert_allclose(server.injections(), safe, atol=0.005)
+    # a controller that comes back takes over again (its writes restart the timers)
+    fleet = _fleet(server)
+    try:
+        sink = SunSpecSink(fleet, safe_setpoint=safe, revert_after=1.0)
+        np.testing.assert_allclose(sink.write(u), u, atol=0.005)
+        np.testing.assert_allclose(server.injections(), u, atol=0.005)
+    finally:
+        fleet.close()
+
+
 def test_bad_arguments_are_named(world):
     with pytest.raises(InvalidArgumentError, match="loopback"):
         InverterFleetServer(world["plant"], host="0.0.0.0")

@@ -22,6 +22,7 @@
     stale_after = 30.0             # seconds; the safe set-point when measurements are older
     safe_setpoint = [20.9, 41.29, 9.57, 12.02, 0.0, 0.0, 0.0, 0.0]
     watchdog = 10.0                # seconds without a write: the safe set-point
+    revert_after = 60              # the inverters' own revert timers (model 704), seconds
 
 An error names the key (``sink.max_rate must be a number > 0 or a list of numbers``).
 """
@@ -41,7 +42,8 @@ _CONNECTION = {"type", "host", "port", "unit_ids", "timeout", "retries"}
 SOURCE_KEYS = _CONNECTION | {"v_nominal"}
 #: the keys of a ``[sink]`` table of type "sunspec"
 SINK_KEYS = _CONNECTION | {"unit_scale", "p_min", "p_max", "q_min", "q_max", "max_rate",
-                           "safe_setpoint", "stale_after", "read_back", "watchdog"}
+                           "safe_setpoint", "stale_after", "read_back", "watchdog",
+                           "revert_after"}
 
 
 def _number(table: Mapping[str, Any], role: str, key: str, *, positive: bool = True,
@@ -163,6 +165,7 @@ def from_config(table: Mapping[str, Any], *, role: str, problem: Any,
         sink = SunSpecSink(fleet, unit_scale=_number(table, role, "unit_scale", default=1e3) or 1e3,
                            max_rate=max_rate, safe_setpoint=safe, stale_after=stale_after,
                            source=source if stale_after is not None else None,
+                           revert_after=_number(table, role, "revert_after"),
                            read_back=read_back, **limits)
     except InvalidArgumentError as exc:
         raise InvalidArgumentError(f"[sink]: {exc}") from exc

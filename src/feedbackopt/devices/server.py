@@ -3,7 +3,9 @@
 Each inverter is one Modbus unit id with its own SunSpec map at 40000: ``SunS``, model 1
 (common), 701 (DER AC measurement), 702 (DER capacity), 704 (DER AC controls), end model.
 A write to model 704 (the active power limit ``WMaxLimPct`` and the reactive power set-point
-``VarSet``, with their enables) changes the unit's injection; the server then runs the
+``VarSet``, with their enables) changes the unit's injection, and 704's revert timers
+(``WMaxLimPctRvrtTms``, ``VarSetRvrtTms``) return a unit to its revert values when no new
+set-point came in time; the server then runs the
 :class:`~feedbackopt.grid.GridPlant`'s power flow and publishes every unit's W, Var, VA, PF,
 A and phase voltages in model 701. For tests and demos it can drop and delay replies and fail
 register writes on request (:meth:`InverterFleetServer.inject`).
@@ -15,6 +17,7 @@ import asyncio
 import ipaddress
 import math
 import threading
+import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from functools import partial
@@ -106,6 +109,8 @@ class _Unit:
         regs += [END_MODEL, 0]
         self.registers = regs
         self.ratings = ratings
+        self.last_set = {"WMaxLimPct": 0.0, "VarSet": 0.0}  # monotonic time of the last write
+        self.reverted = {"WMaxLimPct": False, "VarSet": False}
         self._init_points()
 
     def address(self, model: int, point: str) -> int:
@@ -155,8 +160,40 @@ class _Unit:
             self.set(704, name, sf)
         for name, value in (("WMaxLimPctEna", 0), ("WMaxLimPct", unscaled(100.0, -2)),
                             ("VarSetEna", 0), ("VarSetMod", _VARS_MODE), ("VarSet", 0),
-                            ("WSetEna", 0), ("PFWInjEna", 0), ("PFWAbsEna", 0)):
+                            ("WSetEna", 0), ("PFWInjEna", 0), ("PFWAbsEna", 0),
+                            ("WMaxLimPctRvrtTms", 0), ("VarSetRvrtTms", 0),
+                            ("WMaxLimPctRvrtRem", 0), ("VarSetRvrtRem", 0)):
             self.set(704, name, value)
+
+    def touch(self, address: int, count: int, now: float) -> None:
+        """Restart the revert timer of a set-point written in ``[address, address + count)``."""
+        for name in self.last_set:
+            a = self.address(704, name)
+            if address <= a < address + count:
+                self.last_set[name] = now
+                self.reverted[name] = False
+
+    def revert(self, now: float) -> bool:
+        """Apply the revert values of model 704 whose timer ran out; True if one did.
+
+        SunSpec 704: after ``<ctl>RvrtTms`` seconds (0: never) without a new ``<ctl>``
+        write, the unit takes ``<ctl>Rvrt`` and ``<ctl>EnaRvrt``; ``<ctl>RvrtRem`` counts down.
+        """
+        changed = False
+        for ctl in ("WMaxLimPct", "VarSet"):
+            tms = self.get(704, f"{ctl}RvrtTms") or 0
+            if tms <= 0:
+                continue
+            left = tms - (now - self.last_set[ctl])
+            self.set(704, f"{ctl}RvrtRem", max(int(math.ceil(left)), 0))
+            if left <= 0 and not self.reverted[ctl]:
+                self.reverted[ctl] = True
+                for point in (ctl, f"{ctl}Ena"):
+                    value = self.get(704, f"{ctl}Rvrt" if point == ctl else f"{ctl}EnaRvrt")
+                    if value is not None and value != self.get(704, point):
+                        self.set(704, point, value)
+                        changed = True
+        return changed
 
     def writable(self, address: int, count: int) -> bool:
         """True if every register in ``[address, address + count)`` belongs to an RW point."""
@@ -296,6 +333,7 @@ class InverterFleetServer:
                 self.writes.append((unit_id, address, count))
                 i = address - unit.base
                 unit.registers[i:i + count] = [int(v) for v in set_values]
+                unit.touch(address, count, time.monotonic())
                 self._update()
         if faults.delay > 0 and faults.hits(unit_id):
             faults.delay -= 1
@@ -305,6 +343,15 @@ class InverterFleetServer:
             off = unit.base - start_address
             registers[off:off + len(unit.registers)] = unit.registers
         return None
+
+    async def _revert_timers(self) -> None:
+        """Run the units' revert timers (model 704) every 50 ms."""
+        while True:
+            await asyncio.sleep(0.05)
+            with self._lock:
+                now = time.monotonic()
+                if any([u.revert(now) for u in self.units.values()]):
+                    self._update()
 
     def _trace_packet(self, sending: bool, data: bytes) -> bytes:
         if sending and self.faults.drop > 0 and len(data) > 6 and self.faults.hits(data[6]):
@@ -362,7 +409,11 @@ class InverterFleetServer:
                 ready.set()
                 return
             ready.set()
-            await self._server.serving
+            watch = asyncio.ensure_future(self._revert_timers())
+            try:
+                await self._server.serving
+            finally:
+                watch.cancel()
 
         def run() -> None:
             loop = asyncio.new_event_loop()

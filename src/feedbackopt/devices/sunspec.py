@@ -40,10 +40,13 @@ from .safety import SetpointGuard
 FloatArray = NDArray[np.float64]
 
 __all__ = ["SunSpecFleet", "SunSpecSource", "SunSpecSink", "DeviceError", "read_ratings",
-           "SINK_POINTS"]
+           "SINK_POINTS", "REVERT_POINTS"]
 
 #: the only points of model 704 the sink ever writes
 SINK_POINTS = ("WMaxLimPctEna", "WMaxLimPct", "VarSetEna", "VarSetMod", "VarSet")
+#: and, with ``revert_after``, the revert values and timers of the same controls
+REVERT_POINTS = ("WMaxLimPctRvrt", "WMaxLimPctEnaRvrt", "WMaxLimPctRvrtTms", "VarSetRvrt",
+                 "VarSetEnaRvrt", "VarSetRvrtTms")
 _READ_BACK = ("WMaxLimPctEna", "WMaxLimPct", "VarSetEna", "VarSetMod", "VarSet",
               "WMaxLimPct_SF", "VarSet_SF")
 _VARS_MODE = 4
@@ -329,6 +332,11 @@ class SunSpecSink:
         set-point instead of ``u``.
     source : SunSpecSource, optional
         Whose measurement age counts.
+    revert_after : float, optional
+        Seconds (whole, >= 1) after which each inverter itself returns to the safe set-point
+        when no new set-point arrives: model 704's revert timers (``WMaxLimPctRvrtTms``,
+        ``VarSetRvrtTms``) with the safe set-point as revert values, written at the first
+        write. Unlike the watchdog, this outlives the controller's process.
     read_back : bool
         Read model 704 back after writing and return what the inverters hold.
     clock : callable, optional
@@ -347,11 +355,15 @@ class SunSpecSink:
                  p_max: Any = None, q_min: Any = None, q_max: Any = None,
                  max_rate: Any = None, safe_setpoint: Any = None,
                  stale_after: float | None = None, source: SunSpecSource | None = None,
-                 read_back: bool = True, clock: Callable[[], float] | None = None) -> None:
+                 revert_after: float | None = None, read_back: bool = True,
+                 clock: Callable[[], float] | None = None) -> None:
         if not (math.isfinite(unit_scale) and unit_scale > 0):
             raise InvalidArgumentError(f"unit_scale must be > 0 (W per input unit), got {unit_scale!r}")
         if stale_after is not None and source is None:
             raise InvalidArgumentError("stale_after needs source= (whose measurements go stale)")
+        if revert_after is not None and not (math.isfinite(revert_after) and revert_after >= 1):
+            raise InvalidArgumentError(f"revert_after must be >= 1 second, got {revert_after!r}")
+        self.revert_after = None if revert_after is None else int(math.ceil(revert_after))
         self.fleet, self.unit_scale, self.source = fleet, float(unit_scale), source
         self.read_back = bool(read_back)
         self.clock = clock or time.monotonic
@@ -385,7 +397,8 @@ class SunSpecSink:
                                             np.clip(np.zeros(m), lower[m:], upper[m:])])
         self.guard = SetpointGuard(lower, upper, safe_setpoint=safe_setpoint, max_rate=max_rate,
                                    stale_after=stale_after)
-        self.allowed = {(u, *fleet.address(u, 704, name)) for u in ids for name in SINK_POINTS}
+        points = SINK_POINTS + (REVERT_POINTS if self.revert_after is not None else ())
+        self.allowed = {(u, *fleet.address(u, 704, name)) for u in ids for name in points}
         self.labels = [f"p[{u}]" for u in ids] + [f"q[{u}]" for u in ids]
         self._enabled: set[int] = set()
         self.n_writes = self.n_write_failures = self.n_fallbacks = 0
@@ -424,6 +437,18 @@ class SunSpecSink:
                 out[m + k] = 0.0
         return out
 
+    def _arm_revert(self, uid: int, k: int, sfs: dict[str, Any]) -> None:
+        """Write the safe set-point as the unit's revert values and start its timers."""
+        m = len(self.fleet.unit_ids)
+        safe = self.guard.safe_setpoint
+        self._write(uid, "WMaxLimPctRvrt", max(unscaled(
+            100.0 * safe[k] * self.unit_scale / self.w_max[k], sfs["WMaxLimPct_SF"]), 0))
+        self._write(uid, "VarSetRvrt", unscaled(safe[m + k] * self.unit_scale, sfs["VarSet_SF"]))
+        for name in ("WMaxLimPctEnaRvrt", "VarSetEnaRvrt"):
+            self._write(uid, name, 1)
+        for name in ("WMaxLimPctRvrtTms", "VarSetRvrtTms"):
+            self._write(uid, name, int(self.revert_after or 0))
+
     def _send(self, target: FloatArray) -> tuple[FloatArray, int]:
         """Write ``target`` to every unit; returns what they hold and how many failed."""
         m = len(self.fleet.unit_ids)
@@ -437,6 +462,8 @@ class SunSpecSink:
                 var = unscaled(target[m + k] * self.unit_scale, sfs["VarSet_SF"])
                 if uid not in self._enabled:
                     self._write(uid, "VarSetMod", _VARS_MODE)
+                    if self.revert_after is not None:
+                        self._arm_revert(uid, k, sfs)
                 self._write(uid, "WMaxLimPct", max(pct, 0))
                 self._write(uid, "VarSet", var)
                 if uid not in self._enabled:
