@@ -137,6 +137,8 @@ class LogWriter:
         full_meta = dict(meta, version=LOG_VERSION, segment=index)
         self.schema = pa.schema(cols, metadata={META_KEY: json.dumps(full_meta).encode()})
         self._pa = pa
+        self._names = self.schema.names
+        self._struct = pa.struct(list(self.schema))
         self._fsync = fsync
         self._file = open(self.segment, "wb")  # noqa: SIM115 - closed by close()
         self._writer = pa.ipc.new_stream(self._file, self.schema)
@@ -154,8 +156,9 @@ class LogWriter:
         values += _floats(row.get("mu"), len(self._mu)) + _floats(row.get("dual"), len(self._dual))
         faults = row.get("faults", ())
         values += [name in faults for name in FAULTS]
-        arrays = [self._pa.array([v], type=f.type) for v, f in zip(values, self.schema, strict=True)]
-        self._writer.write_batch(self._pa.record_batch(arrays, schema=self.schema))
+        # one conversion of the whole row (a struct) is several times cheaper than one per column
+        row_struct = self._pa.array([dict(zip(self._names, values, strict=True))], type=self._struct)
+        self._writer.write_batch(self._pa.RecordBatch.from_struct_array(row_struct))
         self._file.flush()
         if self._fsync:
             os.fsync(self._file.fileno())
