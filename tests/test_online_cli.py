@@ -200,3 +200,17 @@ def test_dashboard_command_serves_a_log(tmp_path):
         if proc.poll() is None:
             proc.kill()
     assert proc.returncode == 0
+
+
+def test_a_yaml_configuration_is_the_same_loop(tmp_path, capsys):
+    pytest.importorskip("yaml")
+    log = tmp_path / "log"
+    text = (f"problem: {{example: haberle2021}}\ncontroller: {{algorithm: primal-dual, step_size: 0.1, "
+            f"dual_step_size: 0.5}}\nrun: {{period: 1.0, clock: simulated, n_steps: 5, u0: [0.9, -0.9], "
+            f"log: '{log}'}}\n")
+    assert main(["online", write(tmp_path, text, "run.yaml")]) == 0
+    assert capsys.readouterr().out.startswith("max_steps: 6 ticks, 5 steps")
+    assert main(["online", write(tmp_path, text.replace("period: 1.0", "period: fast"), "b.yml")]) == 2
+    assert "run.period must be a number > 0, got 'fast'" in capsys.readouterr().err
+    assert main(["online", write(tmp_path, "run: [1, 2", "c.yaml")]) == 2
+    assert "not valid YAML" in capsys.readouterr().err

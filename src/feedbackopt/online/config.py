@@ -43,7 +43,7 @@ from typing import Any
 
 import numpy as np
 
-from ..errors import FeedbackOptError, InvalidArgumentError
+from ..errors import FeedbackOptError, InvalidArgumentError, MissingDependencyError
 
 __all__ = ["OnlineConfig", "build", "load_config"]
 
@@ -78,12 +78,12 @@ class OnlineConfig:
 
 
 def load_config(path: str | os.PathLike[str]) -> OnlineConfig:
-    """Read and check a TOML configuration of an online loop.
+    """Read and check a TOML (or YAML: ``.yaml``/``.yml``, with PyYAML) configuration.
 
     Parameters
     ----------
     path : path-like
-        The TOML file.
+        The TOML or YAML file (the same sections and keys).
 
     Returns
     -------
@@ -100,12 +100,31 @@ def load_config(path: str | os.PathLike[str]) -> OnlineConfig:
         text = p.read_text(encoding="utf-8")
     except OSError as exc:
         raise InvalidArgumentError(f"{p}: {exc.strerror or exc}") from None
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise InvalidArgumentError(f"{p}: not valid TOML: {exc}") from None
+    if p.suffix.lower() in (".yaml", ".yml"):
+        data = _load_yaml(text, p)
+    else:
+        try:
+            data = tomllib.loads(text)
+        except tomllib.TOMLDecodeError as exc:
+            raise InvalidArgumentError(f"{p}: not valid TOML: {exc}") from None
     check_keys(data, str(p))
     return OnlineConfig(data, str(p))
+
+
+def _load_yaml(text: str, path: Path) -> dict[str, Any]:
+    try:
+        import yaml
+    except ImportError:
+        raise MissingDependencyError(f"{path}: a YAML configuration needs PyYAML: "
+                                     "pip install 'feedbackopt[online]' (or use TOML)") from None
+    try:
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        raise InvalidArgumentError(f"{path}: not valid YAML: {' '.join(str(exc).split())}") from None
+    if not isinstance(data, dict):
+        raise InvalidArgumentError(f"{path}: a configuration is a mapping of sections, got "
+                                   f"{type(data).__name__}")
+    return data
 
 
 def check_keys(data: Mapping[str, Any], where: str) -> None:
