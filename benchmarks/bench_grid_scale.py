@@ -15,12 +15,20 @@ beforehand, in another process):
 * **dense** (``factorized=False``): the whole ``dy/du`` every step, the QP over the rows
   that screening keeps (what the controllers did before the factorized path).
 
-Medians over the steps after the first (whose set-up is given apart).
+The factorized path runs the issue's problem (``grid_problem(plant, v_min=0.95,
+v_max=1.05, max_loading=1.0)``, 32 facets) from the start state until ``--tol``: the
+headline is the **mean per step over the whole run** (first step included), with the
+**median of steady steps** (all after the first) and the mean CPU time per step beside it;
+each net twice, the working-set QP structured (:mod:`feedbackopt._qp.structured`) and DAQP
+on the working set as it is, in separate processes. The dense path: medians over the steps
+after the first. The results go to ``benchmarks/results/bench_grid_scale.json`` with the
+load average before and after each run.
 
 Usage::
 
-    python benchmarks/bench_grid_scale.py [--nets CODE ...] [--steps 10] [--plot FILE]
-        [--json FILE] [--timeout 900] [--dense-max-buses N]
+    python benchmarks/bench_grid_scale.py [--nets CODE ...] [--steps 2000] [--tol 1e-6]
+        [--qp both|structured|daqp] [--dense-steps 10] [--plot FILE] [--json FILE]
+        [--timeout 3600] [--dense-max-buses N]
 
 BLAS single-threaded (set before numpy is imported). Needs simbench.
 """
@@ -173,8 +181,17 @@ def measure(path: Path, steps: int) -> dict[str, Any]:
     return out
 
 
-def measure_factorized(path: Path, steps: int) -> dict[str, Any]:
-    """The closed loop on the factorized path, in its own process (its own peak memory).
+def measure_factorized(path: Path, steps: int, tol: float = 1e-6, facets: int = 32,
+                       structured: bool = True) -> dict[str, Any]:
+    """The closed loop on the factorized path from the start state, in its own process.
+
+    The issue's problem (``grid_problem(plant, v_min=0.95, v_max=1.05, max_loading=1.0,
+    facets=facets)``), run from the start state until ``tol`` or ``steps``. The headline is
+    the mean per step over the whole run (first step included); the median of the steady
+    steps (all after the first) is given beside it, and so is the mean CPU time per step
+    (``time.process_time``: what a loaded machine inflates least). ``structured``: the
+    working-set QP in the reduced space of the capability polygons
+    (:mod:`feedbackopt._qp.structured`), or DAQP on the working set as it is.
 
     ``ProjectedGradient`` with ``PowerFlowSensitivity(plant, factorized=True)``: per step
     one power flow, one sparse LU (the sensitivity), the adjoint rows of the working set,
@@ -184,13 +201,17 @@ def measure_factorized(path: Path, steps: int) -> dict[str, Any]:
     """
     import feedbackopt as fo
     from feedbackopt import grid
+    from feedbackopt.controllers.steps import working_set
 
+    working_set.STRUCTURED = structured
+    load_before = os.getloadavg()[0]
     network = pickle.loads(path.read_bytes())
     plant = grid.GridPlant(network)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         t = time.perf_counter()
-        problem = grid.grid_problem(plant, facets=16)
+        problem = grid.grid_problem(plant, v_min=0.95, v_max=1.05, max_loading=1.0,
+                                    facets=facets)
         ms_problem = 1e3 * (time.perf_counter() - t)
     timers = {"power_flow": 0.0, "factorize": 0.0, "rows": 0.0, "products": 0.0, "step": 0.0}
     n_rows_asked = [0]
@@ -228,32 +249,36 @@ def measure_factorized(path: Path, steps: int) -> dict[str, Any]:
     marks: list[tuple[float, ...]] = []
 
     def mark(*_: Any) -> bool:
-        marks.append((time.perf_counter(), *(timers[k] for k in
-                                              ("power_flow", "factorize", "rows", "products",
-                                               "step"))))
+        marks.append((time.perf_counter(), time.process_time(),
+                      *(timers[k] for k in ("power_flow", "factorize", "rows", "products",
+                                            "step"))))
         return False
 
     mark()
-    res = fo.simulate(plant, ctrl, u_start, steps, tol=1e-9, callback=mark)
+    res = fo.simulate(plant, ctrl, u_start, steps, tol=tol, callback=mark)
     if len(marks) == res.n_steps:
         mark()
-    d = np.diff(np.array(marks), axis=0)
-    later = d[1:] if len(d) > 1 else d
-    med = np.median(later, axis=0)
+    d = 1e3 * np.diff(np.array(marks), axis=0)
+    mean = d.mean(axis=0)
+    steady = np.median(d[1:] if len(d) > 1 else d, axis=0)
     out: dict[str, Any] = {
         "buses": plant.n_buses, "inputs": plant.n_inputs, "outputs": plant.n_outputs,
         "input_rows": problem.input_set.n_rows, "ms_problem": ms_problem,
-        "steps": res.n_steps, "status": res.status,
-        "ms_first_step": 1e3 * float(d[0, 0]) if len(d) else float("nan"),
-        "ms_step": 1e3 * float(med[0]), "ms_power_flow": 1e3 * float(med[1]),
-        "ms_factorize": 1e3 * float(med[2]), "ms_rows": 1e3 * float(med[3]),
-        "ms_products": 1e3 * float(med[4]),
-        "ms_qp_rest": 1e3 * float(med[5] - med[2] - med[3] - med[4]),
-        "kept_rows_last": int(res.n_kept_rows[-1]),
+        "structured": structured, "steps": res.n_steps, "status": res.status,
+        "ms_step_mean": float(mean[0]), "ms_step_median_steady": float(steady[0]),
+        "cpu_ms_step_mean": float(mean[1]), "cpu_ms_step_median_steady": float(steady[1]),
+        "ms_first_step": float(d[0, 0]) if len(d) else float("nan"),
+        "ms_first_10_steps": [round(float(v), 1) for v in d[:10, 0]],
+        "ms_power_flow": float(mean[2]), "ms_factorize": float(mean[3]),
+        "ms_rows": float(mean[4]), "ms_products": float(mean[5]),
+        "ms_qp_rest": float(mean[6] - mean[3] - mean[4] - mean[5]),
+        "kept_rows_first": int(res.n_kept_rows[0]), "kept_rows_last": int(res.n_kept_rows[-1]),
         "rows_per_step": n_rows_asked[0] / max(res.n_steps, 1),
         "final_violation": float(res.violation[-1]),
         "start_violation": float(res.violation[0]),
+        "final_cost": float(res.cost[-1]),
     }
+    out["ms_step"] = out["ms_step_mean"]  # the headline (the mean over the whole run)
     # one power flow alone (the floor), the same engine, median of 10
     u_last = res.u[-1]
     rng = np.random.default_rng(0)
@@ -265,6 +290,8 @@ def measure_factorized(path: Path, steps: int) -> dict[str, Any]:
     out["ms_power_flow_alone"] = 1e3 * float(np.median(pf))
     out["step_over_power_flow"] = out["ms_step"] / out["ms_power_flow_alone"]
     out["peak_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+    out["peak_mb"] = out["peak_rss_mb"]
+    out["load"] = {"before": round(load_before, 2), "after": round(os.getloadavg()[0], 2)}
     if plant.n_buses <= 200:  # the first direction against the dense controller's
         dense = fo.ProjectedGradient(problem, 0.5,
                                      sensitivity=grid.PowerFlowSensitivity(plant, factorized=False),
@@ -305,7 +332,7 @@ def _plot(rows: list[dict[str, Any]], path: Path) -> None:
             ax.annotate(r["net"], (f["buses"], f["ms_step"]), fontsize=6,
                         textcoords="offset points", xytext=(4, -8))
     ax.set_xlabel("buses")
-    ax.set_ylabel("ms per closed-loop step (median)")
+    ax.set_ylabel("ms per closed-loop step (mean over the run)")
     ax.set_title("ProjectedGradient on SimBench nets (PV x 3), power-grid-model")
     ax.legend(fontsize="small")
     fig.savefig(path, dpi=130)
@@ -324,33 +351,38 @@ def _run(args: list[str], timeout: float) -> dict[str, Any]:
     return json.loads(run.stdout.strip().splitlines()[-1])
 
 
+def _fact_line(net: str, f: dict[str, Any], label: str) -> str:
+    if "error" in f or not f:
+        return f"| {net} | {label} | | | | | | | | | {f.get('error', 'not run')[:120]} |"
+    return (f"| {net} | {label} | {f['inputs']} | {f['outputs']} | **{f['ms_step_mean']:.1f}** | "
+            f"{f['ms_step_median_steady']:.1f} | {f['cpu_ms_step_mean']:.1f} | "
+            f"{f['ms_power_flow']:.1f} / {f['ms_factorize']:.1f} / {f['ms_rows']:.1f} / "
+            f"{f['ms_products']:.1f} / {f['ms_qp_rest']:.1f} | {f['ms_first_step']:.0f} | "
+            f"{f['peak_rss_mb']:.0f} | {f['status']} after {f['steps']}, violation "
+            f"{f['start_violation']:.2g} -> {f['final_violation']:.1e} |")
+
+
 def _tables(rows: list[dict[str, Any]], args: argparse.Namespace) -> None:
     print(f"SimBench nets, PV x {args.pv_scale:g}, power-grid-model, BLAS threads 1, "
-          f"{args.steps} closed-loop steps, ProjectedGradient(alpha 0.5, 16-facet capability "
-          "polygons), sensitivity updated every step; medians over the steps after the first\n")
-    print("**Factorized** (`PowerFlowSensitivity(plant, factorized=True)`, the default from "
-          "1e4 entries of dy/du):\n")
-    print("| net | buses | inputs | output rows | step (ms) | power flow / LU / rows / "
-          "products / QP + rest (ms) | one power flow (ms) | step / power flow | rows per step "
-          "| kept rows (last) | first step (ms) | peak memory (MB) | status | first step vs "
-          "dense |")
-    print("|---|---:|---:|---:|---:|---|---:|---:|---:|---:|---:|---:|---|---:|")
+          f"grid_problem(v 0.95-1.05, loading 1.0, {args.facets}-facet capability polygons), "
+          f"ProjectedGradient(alpha 0.5) from the start state until tol {args.tol:g} (at most "
+          f"{args.steps} steps), sensitivity updated every step\n")
+    print("**Factorized** (`PowerFlowSensitivity(plant, factorized=True)`): the mean per step "
+          "over the whole run (first step included) is the headline; beside it the median of "
+          "steady steps (all after the first) and the mean CPU time per step; the parts are "
+          "means per step. QP: the structured QP (capability polygons reduced) or DAQP on the "
+          "working set as it is, each in its own process:\n")
+    print("| net | QP | inputs | output rows | mean ms / step | median of steady steps (ms) | "
+          "mean CPU ms / step | power flow / LU / rows / products / QP + rest (ms) | first "
+          "step (ms) | peak memory (MB) | status |")
+    print("|---|---|---:|---:|---:|---:|---:|---|---:|---:|---|")
     for r in rows:
-        f = r.get("factorized", {})
-        if "error" in f or not f:
-            print(f"| {r['net']} | | | | | | | | | | | | {f.get('error', 'not run')[:120]} | |")
-            continue
-        diff = f.get("first_direction_rel_diff")
-        print(f"| {r['net']} | {f['buses']} | {f['inputs']} | {f['outputs']} | "
-              f"{f['ms_step']:.1f} | {f['ms_power_flow']:.1f} / {f['ms_factorize']:.1f} / "
-              f"{f['ms_rows']:.1f} / {f['ms_products']:.1f} / {f['ms_qp_rest']:.1f} | "
-              f"{f['ms_power_flow_alone']:.1f} | {f['step_over_power_flow']:.1f} | "
-              f"{f['rows_per_step']:.0f} | {f['kept_rows_last']} | {f['ms_first_step']:.0f} | "
-              f"{f['peak_rss_mb']:.0f} | {f['status']} after {f['steps']}, violation "
-              f"{f['start_violation']:.2g} -> {f['final_violation']:.1e} | "
-              f"{'-' if diff is None else f'{diff:.1e}'} |")
-    print("\n**Dense** (`factorized=False`: the whole dy/du every step, the QP over the rows "
-          "that screening keeps):\n")
+        print(_fact_line(r["net"], r.get("factorized", {}), "structured"))
+        if "factorized_daqp" in r:
+            print(_fact_line(r["net"], r["factorized_daqp"], "DAQP"))
+    print(f"\n**Dense** (`factorized=False`: the whole dy/du every step, the QP over the rows "
+          f"that screening keeps; {args.dense_steps} steps, 16-facet polygons; median over the "
+          "steps after the first):\n")
     print("| net | step (ms) | power flow / sensitivity / QP / rest (ms) | step / power flow "
           "| kept rows (last) | peak memory (MB) | status |")
     print("|---|---:|---|---:|---:|---:|---|")
@@ -366,30 +398,54 @@ def _tables(rows: list[dict[str, Any]], args: argparse.Namespace) -> None:
               f"{d['steps']} |")
 
 
+def _figures(rows: list[dict[str, Any]]) -> dict[str, Any]:
+    figures: dict[str, Any] = {}
+    for r in rows:
+        for key, label in (("factorized", "structured QP"), ("factorized_daqp", "DAQP QP")):
+            f = r.get(key, {})
+            if "ms_step_mean" not in f:
+                continue
+            figures[f"{r['net']}: mean ms/step ({label})"] = f["ms_step_mean"]
+            figures[f"{r['net']}: median of steady steps, ms ({label})"] = f["ms_step_median_steady"]
+            figures[f"{r['net']}: peak MB ({label})"] = f["peak_rss_mb"]
+    return figures
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--nets", nargs="+", default=NETS, metavar="GRID_CODE")
     parser.add_argument("--pv-scale", type=float, default=3.0)
-    parser.add_argument("--steps", type=int, default=10, help="closed-loop steps per net")
-    parser.add_argument("--timeout", type=float, default=900.0, help="seconds per net")
+    parser.add_argument("--steps", type=int, default=2000,
+                        help="most closed-loop steps per net (the run stops at --tol)")
+    parser.add_argument("--tol", type=float, default=1e-6, help="simulate's tol")
+    parser.add_argument("--facets", type=int, default=32, help="capability polygon facets")
+    parser.add_argument("--qp", choices=("both", "structured", "daqp"), default="both",
+                        help="the working-set QP: structured, DAQP as it is, or both side by side")
+    parser.add_argument("--dense-steps", type=int, default=10, help="steps of the dense path")
+    parser.add_argument("--timeout", type=float, default=3600.0, help="seconds per net and path")
     parser.add_argument("--dense-max-buses", type=int, default=10**9,
                         help="run the dense path only on nets up to this many buses")
     parser.add_argument("--plot", type=Path, default=None)
     parser.add_argument("--json", type=Path, default=None)
+    parser.add_argument("--results-name", default="bench_grid_scale",
+                        help="benchmarks/results/NAME.json")
     parser.add_argument("--_prepare", nargs=2, help=argparse.SUPPRESS)
     parser.add_argument("--_measure", help=argparse.SUPPRESS)
     parser.add_argument("--_factorized", help=argparse.SUPPRESS)
+    parser.add_argument("--_structured", type=int, default=1, help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args._prepare:
         prepare(args._prepare[0], args.pv_scale, Path(args._prepare[1]))
         return 0
     if args._measure:
-        print(json.dumps(measure(Path(args._measure), args.steps)))
+        print(json.dumps(measure(Path(args._measure), args.dense_steps)))
         return 0
     if args._factorized:
-        print(json.dumps(measure_factorized(Path(args._factorized), args.steps)))
+        print(json.dumps(measure_factorized(Path(args._factorized), args.steps, args.tol,
+                                            args.facets, bool(args._structured))))
         return 0
     rows: list[dict[str, Any]] = []
+    opts = ["--steps", str(args.steps), "--tol", str(args.tol), "--facets", str(args.facets)]
     with tempfile.TemporaryDirectory() as tmp:
         for code in args.nets:
             path = Path(tmp) / f"{code}.pkl"
@@ -402,12 +458,15 @@ def main() -> int:
             if done.returncode != 0:
                 row["factorized"] = {"error": done.stderr.strip().splitlines()[-1]}
                 continue
-            row["factorized"] = _run(["--steps", str(args.steps), "--_factorized", str(path)],
-                                     args.timeout)
-            buses = row["factorized"].get("buses", 0)
+            if args.qp in ("both", "structured"):
+                row["factorized"] = _run([*opts, "--_factorized", str(path)], args.timeout)
+            if args.qp in ("both", "daqp"):
+                row["factorized_daqp"] = _run([*opts, "--_structured", "0", "--_factorized",
+                                               str(path)], args.timeout)
+            buses = (row.get("factorized") or row.get("factorized_daqp") or {}).get("buses", 0)
             if buses <= args.dense_max_buses:
-                row["dense"] = _run(["--steps", str(args.steps), "--_measure", str(path)],
-                                    args.timeout)
+                row["dense"] = _run(["--dense-steps", str(args.dense_steps), "--_measure",
+                                     str(path)], args.timeout)
             else:
                 row["dense"] = {"error": f"not run (--dense-max-buses {args.dense_max_buses})"}
             print(json.dumps(row), file=sys.stderr)
@@ -416,15 +475,17 @@ def main() -> int:
         _plot(rows, args.plot)
     if args.json:
         args.json.write_text(json.dumps(rows, indent=2))
-    write_results("bench_grid_scale", command="python " + " ".join(
+    write_results(args.results_name, command="python " + " ".join(
                       ["benchmarks/bench_grid_scale.py", *sys.argv[1:]]),
-                  figures={f"{r['net']}: factorized ms/step": r["factorized"].get("ms_step")
-                           for r in rows if "ms_step" in r.get("factorized", {})},
+                  figures=_figures(rows),
                   tables={"factorized": [{"net": r["net"], **r.get("factorized", {})} for r in rows],
+                          "factorized_daqp": [{"net": r["net"], **r.get("factorized_daqp", {})}
+                                              for r in rows],
                           "dense": [{"net": r["net"], **r.get("dense", {})} for r in rows]},
-                  notes=f"PV x {args.pv_scale:g}, power-grid-model, BLAS threads 1, "
-                        f"{args.steps} closed-loop steps per net; ms per step is the mean "
-                        "over the run's steps")
+                  notes=f"PV x {args.pv_scale:g}, power-grid-model, BLAS threads 1, from the "
+                        f"start state until tol {args.tol:g} (at most {args.steps} steps); ms "
+                        "per step: the mean over the whole run (ms_step_mean, the headline), "
+                        "the median of steady steps beside it (ms_step_median_steady)")
     return 0
 
 

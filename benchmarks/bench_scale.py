@@ -176,6 +176,31 @@ def _side_by_side(pr: scale_problems.ScaleProblem, solver: str, n_steps: int, re
     return best["s"], best["u"], best["f"], kept, same, dw
 
 
+def whole_run(pr: scale_problems.ScaleProblem, solver: str = "daqp", max_steps: int = 300,
+              tol: float = 1e-9) -> dict[str, Any]:
+    """A fresh controller's closed loop from the start state until the step's residual
+    falls below ``tol``: every step timed, the first (with its set-up) included.
+
+    The headline is the mean per step over the whole run; the median of steady steps (all
+    after the first) beside it.
+    """
+    ctrl = fo.ProjectedGradient(pr.problem, ALPHA, sensitivity=pr.jacobian, solver=solver)
+    u = pr.u0.copy()
+    times = []
+    for _ in range(max_steps):
+        y = pr.h(u)
+        t0 = time.perf_counter()
+        info = ctrl.step(u, y)
+        times.append(time.perf_counter() - t0)
+        u = info.u_next
+        if info.residual < tol:
+            break
+    ms = 1e3 * np.array(times)
+    return {"ms_run_mean": float(ms.mean()),
+            "ms_run_median_steady": float(np.median(ms[1:] if ms.size > 1 else ms)),
+            "ms_run_first": float(ms[0]), "run_steps": int(ms.size)}
+
+
 def _u_ref(pr: scale_problems.ScaleProblem, u: np.ndarray, y: np.ndarray) -> np.ndarray:
     return u - np.asarray(pr.problem.cost.grad_u(u, y))  # grad_u = u - u_ref
 
@@ -228,6 +253,7 @@ def run(sizes: list[int], n_steps: int) -> list[dict[str, Any]]:
                     "kept_rows": float(np.mean(kept)), "peak_mb": _memory(pr, solver),
                     "screened_vs_unscreened": same, "step_vs_floor_answer": dw,
                     "skipped": False,
+                    **(whole_run(pr, solver) if solver == "daqp" else {}),
                 })
                 print(f"{kind:6s} p={p:5d} {solver:8s} {ms:9.3f} ms/step (unscreened {ms_u:9.3f}), "
                       f"floor {ms_f:9.3f} ms, ratio {ms / ms_f:5.2f}, kept {np.mean(kept):7.1f} "
@@ -246,13 +272,14 @@ def run(sizes: list[int], n_steps: int) -> list[dict[str, Any]]:
 def table(rows: list[dict[str, Any]]) -> str:
     head = ("| problem | p | nnz(J) | solver | ms/step (default) | unscreened | floor (bare solver) | "
             "step/floor | unscreened/floor | kept rows (of 2p) | peak MB | exponent in p | "
-            "memory exponent in nnz | max abs(w - floor's) |\n"
-            "|---|---:|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|\n")
+            "memory exponent in nnz | max abs(w - floor's) | mean ms/step over a run from the start "
+            "(steps) | median of steady steps of that run (ms) |\n"
+            "|---|---:|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|\n")
     lines = []
     for r in rows:
         if r["skipped"]:
             lines.append(f"| {r['kind']} | {r['p']} | | {r['solver']} | not run (seconds per step) "
-                         "| | | | | | | | | |")
+                         "| | | | | | | | | | | |")
             continue
         exp = "" if r.get("growth_exponent") is None else f"{r['growth_exponent']:.2f}"
         mem = "" if r.get("memory_exponent_in_nnz") is None else f"{r['memory_exponent_in_nnz']:.2f}"
@@ -261,7 +288,9 @@ def table(rows: list[dict[str, Any]]) -> str:
             f"| {r['kind']} | {r['p']} | {r['nnz']} | {r['solver']}{star} | {r['ms_step']:.3f} | "
             f"{r['ms_step_unscreened']:.3f} | {r['ms_floor']:.3f} | {r['ratio']:.2f} | "
             f"{r['ratio_unscreened']:.2f} | {r['kept_rows']:.0f} | {r['peak_mb']:.1f} | {exp} | {mem} | "
-            f"{r['step_vs_floor_answer']:.0e} |")
+            f"{r['step_vs_floor_answer']:.0e} | " + (
+                f"{r['ms_run_mean']:.3f} ({r['run_steps']}) | {r['ms_run_median_steady']:.3f} |"
+                if "ms_run_mean" in r else " | |"))
     return head + "\n".join(lines) + "\n"
 
 
@@ -397,11 +426,42 @@ def parts(p: int, n_steps: int = 30) -> dict[str, float]:
     return out
 
 
+def _runs_only(sizes: list[int]) -> None:
+    """``--runs``: the whole runs from the start state, with the load average beside them."""
+    import os
+
+    from threadpoolctl import threadpool_limits
+
+    rows = []
+    with threadpool_limits(limits=1):
+        for kind in ("dense", "feeder"):
+            for p in sizes:
+                load = os.getloadavg()[0]
+                r = {"kind": kind, "p": p, "rows": 2 * p,
+                     **whole_run(scale_problems.make(kind, p)), "load_before": round(load, 2)}
+                rows.append(r)
+                print(f"{kind:6s} p={p:5d}: mean {r['ms_run_mean']:8.3f} ms/step over "
+                      f"{r['run_steps']} steps from the start (first {r['ms_run_first']:.1f} ms), "
+                      f"median of steady steps {r['ms_run_median_steady']:.3f} ms, load {load:.1f}",
+                      flush=True)
+    write_results("bench_scale_runs", command="python benchmarks/bench_scale.py --runs "
+                  + " ".join(map(str, sizes)),
+                  figures={f"{r['kind']} p={r['p']}: mean ms/step over a run from the start":
+                           r["ms_run_mean"] for r in rows},
+                  tables={"runs": rows},
+                  notes="ProjectedGradient(alpha 0.5, solver='auto') from the start state until "
+                        "the residual is below 1e-9 (at most 300 steps), every step timed; BLAS "
+                        "threads 1")
+
+
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", default="out/bench_scale", help="output folder")
     parser.add_argument("--quick", action="store_true", help="p = 10, 100, 300 only")
     parser.add_argument("--steps", type=int, default=5, help="timed steps per case")
+    parser.add_argument("--runs", type=int, nargs="+", metavar="P",
+                        help="only the whole runs from the start state (DAQP, dense and feeder) "
+                             "at these p, written to benchmarks/results/bench_scale_runs.json")
     parser.add_argument("--parts", type=int, nargs="+", metavar="P",
                         help="only time the pieces of one dense DAQP step at these p (see parts())")
     args = parser.parse_args(argv)
@@ -414,6 +474,9 @@ def main(argv: list[str] | None = None) -> None:
                 print(f"dense p = {p}, one DAQP step after 30 closed-loop steps (us, least of 7):")
                 for k, v in got.items():
                     print(f"  {k:<28} {v:9.1f}  ({v / got['floor: daqp update + solve']:.2f}x the floor)")
+        return
+    if args.runs:
+        _runs_only(args.runs)
         return
     sizes = [10, 100, 300] if args.quick else [10, 100, 1000, 3000]
     out = Path(args.out)
@@ -434,7 +497,11 @@ def main(argv: list[str] | None = None) -> None:
     print(f"wrote {out}/bench_scale.json, .md, .png in {meta['seconds']:.0f} s")
     done = [r for r in rows if not r["skipped"]]
     write_results("bench_scale" + ("_quick" if args.quick else ""), command=meta["command"],
-                  figures={f"{r['kind']} p={r['p']}: step / floor": r["ratio"] for r in done},
+                  figures={**{f"{r['kind']} p={r['p']}: step / floor": r["ratio"] for r in done},
+                           **{f"{r['kind']} p={r['p']}: mean ms/step over a run from the start":
+                              r["ms_run_mean"] for r in done if "ms_run_mean" in r},
+                           **{f"{r['kind']} p={r['p']}: median of steady steps, ms":
+                              r["ms_run_median_steady"] for r in done if "ms_run_mean" in r}},
                   tables={"scale": rows},
                   notes=f"{args.steps} timed steps per case, BLAS threads 1; solver='auto'")
 

@@ -192,6 +192,7 @@ def test_grid_working_set_step_structured_equals_daqp() -> None:
         try:
             with pytest.MonkeyPatch.context() as mp:
                 mp.setattr(structured.SeparableQP, "solve", counting)
+                mp.setattr(working_set, "STRUCTURED_MIN_INPUTS", 0)  # (108 inputs here)
                 ctrl = fo.ProjectedGradient(problem, 0.5,
                                             sensitivity=grid.PowerFlowSensitivity(
                                                 plant, factorized=True),
@@ -204,3 +205,62 @@ def test_grid_working_set_step_structured_equals_daqp() -> None:
     np.testing.assert_allclose(fast.u, ref.u, rtol=0, atol=1e-7 * np.abs(ref.u).max())
     assert sum(answered) >= 0.8 * (fast.n_steps - 1)  # every step after the first, nearly
     assert ref.violation[-1] < ref.violation[0]
+
+
+def _dense_box_problem(p: int, seed: int = 0):
+    """Random dense plant y = y0 + J u, box U, box Y with a few outputs near their limits
+    and u_ref outside U in places (as benchmarks/scale_problems.py's dense problem)."""
+    import feedbackopt as fo
+
+    rng = np.random.default_rng(seed)
+    jac = rng.normal(size=(p, p)) / np.sqrt(p)
+    u0 = rng.uniform(-0.5, 0.5, size=p)
+    margin = np.where(rng.uniform(size=p) < 0.05, rng.uniform(0.001, 0.02, size=p), 5.0)
+    y0 = rng.normal(scale=0.1, size=p)
+    y = y0 + jac @ u0
+    lower = y - np.where(rng.uniform(size=p) < 0.5, margin, 5.0)
+    upper = y + margin
+    u_ref = rng.uniform(-2.0, 2.0, size=p)
+    cost = fo.Cost(lambda u, y: 0.5 * float((u - u_ref) @ (u - u_ref)),
+                   lambda u, y: u - u_ref, lambda u, y: np.zeros(p))
+    problem = fo.Problem(cost, fo.Box(-np.ones(p), np.ones(p)), fo.Box(lower, upper))
+    return problem, jac, y0, u0
+
+
+def test_dense_box_step_by_active_sets_equals_daqp() -> None:
+    """A dense p = 320 problem with a box U: the closed loop with the warm active-set LDP
+    (controllers/steps/dense.py) takes DAQP's steps, multipliers included, and the LDP
+    answered every step."""
+    import feedbackopt as fo
+    from feedbackopt._qp import ldp
+    from feedbackopt.controllers.steps import dense
+
+    problem, jac, y0, u0 = _dense_box_problem(320)
+    used = []
+    solve = ldp.ldp_active_set
+
+    def counting(*args, **kwargs):  # noqa: ANN002, ANN003, ANN202
+        out = solve(*args, **kwargs)
+        used.append(out is not None)
+        return out
+
+    runs = []
+    for on in (True, False):
+        with pytest.MonkeyPatch.context() as mp:
+            mp.setattr(ldp, "ldp_active_set", counting)
+            mp.setattr(dense, "LDP_MIN_INPUTS", 300 if on else False)
+            ctrl = fo.ProjectedGradient(problem, 0.5, sensitivity=jac)
+            u, infos = u0.copy(), []
+            for _ in range(12):
+                info = ctrl.step(u, y0 + jac @ u)
+                infos.append(info)
+                u = info.u_next
+            runs.append(infos)
+    assert len(used) == 12 and all(used)
+    for a, b in zip(*runs, strict=True):
+        np.testing.assert_allclose(a.direction, b.direction, rtol=0, atol=1e-9)
+        np.testing.assert_allclose(a.output_multipliers, b.output_multipliers, rtol=0,
+                                   atol=1e-7 * max(1.0, np.abs(b.output_multipliers).max()))
+        np.testing.assert_allclose(a.input_multipliers, b.input_multipliers, rtol=0,
+                                   atol=1e-7 * max(1.0, np.abs(b.input_multipliers).max()))
+    assert runs[1][0].active_output.any() and runs[1][0].active_input.any()

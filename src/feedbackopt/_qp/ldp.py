@@ -56,7 +56,8 @@ LDP_MAX_ITER = 4
 
 
 def ldp_active_set(c: FloatArray, zlo: FloatArray, zhi: FloatArray, a: FloatArray,
-                   lo: FloatArray, hi: FloatArray, sb: FloatArray, sr: FloatArray
+                   lo: FloatArray, hi: FloatArray, sb: FloatArray, sr: FloatArray,
+                   max_iter: int | None = None
                    ) -> tuple[FloatArray, FloatArray, FloatArray, int] | None:
     """``min 1/2 |z|^2 + c'z  s.t.  zlo <= z <= zhi,  lo <= a z <= hi`` by a primal-dual
     active-set iteration (semismooth Newton on the KKT conditions), warm-started.
@@ -67,7 +68,8 @@ def ldp_active_set(c: FloatArray, zlo: FloatArray, zhi: FloatArray, a: FloatArra
     whose multiplier has the wrong sign and adds the violated ones (of the rows at most as
     many as are active, the most violated first). Returns ``(z, lam_bounds, lam_rows,
     iterations)`` with DAQP's signs once the KKT conditions hold, or None when the guess
-    repeats, the Gram matrix is singular or :data:`LDP_MAX_ITER` is reached.
+    repeats, the Gram matrix is singular or ``max_iter`` (default :data:`LDP_MAX_ITER`)
+    iterations are reached.
     """
     import scipy.linalg as sla
 
@@ -78,7 +80,7 @@ def ldp_active_set(c: FloatArray, zlo: FloatArray, zhi: FloatArray, a: FloatArra
     sr[(sr < 0) & ~np.isfinite(lo)] = 0.0
     scale = 1.0 + float(np.max(np.abs(c), initial=0.0))
     seen: set[bytes] = set()
-    for it in range(1, LDP_MAX_ITER + 1):
+    for it in range(1, (LDP_MAX_ITER if max_iter is None else max_iter) + 1):
         key = sb.tobytes() + sr.tobytes()
         if key in seen:
             return None

@@ -13,6 +13,14 @@ exceed this bound is inactive at the solution of the full QP and can be dropped.
 finite bound exists (a polyhedral U with many inputs), the rows are found by constraint
 generation: solve with a working set, check all rows with one product ``M J w``, add the
 violated ones, solve again, until none is. Both rules give the step of the full QP.
+
+Active sets. With a box U, the identity metric, dense rows and at least
+:data:`LDP_MIN_INPUTS` inputs, the QP over all rows is first tried by
+:func:`feedbackopt._qp.ldp.ldp_active_set`, warm-started from the last step's active set
+(at the first step from the box's clip of ``-f``): a few Cholesky factorizations of the
+active rows' Gram matrix instead of DAQP's one-constraint-at-a-time iterations over
+hundreds of active bounds, the answer verified on the full QP. Where it gives no verified
+answer, DAQP solves the step as before.
 """
 
 from __future__ import annotations
@@ -23,7 +31,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ... import _kernels
-from ..._qp import StepQP, resolve_solver
+from ..._qp import DUAL_TOL, PRIMAL_TOL, StepQP, resolve_solver, verify_solution
 from ...errors import SolverError
 from ..base import _is_sparse
 
@@ -36,6 +44,11 @@ IntArray = NDArray[np.intp]
 Solution = tuple[FloatArray, FloatArray]
 
 __all__ = ["DenseStep"]
+
+#: the active-set LDP (module docstring) from this many inputs on (False: never)
+LDP_MIN_INPUTS: int | bool = 300
+#: ... and at most this many of its iterations per step (each one Gram factorization)
+LDP_MAX_ITER = 30
 
 
 class DenseStep:
@@ -76,6 +89,7 @@ class DenseStep:
         self._rows_cache: Any = None
         self.last_step: tuple[FloatArray, IntArray] | None = None
         self.n_projected = 0  # steps whose input was projected back onto U (Lemma 2)
+        self.ldp_sides: tuple[FloatArray, FloatArray] | None = None  # last active sides
 
     # -- set up at the first step ----------------------------------------------------------------
     def choose_backend(self, jac: Any) -> None:
@@ -381,6 +395,9 @@ class DenseStep:
         when the QP is infeasible.
         """
         c = self.c
+        fast = self._ldp_solve(u, f, rows, my)
+        if fast is not None:  # (all rows kept: the compiled step, DAQP's, is not bound)
+            return fast, np.arange(c._n_out_rows)
         if keep is None and self.qp is not None and self.qp_key is None and not self.sparse:
             # the hot path of small dense problems: the workspace as it is, all rows
             lower, upper = self.qp_bounds(u, my, None)
@@ -429,6 +446,39 @@ class DenseStep:
                 return (w, signed), keep
             keep = np.union1d(keep, np.flatnonzero(bad))
         raise SolverError("constraint generation did not settle")  # pragma: no cover
+
+    def _ldp_solve(self, u: FloatArray, f: FloatArray, rows: Any, my: FloatArray
+                   ) -> Solution | None:
+        """The QP over all rows by the warm active-set LDP (module docstring), or None."""
+        c = self.c
+        p = c.problem.n_inputs
+        if (LDP_MIN_INPUTS is False or p < LDP_MIN_INPUTS or not c._input_is_box
+                or c._metric_given or c._metric_fun is not None or self.sparse
+                or not isinstance(rows, np.ndarray) or c._n_in_rows):
+            return None
+        from ..._qp.ldp import ldp_active_set
+
+        lower, upper = self.qp_bounds(u, my, None)
+        lower, upper = lower.copy(), upper.copy()  # (the compiled passes reuse the buffers)
+        r = self.qp_rows(rows, None)
+        if self.ldp_sides is None:  # the box's clip of the unconstrained step
+            sb = np.where(-f > upper[:p], 1.0, np.where(-f < lower[:p], -1.0, 0.0))
+            sr = np.zeros(r.shape[0])
+        else:
+            sb, sr = (a.copy() for a in self.ldp_sides)
+        got = ldp_active_set(f, lower[:p], upper[:p], r, lower[p:], upper[p:], sb, sr,
+                             max_iter=LDP_MAX_ITER)
+        if got is None:
+            self.ldp_sides = None
+            return None
+        lam = np.concatenate((got[1], got[2]))
+        res = verify_solution(c._metric if c._metric is not None else np.eye(p), f, r, lower,
+                              upper, got[0], lam, p)
+        if not (res[0] <= PRIMAL_TOL and res[1] <= DUAL_TOL and res[2] <= DUAL_TOL):
+            self.ldp_sides = None
+            return None
+        self.ldp_sides = (np.sign(got[1]), np.sign(got[2]))
+        return got[0], lam
 
     def _solve_once(self, f: FloatArray, metric: Any, rows: Any, u: FloatArray, my: FloatArray,
                     keep: IntArray | None) -> Any:
