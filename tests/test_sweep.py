@@ -53,3 +53,31 @@ def test_process_and_dask_backends_agree() -> None:
     with distributed.Client(processes=False, n_workers=1, threads_per_worker=2,
                             dashboard_address=None) as client:
         _compare(serial, fo.sweep(haberle2021.run, GRID, backend="dask", client=client))
+
+
+def crashing_run(step_size: float, crash: int = 0) -> fo.Result:
+    """The paper's example, or (crash != 0) a run that kills its worker with that exit code."""
+    import os
+
+    if crash:
+        os._exit(crash)
+    return haberle2021.run(step_size=step_size, n_steps=200)
+
+
+def test_a_run_that_kills_its_worker_is_found_and_the_others_complete() -> None:
+    """os._exit breaks a process pool: the lost runs run again, each alone; the culprit is
+    'crashed' with its exit code, the 7 others give the serial sweep's rows."""
+    params = [{"step_size": a} for a in (0.05, 0.1, 0.15, 0.2, 0.25, 0.3, 0.35, 0.4)]
+    params[2] = {"step_size": 0.15, "crash": 7}
+    res = fo.sweep(crashing_run, params, backend="processes", n_workers=2, keep_results=True)
+    statuses = [r["status"] for r in res.rows]
+    assert statuses[2] == "crashed" and res.rows[2]["exit_code"] == 7
+    assert "exit code 7" in res.rows[2]["message"]
+    assert res.n_failed == 1 and res.results[2] is None
+    others = [p for i, p in enumerate(params) if i != 2]
+    serial = fo.sweep(crashing_run, others)
+    done = [r for i, r in enumerate(res.rows) if i != 2]
+    for a, b in zip(done, serial.rows, strict=True):
+        assert a["status"] == b["status"] != "error"
+        np.testing.assert_array_equal(a["u_final"], b["u_final"])
+    assert all(isinstance(r, fo.Result) for i, r in enumerate(res.results) if i != 2)

@@ -158,8 +158,8 @@ class SweepResult:
 
     @property
     def n_failed(self) -> int:
-        """Runs that raised or were lost (status "error")."""
-        return sum(r["status"] == "error" for r in self.rows)
+        """Runs that raised, were lost (status "error") or killed their worker ("crashed")."""
+        return sum(r["status"] in ("error", "crashed") for r in self.rows)
 
 
 def sweep(
@@ -203,8 +203,12 @@ def sweep(
     -------
     SweepResult
         One row per parameter set, in order. A run that raised has status "error" and its
-        message; a run whose worker died (or whose answer could not travel back) is marked
-        status "error", message "lost: ..."; every completed row is kept. With
+        message. On the "processes" backend a run that kills its worker (``os._exit``, a
+        crash in native code) breaks the pool: the runs it took down with it are run again,
+        each in a process of its own, and the culprit is marked status "crashed" with the
+        worker's ``exit_code``; every other run completes. On the other backends a run whose
+        worker died (or whose answer could not travel back) is marked status "error",
+        message "lost: ..."; every completed row is kept. With
         ``keep_results``, a Result that cannot be pickled is None and its row says why.
 
     Raises
@@ -235,15 +239,12 @@ def sweep(
         outs = [_call(run, p, keep_results, threads)
                 for p in _progress(plist, progress, len(plist))]
     elif backend == "processes":
-        from concurrent.futures import ProcessPoolExecutor
-
-        with ProcessPoolExecutor(max_workers=n_workers) as pool:
-            outs = _gather([pool.submit(_call, run, p, *args) for p in plist], progress)
+        outs = _process_pool(run, plist, args, n_workers, progress)
     else:
         outs = _dask(run, plist, args, client)
     outs = [_unpack(o, remote) for o in outs]
     rows = [o[0] for o in outs]
-    failed = sum(r["status"] == "error" for r in rows)
+    failed = sum(r["status"] in ("error", "crashed") for r in rows)
     if failed:
         logger.warning("sweep: %d of %d runs raised or were lost; see the 'message' column",
                        failed, len(rows))
@@ -316,6 +317,93 @@ def _dask(run: Callable[..., Result], plist: list[dict[str, Any]], args: tuple[A
         except Exception as exc:  # noqa: BLE001 - this run is lost, the others stay
             outs.append(_lost(exc))
     return outs
+
+
+def _process_pool(run: Callable[..., Result], plist: list[dict[str, Any]], args: tuple[Any, ...],
+                  n_workers: int | None, progress: bool) -> list[tuple[dict, Any]]:
+    """The runs on a local process pool; the runs a broken pool lost, each in its own process.
+
+    A run that kills its worker breaks the whole pool (``BrokenProcessPool`` for every run
+    not finished). Those runs are run again, up to ``n_workers`` at a time, each alone in a
+    fresh process: the others complete, and the one whose process dies is the culprit,
+    recorded with the process's exit code.
+    """
+    from concurrent.futures import ProcessPoolExecutor
+    from concurrent.futures.process import BrokenProcessPool
+
+    outs: list[tuple[dict, Any] | None] = [None] * len(plist)
+    lost: list[int] = []
+    with ProcessPoolExecutor(max_workers=n_workers) as pool:
+        futures = [pool.submit(_call, run, p, *args) for p in plist]
+        for i, fut in enumerate(_progress(futures, progress, len(futures))):
+            try:
+                outs[i] = fut.result()
+            except BrokenProcessPool:
+                lost.append(i)
+            except Exception as exc:  # noqa: BLE001 - e.g. an answer that cannot travel back
+                outs[i] = _lost(exc)
+    if lost:
+        logger.warning("sweep: a run killed its worker and broke the process pool; running the "
+                       "%d runs it lost again, each in a process of its own", len(lost))
+        for i, out in _isolated(run, plist, lost, args, n_workers).items():
+            outs[i] = out
+    return [o if o is not None else _lost(RuntimeError("no answer")) for o in outs]
+
+
+def _run_and_send(conn: Any, run: Callable[..., Result], params: dict[str, Any],
+                  args: tuple[Any, ...]) -> None:
+    """A process of its own: one run, its answer sent back through ``conn``."""
+    try:
+        conn.send(_call(run, params, *args))
+    finally:
+        conn.close()
+
+
+def _isolated(run: Callable[..., Result], plist: list[dict[str, Any]], indices: list[int],
+              args: tuple[Any, ...], n_workers: int | None) -> dict[int, tuple[dict, Any]]:
+    """Each run of ``indices`` alone in a fresh process (``n_workers`` at a time).
+
+    A process that ends without an answer is the run's crash: status "crashed", with its
+    exit code (negative: killed by that signal).
+    """
+    import multiprocessing
+    import os
+    from multiprocessing.connection import wait
+
+    ctx = multiprocessing.get_context()
+    limit = n_workers or os.cpu_count() or 1
+    queue = list(indices)
+    running: dict[Any, tuple[int, Any]] = {}
+    outs: dict[int, tuple[dict, Any]] = {}
+    while queue or running:
+        while queue and len(running) < limit:
+            i = queue.pop(0)
+            recv, send = ctx.Pipe(duplex=False)
+            proc = ctx.Process(target=_run_and_send, args=(send, run, plist[i], args), daemon=True)
+            proc.start()
+            send.close()  # the child holds the sending end: EOF here when it dies
+            running[recv] = (i, proc)
+        for ready in wait(list(running)):
+            conn: Any = ready
+            i, proc = running.pop(conn)
+            try:
+                outs[i] = conn.recv()
+            except EOFError:  # it died without an answer: the culprit
+                proc.join()
+                outs[i] = _crashed(proc.exitcode)
+            conn.close()
+            proc.join()
+    return outs
+
+
+def _crashed(code: int | None) -> tuple[dict, Any]:
+    """The row of a run that killed its process (run alone, so it is the culprit)."""
+    how = (f"killed by signal {-code}" if code is not None and code < 0
+           else f"exit code {code}")
+    logger.warning("sweep: a run killed its worker process (%s); marked 'crashed'", how)
+    return {"status": "crashed", "exit_code": code,
+            "message": f"the run killed its worker process ({how}); run alone to find it, "
+                       "the other runs completed"}, None
 
 
 def _progress(items: Sequence[Any], enabled: bool, total: int) -> Any:
