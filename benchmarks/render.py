@@ -96,7 +96,8 @@ def _provenance(name: str, data: dict[str, Any]) -> str:
     short = commit[:10] + ("+dirty" if commit.endswith("+dirty") else "")
     loads = (f", load average {load.get('before')} before and {load.get('after')} after"
              if load else "")
-    notes = f" {data['notes'].rstrip('.')}." if data.get("notes") else ""
+    note = (data.get("notes") or "").strip().rstrip(".")
+    notes = f" {note[:1].upper()}{note[1:]}." if note else ""
     return (f"_From `benchmarks/results/{name}.json`: `{data.get('command')}` at commit "
             f"{short} on {machine.get('cores')} cores ({machine.get('cpu')}, Python "
             f"{machine.get('python')}){loads}.{notes}_")

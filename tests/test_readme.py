@@ -73,17 +73,37 @@ def test_readme_alpha_star_is_the_one_the_study_reports():
     assert stated == {f"{alpha_star_fixed_point():.3g}"}
 
 
-def test_readme_test_count_matches_a_full_run(request: pytest.FixtureRequest) -> None:
-    """When the whole suite runs, README's test count is within 10 % of what was collected."""
+def test_readme_is_short():
+    """A newcomer reads it in five minutes: at most ~150 lines."""
+    assert len(README.read_text(encoding="utf-8").splitlines()) <= 150
+
+
+def _quickstart() -> list[str]:
     text = README.read_text(encoding="utf-8")
-    match = re.search(r"The second runs the suite \((\d+) tests", text)
-    assert match is not None
-    files = {Path(str(item.fspath)).name for item in request.session.items}
-    every = {p.name for p in (ROOT / "tests").glob("test_*.py")}
-    if files != every or request.config.getoption("-m"):
-        pytest.skip("only a run of the whole suite can check the count")
-    collected = len(request.session.items)
-    assert abs(int(match.group(1)) - collected) <= 0.1 * collected, collected
+    section = text.split("## Quickstart", 1)[1].split("\n## ", 1)[0]
+    match = re.search(r"```bash\n(.*?)```", section, re.S)
+    assert match is not None, "Quickstart has no bash block"
+    return [ln.split("#", 1)[0].strip() for ln in match.group(1).splitlines() if ln.strip()]
+
+
+def test_quickstart_has_two_commands_and_ci_runs_the_test_one():
+    commands = _quickstart()
+    assert len(commands) == 2, commands
+    study, tests = commands
+    assert "feedbackopt reproduce haberle2021" in study and "pytest" in tests
+    ci = (ROOT / ".ci" / "run").read_text(encoding="utf-8").splitlines()
+    quiet = [ln.strip().replace("pip install -q ", "pip install ") for ln in ci]
+    assert tests in quiet, f".ci/run does not run README's {tests!r}"
+
+
+def test_version_is_the_changelogs():
+    import feedbackopt
+
+    changelog = (ROOT / "CHANGELOG.md").read_text(encoding="utf-8")
+    pyproject = (ROOT / "pyproject.toml").read_text(encoding="utf-8")
+    assert f'version = "{feedbackopt.__version__}"' in pyproject
+    assert re.search(rf"^## \[(Unreleased\] - )?{re.escape(feedbackopt.__version__)}", changelog,
+                     flags=re.M) or f"## [Unreleased] - {feedbackopt.__version__}" in changelog
 
 
 def _block_after(heading: str) -> str:

@@ -1,0 +1,1 @@
+"""asv (airspeed velocity) benchmarks of feedbackopt's core step: a history over commits."""

@@ -1,0 +1,129 @@
+"""Measured numbers reach README and docs only through benchmarks/render.py.
+
+* every block ``<!-- BEGIN file:table -->`` of README.md and docs/*.md is what the renderer
+  makes of ``benchmarks/results/<file>.json`` (``python benchmarks/render.py`` rewrites them);
+* the numbers in a block are the file's, to the precision shown (checked cell by cell, not
+  through the renderer);
+* a page with rendered blocks carries no measured-looking numbers in tables outside them;
+* no page carries clock times, dates or session logs.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "benchmarks"))
+
+import render  # noqa: E402
+from _results import write_results  # noqa: E402
+
+PAGES = render.pages()
+
+
+def _page_id(p: Path) -> str:
+    return str(p.relative_to(ROOT))
+
+
+@pytest.mark.parametrize("page", PAGES, ids=_page_id)
+def test_rendered_blocks_are_up_to_date(page: Path) -> None:
+    text = page.read_text(encoding="utf-8")
+    assert render.render_text(text) == text, (
+        f"{_page_id(page)}: a rendered block differs from benchmarks/results; run "
+        "`python benchmarks/render.py`")
+
+
+def _blocks(text: str) -> list[tuple[str, str]]:
+    return [(m.group("name"), m.group("body")) for m in render.BLOCK.finditer(text)]
+
+
+def _table_rows(body: str) -> list[list[str]]:
+    lines = [ln for ln in body.splitlines() if ln.startswith("|")]
+    return [[c.strip() for c in ln.strip().strip("|").split("|")] for ln in lines[2:]]
+
+
+def _matches(cell: str, value: object, spec: str | None) -> bool:
+    if value is None:
+        return cell == "–"
+    if not isinstance(value, (int, float)) or isinstance(value, bool):
+        return True  # text: compared by the up-to-date test
+    got = float(cell.replace("−", "-"))
+    decimals = re.fullmatch(r"[+]?\.(\d+)f", spec or "")
+    if decimals:
+        return abs(got - value) <= 0.5 * 10 ** -int(decimals.group(1)) + 1e-12
+    return abs(got - value) <= 5e-4 * max(abs(value), 1e-300) + 1e-300
+
+
+def test_the_numbers_in_each_block_are_the_files() -> None:
+    checked = 0
+    for page in PAGES:
+        for name, body in _blocks(page.read_text(encoding="utf-8")):
+            stem, _, table = name.partition(":")
+            path = render.RESULTS_DIR / f"{stem}.json"
+            if not path.is_file():
+                assert "Not measured yet" in body
+                continue
+            data = json.loads(path.read_text(encoding="utf-8"))
+            if table in ("", "figures"):
+                rows = [{"figure": k, "value": v} for k, v in data["figures"].items()]
+                columns = [("figure", "figure", None), ("value", "value", ".4g")]
+            else:
+                rows = data["tables"][table]
+                keep = render.ROW_FILTERS.get(name)
+                rows = [r for r in rows if keep is None or keep(r)]
+                columns = render.TABLES.get(name) or [(k, k, None) for k in rows[0]]
+            cells = _table_rows(body)
+            assert len(cells) == len(rows), f"{name} on {_page_id(page)}"
+            for row, line in zip(rows, cells, strict=True):
+                for (key, _, spec), cell in zip(columns, line, strict=True):
+                    assert _matches(cell, row.get(key), spec), (name, key, cell, row.get(key))
+                    checked += 1
+            assert f"benchmarks/results/{stem}.json" in body and data["command"] in body
+    assert checked > 0 or not any(_blocks(p.read_text(encoding="utf-8")) for p in PAGES)
+
+
+MEASURED = re.compile(r"^[-+]?\d+\.\d+\s*(x|%|ms|µs|us|s|MB)?$")
+
+
+@pytest.mark.parametrize("page", PAGES, ids=_page_id)
+def test_a_page_with_rendered_blocks_has_no_typed_measurements_in_its_tables(page: Path) -> None:
+    text = page.read_text(encoding="utf-8")
+    if not _blocks(text):
+        pytest.skip("no rendered block on this page")
+    outside = render.BLOCK.sub("", text)
+    typed = [ln for ln in outside.splitlines() if ln.startswith("|")
+             and any(MEASURED.match(c.strip()) for c in ln.strip("|").split("|"))]
+    assert not typed, f"{_page_id(page)} types measured numbers outside its blocks: {typed[:3]}"
+
+
+CLOCK = re.compile(r"\bUTC\b|\b20\d\d-\d\d-\d\d\b|\b\d\d:\d\d\b|\bsession\b|fresh clone[^.]*\d+(\.\d+)? ?s\b",
+                   re.I)
+
+
+@pytest.mark.parametrize("page", PAGES, ids=_page_id)
+def test_no_clock_times_or_session_logs(page: Path) -> None:
+    text = page.read_text(encoding="utf-8")
+    found = [m.group(0) for m in CLOCK.finditer(text)]
+    assert not found, f"{_page_id(page)}: {found[:5]}"
+
+
+def test_the_renderer_on_a_file_of_its_own(tmp_path: Path) -> None:
+    write_results("demo", figures={"ratio": 1.234567}, directory=tmp_path,
+                  tables={"t": [{"implementation": "a", "us_per_step": 12.25, "ratio": 1.0},
+                                {"implementation": "b|c", "us_per_step": None, "ratio": 2.5}]},
+                  command="python benchmarks/demo.py --quick")
+    text = "x\n<!-- BEGIN demo:t -->\nold\n<!-- END demo:t -->\n<!-- BEGIN demo:figures -->\n" \
+           "<!-- END demo:figures -->\n<!-- BEGIN gone:t -->\n<!-- END gone:t -->\n"
+    out = render.render_text(text, results_dir=tmp_path)
+    assert "old" not in out and out.startswith("x\n<!-- BEGIN demo:t -->\n")
+    assert "| a | 12.25 | 1 |" in out and "| b/c | – | 2.5 |" in out
+    assert "| ratio | 1.235 |" in out
+    assert "`python benchmarks/demo.py --quick`" in out and "benchmarks/results/demo.json" in out
+    assert "Not measured yet: `benchmarks/results/gone.json` is missing" in out
+    assert render.render_text(out, results_dir=tmp_path) == out  # rendering is idempotent
+    assert not CLOCK.search(out)
