@@ -15,7 +15,7 @@ from .sets import Box, ConstraintSet, Polyhedron
 from .simulate import Result, simulate
 from .sweeps import SweepResult, parameter_grid, sweep
 
-__version__ = "0.1.0"
+__version__ = "0.2.0"
 
 # the library logs; it never prints (applications configure handlers)
 _logging.getLogger(__name__).addHandler(_logging.NullHandler())
