@@ -59,6 +59,15 @@ def write_scenario_data(directory: str | Path = DATA_DIR, *, code: str = CODE,
     summed), ``P_pv_bus<b>`` (the uncontrolled PV of bus b) and ``P_avail_sgen<i>`` (the
     available power of each controlled sgen i).
 
+    Parameters
+    ----------
+    directory : str or Path
+        Where to write ``lv_rural1.json`` and ``lv_rural1_profiles.csv``.
+    code : str
+        The SimBench code.
+    controlled : tuple of int
+        The sgens the controller drives (their PV gets ``P_avail`` columns).
+
     Returns
     -------
     net_path, profiles_path : Path
@@ -97,14 +106,34 @@ def write_scenario_data(directory: str | Path = DATA_DIR, *, code: str = CODE,
 
 
 def load_net(path: str | Path = NET_FILE) -> Any:
-    """The scenario's pandapower net (SimBench ``1-LV-rural1--0-sw``)."""
+    """The scenario's pandapower net (SimBench ``1-LV-rural1--0-sw``).
+
+    Parameters
+    ----------
+    path : str or Path
+        A pandapower JSON file (default: the shipped one).
+
+    Returns
+    -------
+    pandapowerNet
+    """
     import pandapower as pp
 
     return pp.from_json(str(path))
 
 
 def read_profiles(path: str | Path = PROFILES_FILE) -> pd.DataFrame:
-    """The profiles file as a DataFrame (index: time stamps), as mosaik-csv reads it."""
+    """The profiles file as a DataFrame (index: time stamps), as mosaik-csv reads it.
+
+    Parameters
+    ----------
+    path : str or Path
+        A profiles file in mosaik-csv's format (default: the shipped one).
+
+    Returns
+    -------
+    pandas.DataFrame
+    """
     return pd.read_csv(path, index_col=0, parse_dates=True, header=1)
 
 
@@ -116,10 +145,29 @@ def model_plant(net: Any, row: pd.Series, *, controlled: tuple[int, ...] = CONTR
     The net's loads become one load per bus and its uncontrolled PV one fixed sgen per
     bus, at the row's values (what the mosaik grid gets through its buses); the
     controlled sgens keep their rating ``sn_mva`` and get ``max_p_mw`` = the row's
-    ``P_avail_sgen<i>``. ``v_max`` (pu) replaces every bus's upper voltage limit;
-    ``power_unit`` is the plant's (MW, mosaik-pandapower-2's unit, by default);
-    ``engine_options`` go to the engine (``tolerance_mva=1e-8`` is mosaik-pandapower-2's,
-    pandapower's default).
+    ``P_avail_sgen<i>``.
+
+    Parameters
+    ----------
+    net : pandapowerNet
+        The scenario's net (:func:`load_net`).
+    row : pandas.Series
+        One row of :func:`read_profiles`.
+    controlled : tuple of int
+        The controlled sgens (each needs a ``P_avail_sgen<i>`` entry in ``row``).
+    v_max : float, optional
+        Replaces every bus's upper voltage limit (pu).
+    engine : str
+        The power-flow engine.
+    power_unit : str
+        The plant's unit (MW, mosaik-pandapower-2's, by default).
+    **engine_options
+        Passed to the engine (``tolerance_mva=1e-8`` is mosaik-pandapower-2's, pandapower's
+        default).
+
+    Returns
+    -------
+    GridPlant
     """
     import pandapower as pp
 
@@ -154,9 +202,19 @@ def grid_net(net: Any, *, tolerance_mva: float | None = None) -> Any:
 
     mosaik-pandapower-2 adds a load and an sgen to every bus; the profiles and the
     controller drive those through the bus attributes ``P_load[MW]``,
-    ``Q_load[MVar]``, ``P_gen[MW]`` and ``Q_gen[MVar]``. ``tolerance_mva`` sets the
-    power flow's mismatch tolerance through pandapower's ``user_pf_options`` of the
-    net (the grid simulator calls ``runpp`` with pandapower's default, 1e-8 MVA).
+    ``Q_load[MVar]``, ``P_gen[MW]`` and ``Q_gen[MVar]``.
+
+    Parameters
+    ----------
+    net : pandapowerNet
+        The scenario's net (left unchanged: a copy is returned).
+    tolerance_mva : float, optional
+        The power flow's mismatch tolerance, through pandapower's ``user_pf_options`` of
+        the net (the grid simulator calls ``runpp`` with pandapower's default, 1e-8 MVA).
+
+    Returns
+    -------
+    pandapowerNet
     """
     import pandapower as pp
 
@@ -172,6 +230,17 @@ def scenario_problem(*, profiles: str | Path = PROFILES_FILE, row: int = 0, v_ma
                      tolerance_mva: float | None = None) -> tuple[Any, MeasuredOutputs, Any,
                                                                   FloatArray, FloatArray]:
     """The controller's side of the scenario at one row of the profiles.
+
+    Parameters
+    ----------
+    profiles : str or Path
+        The profiles file.
+    row : int
+        Which row (position) of it.
+    v_max : float
+        Upper voltage limit of every bus (pu).
+    tolerance_mva : float, optional
+        The model's power-flow tolerance (pandapower's default without it).
 
     Returns
     -------
@@ -205,7 +274,19 @@ def scenario_controller(*, step_size: float = 0.5, profiles: str | Path = PROFIL
     """``(ProjectedGradient, u0)`` for the scenario: the factory a controller simulator in its
     own process calls (``factory="feedbackopt.cosim.scenario:scenario_controller"``).
 
-    The arguments are those of :func:`scenario_problem` and the step size alpha of eq. (6).
+    Parameters
+    ----------
+    step_size : float
+        alpha of eq. (6).
+    profiles, row, v_max, tolerance_mva
+        As for :func:`scenario_problem`.
+
+    Returns
+    -------
+    controller : ProjectedGradient
+        With the constant sensitivity at ``u0``.
+    u0 : ndarray
+        The initial set-points.
     """
     from ..controllers import ProjectedGradient
 
@@ -283,6 +364,11 @@ def run_world(*, controller: Any = None, u0: ArrayLike, view: MeasuredOutputs, n
         :func:`scenario_controller`.
     start_timeout : float
         Seconds mosaik waits for a simulator process to connect.
+
+    Returns
+    -------
+    WorldRun
+        The controller's history and the grid simulator's voltages and loadings.
     """
     import mosaik
 

@@ -28,6 +28,11 @@ def demo_plant(*, v_max: float = 1.028, engine: str = "power-grid-model") -> Any
         Upper voltage limit of every bus (pu).
     engine : str
         The power-flow engine.
+
+    Returns
+    -------
+    GridPlant
+        Four units (sgens 0-3), input ``[p_1..p_4, q_1..q_4]`` in kW and kvar.
     """
     from ..cosim import scenario as sc
 

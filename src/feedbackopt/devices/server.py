@@ -46,7 +46,25 @@ _VARS_MODE = 4  # VarSetMod = VARS: VarSet is in var
 
 
 def check_loopback(host: str, name: str = "host") -> str:
-    """``host`` if it is a loopback address (127.0.0.0/8, ::1, "localhost"), else an error."""
+    """``host`` if it is a loopback address (127.0.0.0/8, ::1, "localhost"), else an error.
+
+    Parameters
+    ----------
+    host : str
+        The address to bind.
+    name : str
+        The argument's name in the error.
+
+    Returns
+    -------
+    str
+        ``host``.
+
+    Raises
+    ------
+    InvalidArgumentError
+        If ``host`` is not a loopback address.
+    """
     if host == "localhost":
         return host
     try:
@@ -74,6 +92,8 @@ class Faults:
         Register writes answered with the exception "device failure" (nothing written).
     units : set of int or None
         The unit ids the faults hit (None: any).
+    injected : dict of str to int
+        How many of each were injected so far.
     """
 
     drop: int = 0

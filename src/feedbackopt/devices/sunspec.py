@@ -219,8 +219,21 @@ _RATINGS = ("WMaxRtg", "VAMaxRtg", "VarMaxInjRtg", "VarMaxAbsRtg", "VNomRtg", "W
 
 
 def read_ratings(fleet: SunSpecFleet, unit: int) -> dict[str, float]:
-    """Model 702 of a unit, scaled: ``WMaxRtg``, ``VAMaxRtg``, ``VarMaxInjRtg``,
-    ``VarMaxAbsRtg``, ``VNomRtg``, ``WMax`` (W, VA, var, V; NaN where not implemented)."""
+    """Model 702 (DER capacity) of a unit, scaled.
+
+    Parameters
+    ----------
+    fleet : SunSpecFleet
+        Connected.
+    unit : int
+        The unit id.
+
+    Returns
+    -------
+    dict of str to float
+        ``WMaxRtg``, ``VAMaxRtg``, ``VarMaxInjRtg``, ``VarMaxAbsRtg``, ``VNomRtg``, ``WMax``
+        (W, VA, var, V; NaN where not implemented).
+    """
     raw = fleet.read_points(unit, 702, _RATINGS)
     sf = {"W": raw["W_SF"], "VA": raw["VA_SF"], "Var": raw["Var_SF"], "V": raw["V_SF"]}
     kind = {"WMaxRtg": "W", "WMax": "W", "VAMaxRtg": "VA", "VarMaxInjRtg": "Var",
