@@ -38,11 +38,13 @@ def test_prediction_of_a_scaled_model_is_one_minus_one_over_s(case):
 def test_exact_model_reaches_the_kkt_point_and_a_small_model_does_not(case):
     exact = run_one(case, "new scheme", Perturbation("scaled", 1.0, lambda c: c.jacobian))
     assert exact["converged"] and exact["final_gap"] < 1e-9 and exact["kkt_residual_true"] < 1e-9
-    small = next(p for p in perturbations(quick=True) if p.family == "scaled" and p.size == 0.1)
-    row = run_one(case, "new scheme", small)
-    assert row["model_error"] == pytest.approx(0.9)
+    scaled = {p.size: p for p in perturbations(quick=True) if p.family == "scaled"}
+    row = run_one(case, "new scheme", scaled[0.3])
+    assert row["model_error"] == pytest.approx(0.7)
     assert row["converged"] and row["final_violation"] <= 1e-9  # feedback: feasible
     assert row["kkt_residual_true"] > 0.1 and row["final_gap"] > 1e-2  # but not optimal
+    # at 0.1 the model says U cannot correct the start's violation: the step QP is infeasible
+    assert run_one(case, "new scheme", scaled[0.1])["status"] == "InfeasibleStepError"
     # frozen at the far point (1, 0): dh/du = [1, -1] instead of [1, 2]; the optimum is a
     # vertex of U and Y (u2 = 1, h = 0), which a wrong model still finds: KKT to 1e-9
     far = next(p for p in perturbations(quick=True) if p.family == "frozen" and p.size == 1.0)
