@@ -147,6 +147,21 @@ def check_callable(value: Any, name: str) -> Callable[..., Any]:
     return value
 
 
+def dense_float(value: Any) -> FloatArray:
+    """``value`` as a dense float64 array; a ``scipy.sparse`` matrix is densified (not made
+    an object array, which ``np.asarray`` would do)."""
+    if not isinstance(value, np.ndarray) and hasattr(value, "toarray"):
+        value = value.toarray()
+    return np.asarray(value, dtype=np.float64)
+
+
+def matrix_float(value: Any) -> Any:
+    """``value`` as a float64 matrix, keeping a ``scipy.sparse`` one sparse (CSR)."""
+    if not isinstance(value, np.ndarray) and hasattr(value, "tocsr"):
+        return value.tocsr().astype(np.float64)
+    return np.asarray(value, dtype=np.float64)
+
+
 def check_positive(value: Any, name: str, *, allow_zero: bool = False) -> float:
     """Return ``value`` as a float, requiring it to be finite and positive.
 

@@ -14,7 +14,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from ._tracking import TrackingSummary, dynamic_regret, tracking_error, tracking_summary
-from ._validation import as_vector, check_int, check_positive
+from ._validation import as_vector, check_int, check_positive, dense_float
 from .problem import Problem
 from .sensitivity_check import (
     SensitivityCheck,
@@ -117,7 +117,7 @@ def kkt_residual(
 
     uu = as_vector(u, "u", size=problem.n_inputs)
     yy = as_vector(y, "y", size=problem.n_outputs)
-    jac = np.asarray(jacobian(uu) if callable(jacobian) else jacobian, dtype=np.float64)
+    jac = dense_float(jacobian(uu) if callable(jacobian) else jacobian)
     a, b = problem.input_set.as_inequalities()
     c, d = problem.output_inequalities()
     grad = problem.cost.total_gradient(uu, yy, jac)
@@ -319,7 +319,7 @@ def _hessian_bounds(problem: Problem, h: MapLike, jacobian: MapLike, pts: FloatA
     c, _ = problem.output_inequalities()
 
     def jac_at(v: FloatArray) -> FloatArray:
-        return np.asarray(jacobian(v), dtype=np.float64)
+        return dense_float(jacobian(v))
 
     def red_grad(v: FloatArray) -> FloatArray:
         return problem.cost.total_gradient(v, np.asarray(h(v), dtype=np.float64), jac_at(v))

@@ -29,7 +29,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from ._qp import solve_qp_once
 from ._text import plural
-from ._validation import as_matrix, as_vector, check_int, check_positive, check_spd
+from ._validation import as_matrix, as_vector, check_int, check_positive, check_spd, dense_float
 from .errors import InvalidArgumentError, SolverError
 from .problem import Problem
 
@@ -144,7 +144,7 @@ def tangent_cone_projection(
         return f.copy()
     a, _ = problem.input_set.as_inequalities()
     c, _ = problem.output_inequalities()
-    jac = np.asarray(jacobian(uu), dtype=np.float64)
+    jac = dense_float(jacobian(uu))
     rows = np.vstack([a[act_in], (c @ jac)[act_out]])
     g = _metric_at(metric, uu)
     sol = solve_qp_once(g, -(g @ f), rows, row_lower=np.full(rows.shape[0], -np.inf),
@@ -157,7 +157,7 @@ def tangent_cone_projection(
 
 def _reduced_gradient(problem: Problem, u: FloatArray, h: MapLike, jacobian: MapLike) -> FloatArray:
     y = np.asarray(h(u), dtype=np.float64)
-    return problem.cost.total_gradient(u, y, np.asarray(jacobian(u), dtype=np.float64))
+    return problem.cost.total_gradient(u, y, dense_float(jacobian(u)))
 
 
 def projected_gradient_field(
@@ -271,7 +271,7 @@ def _restore(
     for _ in range(max_iter):
         if _violation(problem, x, h) <= tol:
             return x
-        jac = np.asarray(jacobian(x), dtype=np.float64)
+        jac = dense_float(jacobian(x))
         y = np.asarray(h(x), dtype=np.float64)
         rows = np.vstack([a, c @ jac])
         upper = np.concatenate([b, d - c @ y + c @ jac @ x - margin])

@@ -7,7 +7,7 @@ from collections.abc import Callable
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from .._validation import check_callable
+from .._validation import check_callable, matrix_float
 from ..errors import InvalidArgumentError, InvalidTypeError, ShapeError
 
 FloatArray = NDArray[np.float64]
@@ -80,7 +80,7 @@ class StaticPlant:
         if self._jacobian is None:
             return None
         jac = self._jacobian
-        return lambda u: np.asarray(jac(u), dtype=np.float64)
+        return lambda u: matrix_float(jac(u))  # a scipy.sparse jacobian stays sparse
 
     def steady_state(self, u: FloatArray) -> FloatArray:
         """Noise-free output ``h(u)``."""
@@ -98,9 +98,9 @@ class StaticPlant:
 
 
 def _probe(func: Callable[[FloatArray], ArrayLike], name: str, u: FloatArray) -> FloatArray:
-    """``func(u)`` as a float array; a failure is an error naming ``name``."""
+    """``func(u)`` as a float array (a scipy.sparse one stays sparse); a failure names ``name``."""
     try:
-        return np.asarray(func(u), dtype=np.float64)
+        return matrix_float(func(u))
     except Exception as exc:  # noqa: BLE001 - reported naming the function
         raise InvalidArgumentError(
             f"{name}(u) failed at u = 0 (the shape check of n_inputs): {type(exc).__name__}: {exc}"
