@@ -186,19 +186,21 @@ def whole_run(pr: scale_problems.ScaleProblem, solver: str = "daqp", max_steps: 
     """
     ctrl = fo.ProjectedGradient(pr.problem, ALPHA, sensitivity=pr.jacobian, solver=solver)
     u = pr.u0.copy()
-    times = []
+    times, cpu = [], []
     for _ in range(max_steps):
         y = pr.h(u)
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         info = ctrl.step(u, y)
         times.append(time.perf_counter() - t0)
+        cpu.append(time.process_time() - c0)
         u = info.u_next
         if info.residual < tol:
             break
     ms = 1e3 * np.array(times)
     return {"ms_run_mean": float(ms.mean()),
             "ms_run_median_steady": float(np.median(ms[1:] if ms.size > 1 else ms)),
-            "ms_run_first": float(ms[0]), "run_steps": int(ms.size)}
+            "ms_run_first": float(ms[0]), "run_steps": int(ms.size),
+            "cpu_ms_run_mean": 1e3 * float(np.mean(cpu))}
 
 
 def _u_ref(pr: scale_problems.ScaleProblem, u: np.ndarray, y: np.ndarray) -> np.ndarray:
@@ -434,6 +436,9 @@ def _runs_only(sizes: list[int]) -> None:
 
     rows = []
     with threadpool_limits(limits=1):
+        # one-time costs of the process (imports, compiled kernels loaded from numba's cache)
+        # are not a step's: a small run first
+        whole_run(scale_problems.make("dense", 300, seed=1), max_steps=3)
         for kind in ("dense", "feeder"):
             for p in sizes:
                 load = os.getloadavg()[0]
@@ -442,7 +447,8 @@ def _runs_only(sizes: list[int]) -> None:
                 rows.append(r)
                 print(f"{kind:6s} p={p:5d}: mean {r['ms_run_mean']:8.3f} ms/step over "
                       f"{r['run_steps']} steps from the start (first {r['ms_run_first']:.1f} ms), "
-                      f"median of steady steps {r['ms_run_median_steady']:.3f} ms, load {load:.1f}",
+                      f"median of steady steps {r['ms_run_median_steady']:.3f} ms, CPU mean "
+                      f"{r['cpu_ms_run_mean']:.3f} ms, load {load:.1f}",
                       flush=True)
     write_results("bench_scale_runs", command="python benchmarks/bench_scale.py --runs "
                   + " ".join(map(str, sizes)),

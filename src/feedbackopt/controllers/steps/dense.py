@@ -14,7 +14,7 @@ finite bound exists (a polyhedral U with many inputs), the rows are found by con
 generation: solve with a working set, check all rows with one product ``M J w``, add the
 violated ones, solve again, until none is. Both rules give the step of the full QP.
 
-Active sets. With a box U, the identity metric, dense rows and at least
+Active sets. With a box U, the identity metric, a dense sensitivity and at least
 :data:`LDP_MIN_INPUTS` inputs, the QP over all rows is first tried by
 :func:`feedbackopt._qp.ldp.ldp_active_set`, warm-started from the last step's active set
 (at the first step from the box's clip of ``-f``): a few Cholesky factorizations of the
@@ -90,6 +90,7 @@ class DenseStep:
         self.last_step: tuple[FloatArray, IntArray] | None = None
         self.n_projected = 0  # steps whose input was projected back onto U (Lemma 2)
         self.ldp_sides: tuple[FloatArray, FloatArray] | None = None  # last active sides
+        self.jac_sparse = False  # the last sensitivity was scipy.sparse
 
     # -- set up at the first step ----------------------------------------------------------------
     def choose_backend(self, jac: Any) -> None:
@@ -384,6 +385,7 @@ class DenseStep:
         else:
             self.set_step_size(alpha)
         keep = self.screen_rows(u, rows, my)
+        self.jac_sparse = _is_sparse(jac)
         sol, keep = self.solve(u, f, metric, rows, my, keep)
         return metric, sol, keep
 
@@ -454,7 +456,7 @@ class DenseStep:
         p = c.problem.n_inputs
         if (LDP_MIN_INPUTS is False or p < LDP_MIN_INPUTS or not c._input_is_box
                 or c._metric_given or c._metric_fun is not None or self.sparse
-                or not isinstance(rows, np.ndarray) or c._n_in_rows):
+                or self.jac_sparse or not isinstance(rows, np.ndarray) or c._n_in_rows):
             return None
         from ..._qp.ldp import ldp_active_set
 

@@ -60,6 +60,8 @@ MAX_ROUNDS = 200
 #: solve the QP in the reduced space of separable 2-D input rows (feedbackopt._qp.structured)
 #: where it applies; False: DAQP on the working set as it is (benchmarks compare the two)
 STRUCTURED = True
+#: ... from this many inputs on (below, DAQP on the working set costs less than the reduction)
+STRUCTURED_MIN_INPUTS = 500
 
 
 class WorkingSetQP:
@@ -141,6 +143,7 @@ class WorkingSetQP:
         # the reduced-space solver of separable input rows (None: not built yet, False: does
         # not apply), and whether the metric last seen is the identity
         self._structured: Any = None
+        self._pending_warm: tuple[Any, ...] | None = None
         self._metric_checked: Any = None
         self._metric_is_eye = False
 
@@ -327,12 +330,15 @@ class WorkingSetQP:
         rows, the output rows of the working set), or None where it does not apply (a
         metric other than the identity, input rows that are not 2-D polygons) or gives no
         verified answer: then DAQP solves the QP as it is."""
-        if not (STRUCTURED and self._gen_index.size) or self._structured is False:
+        if (not (STRUCTURED and self._gen_index.size) or self._structured is False
+                or self.n_inputs < STRUCTURED_MIN_INPUTS):
             return None
         if metric is not self._metric_checked:
             self._metric_checked = metric
             self._metric_is_eye = bool(np.array_equal(metric, np.eye(self.n_inputs)))
         if not self._metric_is_eye:
+            return None
+        if self._step <= 1:  # cold: DAQP (a good guess of the faces is what this one lacks)
             return None
         if self._structured is None:
             from ..._qp.structured import SeparableQP
@@ -343,8 +349,9 @@ class WorkingSetQP:
             except ValueError:
                 self._structured = False
                 return None
-        if self._step <= 1:  # cold: DAQP (a good guess of the faces is what this one lacks)
-            return None
+            if self._pending_warm is not None:  # DAQP's last answer: the first faces
+                self._structured.warm_start(*self._pending_warm)
+                self._pending_warm = None
         sq = self._structured
         s_g = self._gen_scale
         lo_g = (self._gen_lo - gen_u) * (s_g / alpha)
@@ -360,15 +367,20 @@ class WorkingSetQP:
     def _warm_structured(self, u: FloatArray, gen_u: FloatArray, alpha: float, vlo: FloatArray,
                          vhi: FloatArray, lam_b: FloatArray, lam_in: FloatArray,
                          w_in: IntArray) -> None:
-        """Hand DAQP's active set to the structured solver (its faces for the next step)."""
+        """Hand DAQP's active set to the structured solver (its faces for the next step;
+        kept for it until it is built)."""
         sq = self._structured
-        if not (STRUCTURED and sq):
+        if not STRUCTURED or sq is False or self.n_inputs < STRUCTURED_MIN_INPUTS:
             return
         s_g = self._gen_scale
         lam_g = np.zeros(s_g.size)
         lam_g[w_in] = lam_in
-        sq.warm_start(vlo, vhi, (self._gen_lo - gen_u) * (s_g / alpha),
-                      (self._gen_hi - gen_u) * (s_g / alpha), lam_b, lam_g)
+        warm = (vlo, vhi, (self._gen_lo - gen_u) * (s_g / alpha),
+                (self._gen_hi - gen_u) * (s_g / alpha), lam_b, lam_g)
+        if sq is None:
+            self._pending_warm = warm
+        else:
+            sq.warm_start(*warm)
 
     def _record(self, sol: dict[str, Any], w_out: IntArray, w_in: IntArray,
                 rounds: int, alpha: float) -> dict[str, Any]:
