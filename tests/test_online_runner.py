@@ -390,3 +390,16 @@ def test_a_hanging_blocking_read_is_given_up_at_the_timeout(example):
     assert res.n_ticks == 13 and res.n_steps == 13 - 1 - res.faults["late"]
     assert calls["n"] == 13 - (res.faults["late"] - 1)
     assert took < 13 * 0.1 + 1.0  # the loop kept its schedule: no tick waited for the read
+
+
+def test_run_inside_an_event_loop_points_to_run_async(example):
+    io = online.PlantIO(example.plant)
+
+    async def main():
+        r = online.Runner(controller(example), io, io, period=1.0, u0=U0, clock=online.SimulatedClock())
+        with pytest.raises(InvalidArgumentError, match="run_async"):
+            r.run(3)
+        return await r.run_async(3)
+
+    res = asyncio.run(main())
+    assert res.n_steps == 3 and res.status == "max_steps"

@@ -232,7 +232,12 @@ class Runner:
             The :class:`~feedbackopt.Result` of the run with times, ticks and fault counters.
             A run that reaches ``n_steps`` or ``until`` ends with status "max_steps".
         """
-        return asyncio.run(self.run_async(n_steps, until=until, stop=stop))
+        try:
+            asyncio.get_running_loop()
+        except RuntimeError:  # no loop running here: the usual case
+            return asyncio.run(self.run_async(n_steps, until=until, stop=stop))
+        raise InvalidArgumentError("Runner.run() was called inside a running event loop (Jupyter, an "
+                                   "asyncio program): use 'await runner.run_async(...)'")
 
     async def run_async(self, n_steps: int | None = None, *, until: float | None = None,
                         stop: StopLike = None) -> OnlineResult:
