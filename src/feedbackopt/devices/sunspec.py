@@ -149,7 +149,12 @@ class SunSpecFleet:
         if rr.isError():
             self.n_failed += 1
             raise DeviceError(f"unit {unit}: reading {count} registers at {address}: {rr}")
-        return list(rr.registers)
+        regs = list(rr.registers)
+        if len(regs) != count:  # never decode a reply that is not the one asked for
+            self.n_failed += 1
+            raise DeviceError(f"unit {unit}: asked for {count} registers at {address}, got "
+                              f"{len(regs)}")
+        return regs
 
     def write_registers(self, unit: int, address: int, values: Sequence[int]) -> None:
         """Write holding registers; :class:`DeviceError` when the device does not confirm."""
