@@ -399,7 +399,7 @@ def closed_loop(name: str, engine: str, *, n_steps: int | None = None) -> WalkRu
         options = dict(ENGINE_OPTIONS.get(engine, {}))
         if engine == "power-grid-model" and name in PGM_TOLERANCE:
             options["tolerance"] = PGM_TOLERANCE[name]
-        plant = grid.GridPlant(net, engine=engine, **options)
+        plant = grid.GridPlant(net, engine=engine, phases=1, **options)  # balanced, every net
         problem = grid.grid_problem(plant) if steps else None
     t1 = time.perf_counter()
     if steps == 0:  # the plant only (the walk's light check of the large nets)

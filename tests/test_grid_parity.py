@@ -112,7 +112,7 @@ def _setpoints(plant: grid.GridPlant) -> np.ndarray:
 def _plant(net: Any, engine: str) -> grid.GridPlant:
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        return grid.GridPlant(net, engine=engine)
+        return grid.GridPlant(net, engine=engine, phases=1)  # the balanced model of every net
 
 
 def _first_difference(a: list[str], b: list[str]) -> str:

@@ -220,3 +220,37 @@ def test_peer_networks_stay_balanced():
 
     with pytest.raises(InvalidArgumentError, match="balanced"):
         _plant(example_network("simple_example"))
+
+
+def test_grid_plant_picks_the_model():
+    from feedbackopt import grid
+
+    net = small_unbalanced_feeder()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        auto = grid.GridPlant(net)
+        balanced = grid.GridPlant(net, phases=1, units=[("sgen", 0)])
+    assert isinstance(auto, ThreePhaseGridPlant) and auto.n_outputs == 4 * 8 + 3 * (6 + 1)
+    assert not isinstance(balanced, ThreePhaseGridPlant) and balanced.n_outputs == 8 + 6 + 1
+    assert "three-phase" in auto.describe() and "three-phase" not in balanced.describe()
+    problem = grid.grid_problem(auto, v_max=1.05)
+    assert problem.output_set.upper[auto.vuf_slice].max() == 0.02
+    with pytest.raises(InvalidArgumentError, match="phases must be 1"):
+        grid.GridPlant(net, phases=2)
+
+
+def test_phases_3_on_a_net_without_asymmetric_elements():
+    from feedbackopt import grid
+
+    net = small_unbalanced_feeder()
+    net.asymmetric_load["in_service"] = False
+    net.asymmetric_sgen["in_service"] = False
+    pp.create_load(net, 3, p_mw=0.012)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        assert not isinstance(grid.GridPlant(net), ThreePhaseGridPlant)
+        plant = grid.GridPlant(net, phases=3)
+    assert isinstance(plant, ThreePhaseGridPlant)
+    vm = plant.phase_voltages(plant.apply(plant.initial_input()))
+    np.testing.assert_allclose(vm[:, 0], vm[:, 1], atol=1e-9)  # balanced net, balanced answer
+    assert plant.apply(plant.initial_input())[plant.vuf_slice].max() < 1e-9

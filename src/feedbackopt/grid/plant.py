@@ -21,6 +21,17 @@ FloatArray = NDArray[np.float64]
 __all__ = ["GridPlant", "PowerFlowSensitivity", "finite_difference_jacobian"]
 
 
+def _three_phase_wanted(network: Any, phases: int | None) -> bool:
+    """Whether ``GridPlant(network, phases=phases)`` is the three-phase plant."""
+    if phases is None:
+        from .three_phase.spec import has_asymmetric_elements
+
+        return has_asymmetric_elements(network)
+    if isinstance(phases, bool) or phases not in (1, 3):
+        raise InvalidArgumentError(f"phases must be 1 (balanced) or 3 (unbalanced), got {phases!r}")
+    return phases == 3
+
+
 class GridPlant:
     """A distribution grid as a feedback-optimization plant, over a real power-flow engine.
 
@@ -47,6 +58,11 @@ class GridPlant:
         ``max(from, to)`` has a kink where the worse end changes; each end's loading is
         smooth, and :func:`~feedbackopt.grid.grid_problem` then limits the two ends instead
         of their maximum (the same feasible set, two smooth rows per line).
+    phases : {None, 1, 3}
+        The model: 1 balanced (one voltage per bus), 3 unbalanced phase by phase (the
+        constructor then returns a :class:`~feedbackopt.grid.three_phase.ThreePhaseGridPlant`,
+        see docs/three_phase.md). None (default): 3 for a pandapower net with in-service
+        ``asymmetric_load`` or ``asymmetric_sgen``, else 1.
     **engine_options
         Passed to the engine (``tolerance``, ``max_iterations``, for pandapower
         ``units``).
@@ -76,10 +92,18 @@ class GridPlant:
     ``status == "plant_error"``.
     """
 
+    def __new__(cls, network: Any = None, *args: Any, phases: int | None = None,
+                **kwargs: Any) -> GridPlant:
+        if cls is GridPlant and _three_phase_wanted(network, phases):
+            from .three_phase.plant import ThreePhaseGridPlant
+
+            return super().__new__(ThreePhaseGridPlant)
+        return super().__new__(cls)
+
     def __init__(self, network: Any, *, engine: str = DEFAULT_ENGINE,
                  power_unit: Literal["kW", "W", "MW"] = "kW", losses: bool = False,
                  source_power: bool = False, line_ends: bool = False,
-                 **engine_options: Any) -> None:
+                 phases: int | None = None, **engine_options: Any) -> None:
         scales = {"W": 1.0, "kW": 1e3, "MW": 1e6}
         if power_unit not in scales:
             raise InvalidArgumentError(
