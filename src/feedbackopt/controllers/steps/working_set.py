@@ -357,7 +357,14 @@ class WorkingSetQP:
         lo_g = (self._gen_lo - gen_u) * (s_g / alpha)
         hi_g = (self._gen_hi - gen_u) * (s_g / alpha)
         start = np.array([self._sign_out.get(i, 0.0) for i in w_out.tolist()])
-        sol = sq.solve(f, vlo, vhi, lo_g, hi_g, r_out, lo_out, hi_out, rows_start=start)
+        try:
+            sol = sq.solve(f, vlo, vhi, lo_g, hi_g, r_out, lo_out, hi_out, rows_start=start)
+        except (ArithmeticError, ValueError, IndexError, np.linalg.LinAlgError) as exc:
+            # an accelerator only: DAQP solves this step and the later ones
+            logger.warning("the structured step QP failed (%s: %s); DAQP on the working set "
+                           "from now on", type(exc).__name__, exc)
+            self._structured = False
+            return None
         if sol is None:
             return None
         act = np.union1d(w_in, np.flatnonzero(sol.lam_gen)).astype(np.intp)
