@@ -156,3 +156,28 @@ def test_dashboard_api_and_refusals(tmp_path):
         Dashboard(tmp_path, host="0.0.0.0")
     with pytest.raises(InvalidArgumentError, match="port"):
         Dashboard(tmp_path, port=-1)
+
+
+def test_dashboard_follows_a_run_in_real_time(browser, tmp_path):
+    import threading
+
+    from selenium.webdriver.support.ui import WebDriverWait
+
+    example = ex.make()
+    log = tmp_path / "log"
+    io = online.PlantIO(example.plant)
+    runner = online.Runner(fo.ProjectedGradient(example.problem, 0.1), io, io, period=0.04, u0=U0,
+                           log=log)
+    out = {}
+    thread = threading.Thread(target=lambda: out.setdefault("res", runner.run(100)))
+    with Dashboard(log) as board:
+        thread.start()
+        browser.get(board.url + "?interval=150")
+        WebDriverWait(browser, 20).until(lambda d: int(_text(d, "ticks") or 0) >= 5)
+        seen_running = _text(browser, "status") == "running"
+        first = int(_text(browser, "ticks"))
+        thread.join(timeout=60)
+        res = out["res"]
+        _wait_text(browser, "ticks", str(res.n_ticks))
+        _wait_text(browser, "status", "max_steps")
+    assert seen_running and first < res.n_ticks == 101
