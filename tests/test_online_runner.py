@@ -403,3 +403,23 @@ def test_run_inside_an_event_loop_points_to_run_async(example):
 
     res = asyncio.run(main())
     assert res.n_steps == 3 and res.status == "max_steps"
+
+
+def test_labels_of_a_combined_source_and_sink():
+    class Square:
+        n_inputs = n_outputs = 2
+        output_names = ["a", "b"]
+        jacobian = staticmethod(lambda u: np.eye(2))
+
+        def apply(self, u):
+            return np.array(u)
+
+    cost = fo.Cost(lambda u, y: float(y @ y), lambda u, y: np.zeros(2), lambda u, y: 2 * y)
+    prob = fo.Problem(cost, fo.Box([-1, -1], [1, 1]), None, n_outputs=2)
+    io = online.PlantIO(Square())
+    r = online.Runner(fo.ProjectedGradient(prob, 0.1), io, io, period=1, u0=[0.5, 0.5],
+                      clock=online.SimulatedClock())
+    # n == p: the inputs must not take the outputs' names
+    assert r.input_labels == ["u[0]", "u[1]"] and r.output_labels == ["a", "b"]
+    res = r.run(200)
+    np.testing.assert_allclose(res.u_final, [0.0, 0.0], atol=1e-9)  # min |y|^2 with y = u

@@ -23,7 +23,9 @@ Contract
     last applied input); any other exception counts as a rejected write too.
 ``labels`` (optional)
     ``source.labels`` / ``sink.labels``: a sequence of names of y's / u's entries, used for
-    the log's columns and the dashboard.
+    the log's columns and the dashboard. An object that is both source and sink (like
+    :class:`PlantIO`) names u's entries ``input_labels``; the sink's ``input_labels`` win
+    over its ``labels``.
 """
 
 from __future__ import annotations
@@ -192,9 +194,9 @@ def _names(plant: Any, attr: str) -> list[str] | None:
         return None
 
 
-def labels_of(obj: Any, size: int, prefix: str) -> list[str]:
-    """``obj.labels`` if it is a sequence of ``size`` strings, else ``prefix[i]`` names."""
-    labels = getattr(obj, "labels", None)
+def labels_of(obj: Any, size: int, prefix: str, *, attr: str = "labels") -> list[str]:
+    """``obj.<attr>`` if it is a sequence of ``size`` strings, else ``prefix[i]`` names."""
+    labels = getattr(obj, attr, None)
     if isinstance(labels, Sequence) and not isinstance(labels, str) and len(labels) == size:
         return [str(v) for v in labels]
     return [f"{prefix}[{i}]" for i in range(size)]

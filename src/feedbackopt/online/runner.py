@@ -156,9 +156,8 @@ class Runner:
         self.clock: Clock = WallClock() if clock is None else clock
         if not (callable(getattr(self.clock, "now", None)) and hasattr(self.clock, "sleep_until")):
             raise InvalidTypeError("clock must have now() and sleep_until(t), e.g. online.WallClock()")
-        self.input_labels = labels_of(sink, self.p, "u")
-        if isinstance(sink, PlantIO) and sink.input_labels and len(sink.input_labels) == self.p:
-            self.input_labels = list(sink.input_labels)
+        self.input_labels = labels_of(sink, self.p, "u", attr="input_labels" if hasattr(
+            sink, "input_labels") else "labels")
         self.output_labels = labels_of(source, self.n, "y")
         u = as_vector(u0, "u0", size=self.p)
         if not problem.input_set.contains(u, tol=1e-9):
