@@ -88,3 +88,25 @@ def test_unknown_case_names_the_argument(tmp_path):
 
     with pytest.raises(InvalidArgumentError, match="cases"):
         run_study(tmp_path, cases=("ieee13",))
+
+
+def test_cli_runs_the_study_and_prints_one_line(tmp_path, monkeypatch, capsys):
+    """``feedbackopt reproduce robustness --out DIR --quick`` reaches run_study (paper only here)."""
+    import feedbackopt.reproduce.robustness as rob
+    from feedbackopt.cli import main
+
+    real = rob.run_study
+    seen = {}
+
+    def paper_only(out, *, quick=False, command=None):
+        seen.update(quick=quick, command=command)
+        return real(out, quick=quick, cases=("paper",), command=command)
+
+    monkeypatch.setattr(rob, "run_study", paper_only)
+    monkeypatch.setattr(rob, "perturbations", lambda quick=False: [
+        p for p in perturbations(quick=True) if p.family == "scaled"])
+    assert main(["reproduce", "robustness", "--out", str(tmp_path), "--quick"]) == 0
+    out = capsys.readouterr().out.splitlines()
+    assert len(out) == 1 and "claims.md" in out[0] and "robustness.csv" in out[0]
+    assert seen == {"quick": True, "command": "feedbackopt reproduce robustness --out DIR --quick"}
+    assert "--quick" in (tmp_path / "claims.md").read_text(encoding="utf-8")
