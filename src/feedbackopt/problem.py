@@ -97,7 +97,17 @@ class Problem:
         If ``cost`` is not a :class:`Cost` or a set is not a :class:`ConstraintSet`.
     InvalidArgumentError
         If ``n_outputs`` disagrees with the output set or is missing.
+
+    Attributes
+    ----------
+    output_names : list of str or None
+        A name per output for messages (set by builders such as
+        :func:`feedbackopt.grid.grid_problem`, e.g. ``v[bus 96 'MV1.101 Bus 2']``); None:
+        the messages say ``y[i]``.
     """
+
+    #: a name per output for messages (None: ``y[i]``)
+    output_names: list[str] | None = None
 
     def __init__(
         self,

@@ -124,11 +124,16 @@ def infeasible_message(problem: Problem, u: FloatArray, rows: NDArray[np.intp],
     str
     """
     c, d = problem.output_inequalities()
+    names = getattr(problem, "output_names", None)
     parts = []
     for i in rows[:10]:
         ci = c[i].toarray().ravel() if _is_sparse(c) else c[i]
-        coeffs = " + ".join(f"{ci[j]:g}*y[{j}]" for j in np.flatnonzero(ci)[:8])
-        parts.append(f"row {int(i)} ({coeffs} <= {d[i]:g}; needs relaxing by {slack[i]:.3g})")
+        nz = np.flatnonzero(ci)
+        coeffs = " + ".join(f"{ci[j]:g}*y[{j}]" for j in nz[:8])
+        label = (f"{names[nz[0]]} " if names is not None and nz.size == 1
+                 and len(names) == problem.n_outputs else "")
+        parts.append(f"row {int(i)} {label}({coeffs} <= {d[i]:g}; needs relaxing by "
+                     f"{slack[i]:.3g})")
     more = f" and {rows.size - 10} more" if rows.size > 10 else ""
     off = problem.input_set.violation(u)
     outside = (f" Note that u itself is outside U (by {off:.3g}): the controller keeps its "

@@ -1,0 +1,57 @@
+"""Messages name buses and branches, and a band on the slack bus is said (issue 21 item 6)."""
+
+from __future__ import annotations
+
+import warnings
+
+import numpy as np
+import pytest
+
+pytest.importorskip("power_grid_model")
+
+import feedbackopt as fo  # noqa: E402
+from feedbackopt import grid  # noqa: E402
+from feedbackopt.grid.labels import output_labels, slack_buses  # noqa: E402
+
+
+def test_an_infeasible_step_names_the_buses_and_the_slack_band_is_said():
+    plant = grid.GridPlant(grid.example_network("simple_example"))
+    with pytest.warns(UserWarning, match=r"v\[bus 0\] is the slack: the upstream grid holds it "
+                                         r"at 1 pu, outside its band \[0.8, 0.9\]"):
+        problem = grid.grid_problem(plant, v_min=0.8, v_max=0.9, facets=16)
+    assert problem.output_names == output_labels(plant)
+    res = fo.simulate(plant, fo.ProjectedGradient(problem, step_size=0.5), plant.initial_input(), 5)
+    assert res.status == "infeasible"
+    assert "row 0 v[bus 0] (1*y[0] <= 0.9; needs relaxing by 0.1)" in res.message
+    assert "row 1 v[bus 1] (1*y[1] <= 0.9;" in res.message
+
+
+def test_no_warning_when_the_slack_is_inside_its_band():
+    plant = grid.GridPlant(grid.example_network("lv_97bus"))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        problem = grid.grid_problem(plant, v_max=1.05, facets=16)
+    (slack,) = slack_buses(plant)
+    assert 0.95 <= slack[1] <= 1.05 and problem.output_names[slack[0]].startswith("v[bus ")
+
+
+def test_labels_of_a_pandapower_net_give_position_index_and_name():
+    pn = pytest.importorskip("pandapower.networks")
+    net = pn.mv_oberrhein()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        plant = grid.GridPlant(net)
+    labels = output_labels(plant)
+    assert len(labels) == plant.n_outputs
+    # the slack buses are the in-service ext_grids' buses, at their positions among the outputs
+    slack = slack_buses(plant)
+    assert sorted(plant.bus_labels[i] for i, _ in slack) == sorted(str(b) for b in net.ext_grid.bus)
+    for pos, vm in slack:
+        bus = int(plant.bus_labels[pos])
+        assert labels[pos] == f"v[bus {pos} ({bus}) {net.bus.at[bus, 'name']!r}]"
+        assert vm == pytest.approx(float(net.ext_grid.loc[net.ext_grid.bus == bus, "vm_pu"].iloc[0]))
+    first_line = labels[plant.n_buses]
+    assert first_line == f"loading[line 0 {net.line.name.iloc[0]!r}]"
+    assert np.all([lab.startswith("loading[transformer") for lab in
+                   labels[plant.n_buses + plant.n_lines:plant.n_buses + plant.n_lines
+                          + plant.n_transformers]])
