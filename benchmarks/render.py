@@ -67,6 +67,26 @@ TABLES: dict[str, list[Column]] = {
                                     ("ms_step", "ms / step", ".1f"),
                                     ("peak_mb", "peak MB", ".0f")],
 }
+# feeder speed (docs/feeder_speed.md): the mean over a whole run first, the median of steady
+# steps beside it (issue 17 item 6)
+_RUN_COLUMNS: list[Column] = [
+    ("net", "net", None), ("inputs", "inputs", "d"), ("outputs", "output rows", "d"),
+    ("steps", "steps", "d"), ("status", "status", None),
+    ("ms_step_mean", "mean ms / step (whole run)", ".1f"),
+    ("ms_step_median_steady", "median of steady steps (ms)", ".1f"),
+    ("cpu_ms_step_mean", "mean CPU ms / step", ".1f"),
+    ("ms_first_step", "first step (ms)", ".0f"), ("peak_mb", "peak MB", ".0f")]
+for _name in ("bench_grid_scale", "bench_grid_scale_urban_pv8"):
+    TABLES[f"{_name}:factorized"] = _RUN_COLUMNS  # the structured step QP
+    TABLES[f"{_name}:factorized_daqp"] = _RUN_COLUMNS  # DAQP on the working set as it is
+TABLES["bench_scale_runs:runs"] = [
+    ("kind", "problem", None), ("p", "p", "d"), ("rows", "output rows", "d"),
+    ("run_steps", "steps", "d"), ("ms_run_mean", "mean ms / step (whole run)", ".2f"),
+    ("ms_run_median_steady", "median of steady steps (ms)", ".3f"),
+    ("cpu_ms_run_mean", "mean CPU ms / step", ".2f"), ("ms_run_first", "first step (ms)", ".1f"),
+    ("daqp_ms_run_mean", "DAQP only: mean ms / step", ".2f"),
+    ("daqp_cpu_ms_run_mean", "DAQP only: mean CPU ms / step", ".2f"),
+    ("daqp_ms_run_first", "DAQP only: first step (ms)", ".1f")]
 
 #: the rows a table shows (default: all): a predicate on the row
 ROW_FILTERS: dict[str, Callable[[dict[str, Any]], bool]] = {

@@ -228,14 +228,14 @@ def _dense_box_problem(p: int, seed: int = 0):
 
 
 def test_dense_box_step_by_active_sets_equals_daqp() -> None:
-    """A dense p = 320 problem with a box U: the closed loop with the warm active-set LDP
+    """A dense p = 520 problem with a box U: the closed loop with the warm active-set LDP
     (controllers/steps/dense.py) takes DAQP's steps, multipliers included, and the LDP
     answered every step."""
     import feedbackopt as fo
     from feedbackopt._qp import ldp
     from feedbackopt.controllers.steps import dense
 
-    problem, jac, y0, u0 = _dense_box_problem(320)
+    problem, jac, y0, u0 = _dense_box_problem(520)
     used = []
     solve = ldp.ldp_active_set
 
@@ -248,7 +248,7 @@ def test_dense_box_step_by_active_sets_equals_daqp() -> None:
     for on in (True, False):
         with pytest.MonkeyPatch.context() as mp:
             mp.setattr(ldp, "ldp_active_set", counting)
-            mp.setattr(dense, "LDP_MIN_INPUTS", 300 if on else False)
+            mp.setattr(dense, "LDP_MIN_INPUTS", 500 if on else False)
             ctrl = fo.ProjectedGradient(problem, 0.5, sensitivity=jac)
             u, infos = u0.copy(), []
             for _ in range(12):

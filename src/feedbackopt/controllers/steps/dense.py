@@ -46,7 +46,7 @@ Solution = tuple[FloatArray, FloatArray]
 __all__ = ["DenseStep"]
 
 #: the active-set LDP (module docstring) from this many inputs on (False: never)
-LDP_MIN_INPUTS: int | bool = 300
+LDP_MIN_INPUTS: int | bool = 500
 #: ... and at most this many of its iterations per step (each one Gram factorization)
 LDP_MAX_ITER = 30
 
