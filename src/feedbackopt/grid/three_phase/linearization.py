@@ -263,6 +263,7 @@ class ThreePhaseLinearization:
         self._dense: FloatArray | None = None
         self._dv: ComplexArray | None = None
         self._row_cache: dict[int, FloatArray] = {}
+        self._adjoint: Any = None
 
     @property
     def shape(self) -> tuple[int, int]:
@@ -332,20 +333,26 @@ class ThreePhaseLinearization:
         parts.append((dm2 * m1[:, None] - m2[:, None] * dm1) / (m1**2)[:, None])
         return np.vstack(parts)
 
-    def _selected_rows(self, index: NDArray[np.int64]) -> FloatArray:
-        """Rows ``index`` of ``dy/du`` from ``dV/du``, without the other rows."""
+    def _coefficients(self, index: NDArray[np.int64]
+                      ) -> tuple[NDArray[np.int64], NDArray[np.int64], FloatArray]:
+        """``c_i = d y_i / d[V_r; V_i]`` of the outputs ``index`` as (position, which, value)."""
         out, st = self.outputs, self.structure
-        dv, v = self.voltage_derivative(), self.v
-        nb = out.out_bus.size
-        n_v = 3 * nb
-        branch_sizes = [b[2].size for b in st.branch]
-        res = np.zeros((index.size, self.n_inputs))
+        v = self.v
+        n3 = v.size
+        n_v = 3 * out.out_bus.size
+        pos: list[NDArray[np.int64]] = []
+        which: list[NDArray[np.int64]] = []
+        coef: list[ComplexArray] = []  # complex g: d y = Re(g dV) = Re(g) dVr - Im(g) dVi
+        k_all = np.arange(index.size)
         sel = index < n_v
         if sel.any():
             pn = st.phase_nodes[index[sel]]
-            res[sel] = np.real(np.conj(v[pn])[:, None] * dv[pn]) / np.abs(v[pn])[:, None]
+            pos.append(pn)
+            which.append(k_all[sel])
+            coef.append(np.conj(v[pn]) / np.abs(v[pn]))
         start = n_v
-        for (yf, yt, r_f, r_t), size in zip(st.branch, branch_sizes, strict=True):
+        for yf, yt, r_f, r_t in st.branch:
+            size = r_f.size
             sel = (index >= start) & (index < start + size)
             if sel.any():
                 k = index[sel] - start
@@ -354,54 +361,99 @@ class ThreePhaseLinearization:
                 worse = np.abs(i_f) / r_f[k] >= np.abs(i_t) / r_t[k]
                 cur = np.where(worse, i_f, i_t)
                 rat = np.where(worse, r_f[k], r_t[k])
-                d_i = np.where(worse[:, None], f @ dv, t @ dv)
                 mag = np.abs(cur)
                 unit = np.divide(np.conj(cur), mag, out=np.zeros_like(cur), where=mag > 0)
-                res[sel] = np.real(unit[:, None] * d_i) / rat[:, None]
+                for mat, mask in ((f, worse), (t, ~worse)):
+                    m = sp.diags(np.where(mask, unit / rat, 0.0)) @ mat
+                    m = m.tocoo()
+                    pos.append(m.col.astype(np.int64))
+                    which.append(k_all[sel][m.row])
+                    coef.append(m.data)
             start += size
         sel = index >= start
         if sel.any():
             b = out.out_bus[index[sel] - start]
             vb = [v[3 * b + p] for p in range(3)]
-            db = [dv[3 * b + p] for p in range(3)]
             v1 = (vb[0] + _A * vb[1] + _A**2 * vb[2]) / 3.0
             v2 = (vb[0] + _A**2 * vb[1] + _A * vb[2]) / 3.0
-            d1 = (db[0] + _A * db[1] + _A**2 * db[2]) / 3.0
-            d2 = (db[0] + _A**2 * db[1] + _A * db[2]) / 3.0
             m1, m2 = np.abs(v1), np.abs(v2)
-            dm1 = np.real(np.conj(v1)[:, None] * d1) / m1[:, None]
+            u1 = np.conj(v1) / m1
             u2 = np.divide(np.conj(v2), m2, out=np.zeros_like(v2), where=m2 > 0)
-            dm2 = np.real(u2[:, None] * d2)
-            res[sel] = (dm2 * m1[:, None] - m2[:, None] * dm1) / (m1**2)[:, None]
-        return res
+            w1 = np.array([1.0, _A, _A**2]) / 3.0
+            w2 = np.array([1.0, _A**2, _A]) / 3.0
+            for p in range(3):
+                pos.append(3 * b + p)
+                which.append(k_all[sel])
+                coef.append((u2 * w2[p] * m1 - m2 * u1 * w1[p]) / m1**2)
+        g = np.concatenate(coef) if coef else np.zeros(0, complex)
+        at = np.concatenate(pos) if pos else np.zeros(0, np.int64)
+        wh = np.concatenate(which) if which else np.zeros(0, np.int64)
+        return (np.concatenate([at, n3 + at]), np.concatenate([wh, wh]),
+                np.concatenate([g.real, -g.imag]))
+
+    def _adjoint_rows(self, index: NDArray[np.int64], weights: FloatArray | None = None
+                      ) -> FloatArray:
+        """``(J^{-T} c_i)^T dS/du`` for the outputs ``index`` (or one weighted sum of them)."""
+        pos, which, val = self._coefficients(index)
+        k = index.size
+        if weights is not None:
+            val = val * weights[which]
+            which = np.zeros_like(which)
+            k = 1
+        order = self.structure.order
+        assert order is not None
+        z = np.zeros((order.size, k))
+        np.add.at(z, (order[pos], which), val)
+        lu: Any = self._lu
+        if k >= 4 and _compiled.available():
+            from .._adjoint import AdjointSolver
+
+            if self._adjoint is None:
+                self._adjoint = AdjointSolver(lu)
+            lam_p = self._adjoint.solve_transposed(z)
+        else:
+            lam_p = np.asarray(lu.solve(z, trans="T"), dtype=np.float64)
+        lam = lam_p[order[self._rhs_rows]]  # (nnz of dS/du, k)
+        out = np.zeros((k, self.n_inputs))
+        np.add.at(out.T, self._rhs_cols, lam * self._rhs_vals[:, None])
+        return out
 
     def rows(self, index: NDArray[np.int64] | list[int]) -> FloatArray:
-        """Rows ``index`` of ``dy/du`` (k, n_inputs), computed only for those rows."""
+        """Rows ``index`` of ``dy/du`` (k, n_inputs): one adjoint solve ``J^{-T} c_i`` each."""
         index = np.asarray(index, dtype=np.int64).ravel()
         if index.size and (index.min() < 0 or index.max() >= self.n_outputs):
             raise IndexError(f"output rows must lie in 0..{self.n_outputs - 1}")
         if self._dense is not None:
             return self._dense[index]
+        if index.size == 0:
+            return np.zeros((0, self.n_inputs))
         cache = self._row_cache
         missing = np.unique(np.fromiter((i for i in index.tolist() if i not in cache), np.int64))
         if missing.size:
-            for i, r in zip(missing.tolist(), self._selected_rows(missing), strict=True):
+            for i, r in zip(missing.tolist(), self._adjoint_rows(missing), strict=True):
                 cache[i] = r
         return np.array([cache[i] for i in index.tolist()]).reshape(index.size, self.n_inputs)
 
     def matvec(self, w: FloatArray) -> FloatArray:
-        """``dy/du @ w`` (n_outputs,)."""
+        """``dy/du @ w`` (n_outputs,): one forward solve."""
         w = np.asarray(w, dtype=float)
         if self._dense is not None:
             return self._dense @ w
-        return self._outputs((self.voltage_derivative() @ w)[:, None])[:, 0]
+        if self._dv is not None:
+            return self._outputs((self._dv @ w)[:, None])[:, 0]
+        n3 = self.v.size
+        x = self._solve(self._rhs_rows, np.zeros_like(self._rhs_cols),
+                        self._rhs_vals * w[self._rhs_cols], 1)
+        return self._outputs((x[:n3] + 1j * x[n3:])[:, :1])[:, 0]
 
     def rmatvec(self, v: FloatArray) -> FloatArray:
-        """``(dy/du)^T v`` (n_inputs,)."""
+        """``(dy/du)^T v`` (n_inputs,): one adjoint solve for the weighted sum of rows."""
         v = np.asarray(v, dtype=float)
         if v.shape != (self.n_outputs,):
             raise ValueError(f"v must have shape ({self.n_outputs},), got {v.shape}")
-        nz = np.flatnonzero(v)
         if self._dense is not None:
             return self._dense.T @ v
-        return self.rows(nz).T @ v[nz]
+        nz = np.flatnonzero(v)
+        if nz.size == 0:
+            return np.zeros(self.n_inputs)
+        return self._adjoint_rows(nz, v[nz])[0]
