@@ -123,7 +123,12 @@ def _controller_step(controller: Controller, u: FloatArray, y: FloatArray, j: in
     try:
         return controller.step(u, y)
     except InfeasibleStepError as exc:
-        raise _RunEnd("infeasible", f"step {step}: {exc}", exc) from exc
+        hint = ""
+        if not _sensitivity_is_plant(controller):
+            hint = (" If the rows should be reachable, the sensitivity (a user callable or "
+                    "matrix) may be wrong: check it with fo.analysis.check_sensitivity(plant, "
+                    "sensitivity, u).")
+        raise _RunEnd("infeasible", f"step {step}: {exc}{hint}", exc) from exc
     except ModelError as exc:
         culprit = f" ({exc.culprit})" if exc.culprit else ""
         raise _RunEnd("model_error", f"step {step}{culprit}: {exc}", exc) from exc

@@ -285,6 +285,16 @@ class ProjectedGradient(Controller):
         except InvalidArgumentError as exc:
             raise ModelError(f"{exc} ({self._where(u)})", culprit="metric") from exc
 
+    def residual_scale(self, u: FloatArray, y: FloatArray) -> float:
+        """``||G^-1 grad Phi~(u)||``: the scale of the step residual (``simulate``'s relative tol)."""
+        jac = self.sensitivity(u)
+        f = self.cost_gradient(u, y, jac)
+        g = self.metric(u)
+        if self._metric is None and self._metric_fun is None:
+            return float(np.linalg.norm(f))
+        g = g.toarray() if hasattr(g, "toarray") else np.asarray(g)
+        return float(np.linalg.norm(np.linalg.solve(g, f)))
+
     # -- the step --------------------------------------------------------------------------------
     def _step_size_now(self) -> float:
         """The step size alpha of the step about to be taken (eq. (6)).

@@ -7,8 +7,10 @@ The safeguard measures instead of assuming. After each step it compares what the
 predicted with what the plant then showed:
 
 * **V decrease (eq. (10)).** ``V(u) = Phi(u, y) + xi sum_i max(0, C_i y - d_i)`` with ``y``
-  the measurement and ``xi`` twice the largest output multiplier seen (Lemma 5 needs
-  ``xi >= mu_i``). The QP predicts, to first order, ``dV_pred = grad Phi~ . du - xi beta
+  the measurement and ``xi`` twice the largest output multiplier of the last 10 steps
+  (Lemma 5 needs ``xi >= mu_i``; the recent ones, so that the large multipliers of a start
+  far from Y do not make the test blind to everything but the violation). The QP
+  predicts, to first order, ``dV_pred = grad Phi~ . du - xi beta
   sum_i max(0, C_i y - d_i) <= 0`` (the proof of Lemma 5, eq. (12)-(13)). The step is
   *agreeing* if the measured change satisfies the sufficient-decrease test
   ``dV <= eta dV_pred + noise``.
@@ -131,6 +133,7 @@ class AdaptiveStepSize:
     n_shrunk: int = field(default=0, init=False)
     _agree_run: int = field(default=0, init=False, repr=False)
     _xi: float = field(default=0.0, init=False, repr=False)
+    _mu_recent: list[float] = field(default_factory=list, init=False, repr=False)
     _pending: tuple[Any, ...] | None = field(default=None, init=False, repr=False)
     last_reason: str = field(default="", init=False)
 
@@ -165,6 +168,7 @@ class AdaptiveStepSize:
         self.n_shrunk = 0
         self._agree_run = 0
         self._xi = 0.0
+        self._mu_recent = []
         self._pending = None
         self.last_reason = ""
 
@@ -221,12 +225,14 @@ class AdaptiveStepSize:
                   rows_now: FloatArray | None, rows_pred: FloatArray | None,
                   mu_max: float) -> None:
         """Keep the step's prediction until the next measurement arrives."""
-        self._xi = max(self._xi, 2.0 * mu_max)
+        self._mu_recent.append(mu_max)
+        del self._mu_recent[:-10]
+        self._xi = 2.0 * max(self._mu_recent)
         self._pending = (v_start, dv_pred, viol_sum, beta, rows_now, rows_pred)
 
     @property
     def xi(self) -> float:
-        """The V function's multiplier bound xi (twice the largest multiplier seen)."""
+        """The V function's multiplier bound xi (twice the largest multiplier of the last 10 steps)."""
         return self._xi
 
     def judge(self, *, v_new: float, viol_sum_new: float, rows_new: FloatArray | None,
@@ -242,7 +248,9 @@ class AdaptiveStepSize:
         self._pending = None
         reasons = []
         dv = v_new - v0
-        if not dv <= self.eta * dv_pred + noise:
+        # sufficient decrease: eta of a predicted decrease; a predicted increase (the step pays
+        # cost for feasibility inside the dead zone) may come out up to 2 - eta times as large
+        if not dv <= dv_pred + (1.0 - self.eta) * abs(dv_pred) + noise:
             reasons.append(f"V changed by {dv:.3g}, predicted {dv_pred:.3g}")
         vnoise = 1e-12 + 1e-6 * viol0
         if viol0 > vnoise and not viol_sum_new <= viol0 * (1.0 - self.eta * beta) + vnoise:
@@ -440,7 +448,7 @@ def guarded_step(ctrl: Any, u_in: Any, y_in: Any) -> Any:
         rows_pred = ctrl.output_row_values(y + dy)
     mu = info.output_multipliers
     mu_max = float(np.max(mu, initial=0.0)) if mu.size else 0.0
-    xi = max(guard.xi, 2.0 * mu_max)
+    xi = 2.0 * max(guard._mu_recent[-9:] + [mu_max])
     beta = guard.beta
     guard.predicted(v_start=phi + xi * viol, dv_pred=dv_pred - xi * beta * viol, viol_sum=viol,
                     beta=beta, rows_now=rows_now, rows_pred=rows_pred, mu_max=mu_max)
