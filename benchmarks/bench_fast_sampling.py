@@ -110,6 +110,8 @@ def figure(bounds: list[dict[str, Any]], alphas: np.ndarray, path: Path) -> None
         label = "eq. (7) (damping 1)" if damping == 1.0 else f"damped, kappa = {damping:g}"
         ax.loglog(x, y, style, label=label)
     ax.axhline(alphas.min() / 2, color="grey", lw=0.5)
+    ax.text(0.5, alphas.min() / 2 * 1.15, "on this line: no alpha of the grid converges",
+            fontsize=8, color="grey")
     ax.set_xlabel("samples per plant time constant (tau / plant steps per sample)")
     ax.set_ylabel("largest stable alpha (grid)")
     ax.set_title("Stability boundary, 4-state LTI plant (stable below a curve)")
@@ -121,7 +123,16 @@ def figure(bounds: list[dict[str, Any]], alphas: np.ndarray, path: Path) -> None
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true")
+    parser.add_argument("--plot-only", action="store_true",
+                        help="redraw the figure from benchmarks/results/bench_fast_sampling.json")
     args = parser.parse_args()
+    if args.plot_only:
+        from _results import read_results
+
+        data = read_results("bench_fast_sampling")
+        grid = np.array(sorted({r["alpha"] for r in data["tables"]["runs"]}))
+        figure(data["tables"]["boundary"], grid, ROOT / "docs" / "img" / "fast_sampling.png")
+        return
     alphas = np.geomspace(0.005, 10.0, 8 if args.quick else 14)
     spans = (1, 2, 5, 10) if args.quick else (1, 2, 3, 4, 5, 6, 8, 10, 15, 20)
     dampings = (1.0, 0.3, 0.1)
