@@ -35,7 +35,7 @@ from ..grid.measured import MeasuredOutputs, measured_problem
 FloatArray = NDArray[np.float64]
 
 __all__ = ["CODE", "CONTROLLED", "DATA_DIR", "load_net", "read_profiles", "write_scenario_data",
-           "model_plant", "grid_net", "scenario_problem", "scenario_controller", "run_world",
+           "model_plant", "grid_net", "peak_row", "scenario_problem", "scenario_controller", "run_world",
            "WorldRun"]
 
 #: the SimBench code of the grid
@@ -226,7 +226,26 @@ def grid_net(net: Any, *, tolerance_mva: float | None = None) -> Any:
     return out
 
 
-def scenario_problem(*, profiles: str | Path = PROFILES_FILE, row: int = 0, v_max: float = 1.028,
+def peak_row(profiles: pd.DataFrame) -> int:
+    """Position of the row with the largest PV generation (controlled and not) minus load.
+
+    Parameters
+    ----------
+    profiles : pandas.DataFrame
+        From :func:`read_profiles`.
+
+    Returns
+    -------
+    int
+    """
+    injection = (profiles.filter(like="P_pv").sum(axis=1)
+                 + profiles.filter(like="P_avail").sum(axis=1)
+                 - profiles.filter(like="P_load").sum(axis=1))
+    return int(np.argmax(injection.to_numpy()))
+
+
+def scenario_problem(*, profiles: str | Path = PROFILES_FILE, row: int | None = None,
+                     v_max: float = 1.028,
                      tolerance_mva: float | None = None) -> tuple[Any, MeasuredOutputs, Any,
                                                                   FloatArray, FloatArray]:
     """The controller's side of the scenario at one row of the profiles.
@@ -235,8 +254,8 @@ def scenario_problem(*, profiles: str | Path = PROFILES_FILE, row: int = 0, v_ma
     ----------
     profiles : str or Path
         The profiles file.
-    row : int
-        Which row (position) of it.
+    row : int, optional
+        Which row (position) of it; default :func:`peak_row`, the largest injection.
     v_max : float
         Upper voltage limit of every bus (pu).
     tolerance_mva : float, optional
@@ -257,6 +276,8 @@ def scenario_problem(*, profiles: str | Path = PROFILES_FILE, row: int = 0, v_ma
     """
     net = load_net()
     table = read_profiles(profiles)
+    if row is None:
+        row = peak_row(table)
     if isinstance(row, bool) or not isinstance(row, int) or not -len(table) <= row < len(table):
         raise InvalidArgumentError(f"row must be an int index of the {len(table)} profile rows, "
                                    f"got {row!r}")
@@ -269,7 +290,7 @@ def scenario_problem(*, profiles: str | Path = PROFILES_FILE, row: int = 0, v_ma
 
 
 def scenario_controller(*, step_size: float = 0.5, profiles: str | Path = PROFILES_FILE,
-                        row: int = 0, v_max: float = 1.028,
+                        row: int | None = None, v_max: float = 1.028,
                         tolerance_mva: float | None = None) -> tuple[Any, FloatArray]:
     """``(ProjectedGradient, u0)`` for the scenario: the factory a controller simulator in its
     own process calls (``factory="feedbackopt.cosim.scenario:scenario_controller"``).

@@ -38,9 +38,7 @@ def demo_plant(*, v_max: float = 1.028, engine: str = "power-grid-model") -> Any
 
     net = sc.load_net()
     prof = sc.read_profiles()
-    injection = (prof.filter(like="P_pv").sum(axis=1) + prof.filter(like="P_avail").sum(axis=1)
-                 - prof.filter(like="P_load").sum(axis=1))
-    row = prof.loc[injection.idxmax()].copy()
+    row = prof.iloc[sc.peak_row(prof)].copy()
     for i, b in ((2, 7), (3, 12)):  # the PV the scenario leaves to the profiles
         row[f"P_avail_sgen{i}"] = row.pop(f"P_pv_bus{b}")
     for col in row.index:

@@ -311,7 +311,12 @@ class InverterFleetServer:
         return u
 
     def _update(self) -> None:
-        """Run the power flow at the commanded injections and publish model 701."""
+        """Run the power flow at the commanded injections and publish model 701.
+
+        Called at start and when model 701 is read after a set-point changed (one power
+        flow per new measurement, not per register write).
+        """
+        self._dirty = False
         u = self.injections()
         y = np.asarray(self.plant.apply(u), dtype=float)
         self.n_power_flows += 1
@@ -354,7 +359,12 @@ class InverterFleetServer:
                 i = address - unit.base
                 unit.registers[i:i + count] = [int(v) for v in set_values]
                 unit.touch(address, count, time.monotonic())
-                self._update()
+                self._dirty = True  # the power flow runs when a measurement is read
+        elif self._dirty:
+            lay, start = unit.models[701]
+            if address < start + lay.length + 2 and start < address + count:
+                with self._lock:
+                    self._update()
         if faults.delay > 0 and faults.hits(unit_id):
             faults.delay -= 1
             faults.injected["delay"] += 1
@@ -371,7 +381,7 @@ class InverterFleetServer:
             with self._lock:
                 now = time.monotonic()
                 if any([u.revert(now) for u in self.units.values()]):
-                    self._update()
+                    self._dirty = True
 
     def _trace_packet(self, sending: bool, data: bytes) -> bytes:
         if sending and self.faults.drop > 0 and len(data) > 6 and self.faults.hits(data[6]):
