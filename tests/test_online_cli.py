@@ -148,6 +148,7 @@ log = "{log}"
 """
 
 
+@pytest.mark.slow  # a real browser or a child process: seconds on a busy machine
 def test_sigterm_to_the_command_ends_interrupted_with_the_log_closed(tmp_path):
     import signal
     import subprocess
@@ -177,6 +178,7 @@ def test_sigterm_to_the_command_ends_interrupted_with_the_log_closed(tmp_path):
     assert "SIGTERM" in df.iloc[-1]["reason"]
 
 
+@pytest.mark.slow  # a real browser or a child process: seconds on a busy machine
 def test_dashboard_command_serves_a_log(tmp_path):
     import json
     import signal

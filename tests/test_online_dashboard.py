@@ -95,6 +95,7 @@ def _wait_text(driver, element_id, want, timeout=20.0):
                                          message=f"#{element_id} never showed {want!r}")
 
 
+@pytest.mark.slow  # a real browser or a child process: seconds on a busy machine
 def test_dashboard_shows_the_run_and_updates_live(browser, tmp_path):
     example = ex.make()
     log = tmp_path / "log"
@@ -158,6 +159,7 @@ def test_dashboard_api_and_refusals(tmp_path):
         Dashboard(tmp_path, port=-1)
 
 
+@pytest.mark.slow  # a real browser or a child process: seconds on a busy machine
 def test_dashboard_follows_a_run_in_real_time(browser, tmp_path):
     import threading
 

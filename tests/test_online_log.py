@@ -99,6 +99,7 @@ online.Runner(ctrl, io, io, period=0.01, u0=[0.9, -0.9], log={log!r}).run(100000
 """
 
 
+@pytest.mark.slow  # a real browser or a child process: seconds on a busy machine
 def test_sigkill_mid_run_then_resume_has_every_tick_once(tmp_path):
     """A runner process killed with SIGKILL mid-run, resumed: the joined log is the whole run,
     every tick exactly once, and the run is the uninterrupted one (input and duals restored)."""
