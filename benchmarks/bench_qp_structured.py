@@ -49,6 +49,8 @@ def _timed(fn: Any) -> tuple[Any, float, float]:
 
 
 def run(code: str, pv_scale: float, steps: int) -> list[dict[str, Any]]:
+    import scipy.sparse as sp
+
     import feedbackopt as fo
     from feedbackopt import grid
     from feedbackopt._qp import solve_dense_warm
@@ -84,9 +86,9 @@ def run(code: str, pv_scale: float, steps: int) -> list[dict[str, Any]]:
         rec: dict[str, Any] = {"step": self._step, "output_rows": int(w_out.size),
                                "input_rows_daqp": int(w_in.size), "ms_daqp": ms_d,
                                "cpu_ms_daqp": cpu_d, "daqp_status": ref.status}
-        if self._step <= 1 and self._structured not in (None, False):
+        if self._step <= 1 and self._structured is not False and p >= working_set.STRUCTURED_MIN_INPUTS:
             # the loop uses DAQP here: time a cold structured solve of the same QP beside it
-            cold = SeparableQP(p, self._structured.gen)
+            cold = SeparableQP(p, sp.diags(self._gen_scale) @ self._gen)
             s_g = self._gen_scale
             sol, ms_s, cpu_s = _timed(lambda: cold.solve(
                 f, vlo, vhi, (self._gen_lo - gen_u) * (s_g / alpha),

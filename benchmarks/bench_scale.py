@@ -434,6 +434,8 @@ def _runs_only(sizes: list[int]) -> None:
 
     from threadpoolctl import threadpool_limits
 
+    from feedbackopt.controllers.steps import dense as dense_step
+
     rows = []
     with threadpool_limits(limits=1):
         # one-time costs of the process (imports, compiled kernels loaded from numba's cache)
@@ -444,20 +446,32 @@ def _runs_only(sizes: list[int]) -> None:
                 load = os.getloadavg()[0]
                 r = {"kind": kind, "p": p, "rows": 2 * p,
                      **whole_run(scale_problems.make(kind, p)), "load_before": round(load, 2)}
+                # the same run with DAQP only (no active-set LDP on the dense step)
+                lmin = dense_step.LDP_MIN_INPUTS
+                dense_step.LDP_MIN_INPUTS = False
+                try:
+                    base = whole_run(scale_problems.make(kind, p))
+                finally:
+                    dense_step.LDP_MIN_INPUTS = lmin
+                r.update({f"daqp_{k}": v for k, v in base.items()})
                 rows.append(r)
                 print(f"{kind:6s} p={p:5d}: mean {r['ms_run_mean']:8.3f} ms/step over "
                       f"{r['run_steps']} steps from the start (first {r['ms_run_first']:.1f} ms), "
                       f"median of steady steps {r['ms_run_median_steady']:.3f} ms, CPU mean "
-                      f"{r['cpu_ms_run_mean']:.3f} ms, load {load:.1f}",
+                      f"{r['cpu_ms_run_mean']:.3f} ms; DAQP only: mean {r['daqp_ms_run_mean']:.3f}, "
+                      f"CPU {r['daqp_cpu_ms_run_mean']:.3f} ms; load {load:.1f}",
                       flush=True)
     write_results("bench_scale_runs", command="python benchmarks/bench_scale.py --runs "
                   + " ".join(map(str, sizes)),
-                  figures={f"{r['kind']} p={r['p']}: mean ms/step over a run from the start":
-                           r["ms_run_mean"] for r in rows},
+                  figures={**{f"{r['kind']} p={r['p']}: mean ms/step over a run from the start":
+                              r["ms_run_mean"] for r in rows},
+                           **{f"{r['kind']} p={r['p']}: the same, DAQP only":
+                              r["daqp_ms_run_mean"] for r in rows}},
                   tables={"runs": rows},
                   notes="ProjectedGradient(alpha 0.5, solver='auto') from the start state until "
-                        "the residual is below 1e-9 (at most 300 steps), every step timed; BLAS "
-                        "threads 1")
+                        "the residual is below 1e-9 (at most 300 steps), every step timed, after a "
+                        "small warm-up run in the same process; daqp_*: the same run with the "
+                        "dense step's active-set LDP off (DAQP only); BLAS threads 1")
 
 
 def main(argv: list[str] | None = None) -> None:
