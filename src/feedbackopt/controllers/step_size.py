@@ -17,9 +17,10 @@ predicted with what the plant then showed:
 * **Violation decrease.** When rows are violated, the QP predicts that their sum falls by the
   fraction ``beta`` (see below); a measured sum that falls by less than ``eta beta`` of it,
   or grows, disagrees.
-* **Output prediction.** The output rows the step moved (predicted change ``C J du``) must
-  move as predicted: a measured change whose error exceeds ``kappa`` times the predicted
-  change (plus noise) on the worst row disagrees.
+* **Output prediction.** A row the step predicted to meet (``C_i (y + J du) <= d_i``) must not
+  come out violated by more than ``kappa`` times the largest predicted row change (plus the
+  dead zone): an error of the model that makes a violation disagrees; one that keeps the row
+  met does not.
 
 A disagreeing step shrinks the scale ``s`` of the step by ``shrink``; ``patience``
 agreeing steps in a row grow it by ``grow``, up to 1. The scale multiplies both parts of the
@@ -257,14 +258,15 @@ class AdaptiveStepSize:
             reasons.append(f"violation {viol0:.3g} -> {viol_sum_new:.3g}, predicted "
                            f"{viol0 * (1 - beta):.3g}")
         if rows_now is not None and rows_pred is not None and rows_new is not None:
+            # an output error matters where it makes a violation the model did not predict:
+            # the measured excess over the bound beyond the predicted one
             change = rows_pred - rows_now
             big = float(np.max(np.abs(change), initial=0.0))
-            if big > 1e-9:
-                err = np.abs(rows_new - rows_pred)
-                i = int(np.argmax(err))
-                if err[i] > self.kappa * big + 1e-9:
-                    reasons.append(f"output row moved {rows_new[i] - rows_now[i]:+.3g}, "
-                                   f"predicted {change[i]:+.3g}")
+            excess = np.maximum(rows_new - self.dead_zone, 0.0) - np.maximum(rows_pred, 0.0)
+            i = int(np.argmax(excess)) if excess.size else 0
+            if excess.size and excess[i] > self.kappa * big + 1e-9:
+                reasons.append(f"output row moved {rows_new[i] - rows_now[i]:+.3g}, "
+                               f"predicted {change[i]:+.3g}")
         if reasons:
             self.last_reason = "; ".join(reasons)
             self._agree_run = 0
