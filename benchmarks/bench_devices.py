@@ -66,6 +66,8 @@ def devices_rows(repeats: int = 50) -> list[dict[str, object]]:
                 rows.append({"operation": "sink.write(u): model 704 of 4 units"
                              + (", read back" if read_back else ""), "ms": ms,
                              "requests": (fleet.n_requests - n) / repeats})
+            # warm: the first step of a process compiles the step's kernels
+            fo.ProjectedGradient(problem, 0.5, sensitivity=jac).step(u0, source.read())
             ctrl = fo.ProjectedGradient(problem, 0.5, sensitivity=jac)
             runner = online.Runner(ctrl, source, sink, period=1.0, u0=u0,
                                    clock=online.SimulatedClock(), handle_signals=False)
@@ -84,6 +86,7 @@ def cosim_rows(steps: int = 30) -> list[dict[str, object]]:
     from feedbackopt.cosim import scenario as sc
 
     plant, view, problem, u0, jac = sc.scenario_problem(v_max=1.028)
+    fo.simulate(view, fo.ProjectedGradient(problem, 0.5, sensitivity=jac), u0, 2)  # warm
     t = time.perf_counter()
     ref = fo.simulate(view, fo.ProjectedGradient(problem, 0.5, sensitivity=jac), u0, steps, tol=0)
     sim_ms = 1e3 * (time.perf_counter() - t) / (ref.n_steps + 1)
@@ -104,7 +107,8 @@ def main() -> None:
                "mosaik_step_ms": float(rows[-1]["ms"])}  # type: ignore[arg-type]
     write_results("bench_devices", figures=figures, tables={"tick": rows},
                   command="python benchmarks/bench_devices.py",
-                  notes="means over 50 calls (SunSpec, 127.0.0.1) and 30 steps (mosaik, simulate)")
+                  notes="means over 50 calls (SunSpec, 127.0.0.1) and 30 steps (mosaik, simulate), "
+                        "after one warm-up step")
 
 
 if __name__ == "__main__":

@@ -93,6 +93,9 @@ def test_pysunspec2_scans_the_server_and_reads_what_our_client_reads(world, serv
         # an independent power flow at the injections the server holds
         y_pf = world["plant"].apply(server.injections())[world["buses"]]
         np.testing.assert_allclose(y, y_pf, rtol=0, atol=0.006 / 230)
+        per_phase = SunSpecSource(fleet, phases=True).read()  # a balanced grid: equal phases
+        assert per_phase.shape == (12,)
+        np.testing.assert_allclose(per_phase, np.repeat(y, 3), rtol=0, atol=1e-12)
         for k, uid in enumerate(IDS):
             d = SunSpecModbusClientDeviceTCP(slave_id=uid, ipaddr="127.0.0.1", ipport=server.port,
                                              timeout=2)

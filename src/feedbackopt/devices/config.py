@@ -10,6 +10,7 @@
     timeout = 1.0                  # seconds per reply
     retries = 1
     # v_nominal = 230.0            # default: each inverter's VNomRtg (model 702)
+    # phases = true                # one voltage per phase and inverter
 
     [sink]
     type = "sunspec"               # the same connection when host, port and unit_ids agree
@@ -39,7 +40,7 @@ __all__ = ["from_config", "SOURCE_KEYS", "SINK_KEYS"]
 
 _CONNECTION = {"type", "host", "port", "unit_ids", "timeout", "retries"}
 #: the keys of a ``[source]`` table of type "sunspec"
-SOURCE_KEYS = _CONNECTION | {"v_nominal"}
+SOURCE_KEYS = _CONNECTION | {"v_nominal", "phases"}
 #: the keys of a ``[sink]`` table of type "sunspec"
 SINK_KEYS = _CONNECTION | {"unit_scale", "p_min", "p_max", "q_min", "q_max", "max_rate",
                            "safe_setpoint", "stale_after", "read_back", "watchdog",
@@ -130,9 +131,14 @@ def from_config(table: Mapping[str, Any], *, role: str, problem: Any,
                                    f"(keys: {', '.join(sorted(keys - {'type'}))})")
     host, port, ids, timeout, retries = _connection(table, role)
     m = len(ids)
-    if role == "source" and problem.n_outputs != m:
-        raise InvalidArgumentError(f"source.unit_ids: {m} inverters give {m} voltages, the "
-                                   f"problem has {problem.n_outputs} outputs")
+    phases = table.get("phases", False)
+    if not isinstance(phases, bool):
+        raise InvalidArgumentError(f"{role}.phases must be true or false, got {phases!r}")
+    n_y = 3 * m if phases else m
+    if role == "source" and problem.n_outputs != n_y:
+        raise InvalidArgumentError(f"source.unit_ids: {m} inverters give {n_y} voltages"
+                                   f"{' (3 phases each)' if phases else ''}, the problem has "
+                                   f"{problem.n_outputs} outputs")
     if role == "sink" and problem.n_inputs != 2 * m:
         raise InvalidArgumentError(f"sink.unit_ids: {m} inverters take {2 * m} set-points (P and "
                                    f"Q each), the problem has {problem.n_inputs} inputs")
@@ -143,7 +149,7 @@ def from_config(table: Mapping[str, Any], *, role: str, problem: Any,
         shared[key] = fleet
     if role == "source":
         v_nominal = _numbers(table, role, "v_nominal", m)
-        made = SunSpecSource(fleet, v_nominal=v_nominal)
+        made = SunSpecSource(fleet, v_nominal=v_nominal, phases=phases)
         shared[key + "#source"] = made
         return made
     stale_after = _number(table, role, "stale_after")

@@ -247,7 +247,7 @@ def read_ratings(fleet: SunSpecFleet, unit: int) -> dict[str, float]:
 
 
 class SunSpecSource:
-    """Measurements from model 701 of each inverter: ``read() -> y`` (m,) voltages in pu.
+    """Measurements from model 701 of each inverter: ``read() -> y``, voltages in pu.
 
     Parameters
     ----------
@@ -255,6 +255,9 @@ class SunSpecSource:
         Connected.
     v_nominal : float or array_like, optional
         Volts that 1 pu stands for, per unit (default: each unit's ``VNomRtg`` of model 702).
+    phases : bool
+        One output per phase and unit (``y`` of shape (3 m,), unit k's ``VL1, VL2, VL3`` at
+        ``3k .. 3k + 2``) instead of one per unit (their mean), for a three-phase model.
     clock : callable, optional
         ``clock() -> seconds`` (default ``time.monotonic``; pass ``SimulatedClock().now`` to
         run with the runner's simulated time).
@@ -262,15 +265,17 @@ class SunSpecSource:
     Notes
     -----
     ``y[k]`` is the mean of the implemented phase voltages ``VL1, VL2, VL3`` of unit k
-    (``LNV`` if none), divided by its nominal voltage. A unit that does not answer gives NaN
+    (``LNV`` if none), divided by its nominal voltage (with ``phases``: each phase, NaN where
+    not implemented). A unit that does not answer gives NaN
     (the runner's ``missing`` policy decides); if no unit answers, ``read`` raises
     ``TimeoutError`` (a late measurement). :attr:`last` keeps each unit's newest W, Var and
     phase voltages; :meth:`age` says how old the newest complete measurement is.
     """
 
-    def __init__(self, fleet: SunSpecFleet, *, v_nominal: Any = None,
+    def __init__(self, fleet: SunSpecFleet, *, v_nominal: Any = None, phases: bool = False,
                  clock: Callable[[], float] | None = None) -> None:
         self.fleet = fleet
+        self.phases = bool(phases)
         m = len(fleet.unit_ids)
         if v_nominal is None:
             v = np.array([read_ratings(fleet, u)["VNomRtg"] for u in fleet.unit_ids])
@@ -281,7 +286,8 @@ class SunSpecSource:
                                        f"given), got {v.tolist()}")
         self.v_nominal = v
         self.clock = clock or time.monotonic
-        self.labels = [f"v[{u}]" for u in fleet.unit_ids]
+        self.labels = ([f"v[{u}].L{ph}" for u in fleet.unit_ids for ph in (1, 2, 3)] if phases
+                       else [f"v[{u}]" for u in fleet.unit_ids])
         self.last: dict[int, dict[str, float]] = {}
         self.last_complete: float | None = None
         self.n_unit_failures = 0
@@ -296,7 +302,8 @@ class SunSpecSource:
 
     def read(self) -> FloatArray:
         """The voltages (pu) at the inverters, NaN for a unit that did not answer."""
-        y = np.full(len(self.fleet.unit_ids), np.nan)
+        y = np.full(len(self.labels), np.nan)
+        answered = 0
         for k, uid in enumerate(self.fleet.unit_ids):
             try:
                 values = self.read_unit(uid)
@@ -305,12 +312,16 @@ class SunSpecSource:
                 _log.info("measurement of unit %s missing: %s", uid, exc)
                 continue
             self.last[uid] = values
-            phases = [values[n] for n in ("VL1", "VL2", "VL3") if math.isfinite(values[n])]
-            v = float(np.mean(phases)) if phases else values["LNV"]
-            y[k] = v / self.v_nominal[k]
-        if np.all(np.isnan(y)):
+            answered += 1
+            volts = [values[n] for n in ("VL1", "VL2", "VL3")]
+            if self.phases:
+                y[3 * k:3 * k + 3] = np.asarray(volts) / self.v_nominal[k]
+                continue
+            known = [v for v in volts if math.isfinite(v)]
+            y[k] = (float(np.mean(known)) if known else values["LNV"]) / self.v_nominal[k]
+        if answered == 0:
             raise TimeoutError("no inverter answered")
-        if not np.any(np.isnan(y)):
+        if answered == len(self.fleet.unit_ids):
             self.last_complete = self.clock()
         return y
 
