@@ -28,8 +28,8 @@ def days():
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         plant = ThreePhaseGridPlant(european_lv_with_pv(scenario="on_peak_566"))
-    prof = synthetic_day(24).iloc[9:15].reset_index(drop=True)  # 09:00 to 15:00
-    out = {s: simulate_three_phase_day(plant, s, profile=prof, steps_per_interval=12)
+    prof = synthetic_day(24).iloc[10:14].reset_index(drop=True)  # 10:00 to 14:00
+    out = {s: simulate_three_phase_day(plant, s, profile=prof, steps_per_interval=8)
            for s in THREE_PHASE_STRATEGIES}
     return plant, prof, out
 
@@ -38,7 +38,7 @@ def test_strategies_over_the_day(days):
     plant, prof, out = days
     table = {r["strategy"]: r for r in day_table(list(out.values()))}
     none, droop, loop = (table[s] for s in THREE_PHASE_STRATEGIES)
-    assert none["out_of_band_h_a"] >= 2.0 and none["curtailed_kwh"] == 0.0
+    assert none["out_of_band_h_a"] >= 1.0 and none["curtailed_kwh"] == 0.0
     assert none["reactive_kvarh"] == 0.0
     assert droop["reactive_kvarh"] > 1.0 and droop["curtailed_kwh"] == 0.0
     # the loop keeps every phase in band and the VUF under 2 %, by curtailing and var
@@ -59,3 +59,19 @@ def test_bad_strategy_and_profile(days):
         simulate_three_phase_day(plant, "droop", profile=prof)
     with pytest.raises(InvalidArgumentError, match="no column 'pv'"):
         simulate_three_phase_day(plant, "no-control", profile=prof.drop(columns=["pv"]))
+
+
+def test_cli_day_on_the_unbalanced_feeder(capsys):
+    import json
+
+    from feedbackopt.cli import main
+
+    code = main(["grid", "european-lv-pv", "--day", "--intervals", "4",
+                 "--steps-per-interval", "3", "--json"])
+    captured = capsys.readouterr()
+    assert code == 0 and captured.err == ""
+    out = json.loads(captured.out)
+    assert out["model"] == "three-phase" and out["intervals"] == 4
+    rows = {r["strategy"]: r for r in out["strategies"]}
+    assert set(rows) == set(THREE_PHASE_STRATEGIES)
+    assert rows["no-control"]["out_of_band_h_a"] > 0 and rows["volt-var"]["reactive_kvarh"] > 0

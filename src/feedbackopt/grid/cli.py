@@ -307,6 +307,11 @@ def _print_run(out: dict[str, Any]) -> None:
 
 
 def _run_day(args: argparse.Namespace) -> int:
+    from .three_phase.cli import run_three_phase_day, three_phase_network
+
+    three_phase = three_phase_network(args.network)  # an unbalanced net: the three-phase day
+    if three_phase is not None:
+        return run_three_phase_day(three_phase, args)
     options = {k: getattr(args, k) for k in _DAY_ONLY + _COMMON}
     options = {k: v for k, v in options.items() if v is not None}
     out = _day(args.network, say=_as_flag, **options)

@@ -394,6 +394,8 @@ def three_phase_spec(net: Any, units: list[Any] | None = None) -> ThreePhaseSpec
     chans, table = _channel_table(net, entries)
     _check_load_phases(net)
     tables = _pp_tables(net)
+    if "trafo" in tables and "si0_hv_partial" in tables["trafo"]:  # used here, not converted
+        tables["trafo"] = tables["trafo"].drop(columns=["si0_hv_partial"])
     notes: list[str] = []
     _switch_off_dead_buses(net, tables, notes)
     storage = _take_unconverted(tables)
