@@ -57,7 +57,7 @@ FIGURE = ROOT / "docs" / "img" / "three_phase_voltages.png"
 def _plant(**case: object) -> ThreePhaseGridPlant:
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        return ThreePhaseGridPlant(european_lv_with_pv(**case), tolerance=1e-10)  # type: ignore[arg-type]
+        return ThreePhaseGridPlant(european_lv_with_pv(**case))  # type: ignore[arg-type]
 
 
 def _mean_ms(fn: object, reps: int) -> tuple[float, float]:
