@@ -104,6 +104,20 @@ def test_meta_declares_every_label_and_bad_parameters_are_named(setup):
     sim.step(60, {"Controller-0": data_in}, 120)
     expect = fo.ProjectedGradient(s["problem"], 0.5, sensitivity=s["jac"]).step(s["u0"], y).u_next
     np.testing.assert_allclose(sim.u, expect, rtol=0, atol=1e-12)
+    # any controller: the saddle-point scheme keeps its dual state across mosaik steps
+    pd_sim = ControllerSimulator()
+    pd_sim.init("C-1", 1.0, step_size=60, inputs=s["view"].labels, outputs=outputs,
+                controller=fo.PrimalDual(s["problem"], 0.5, dual_step_size=10.0,
+                                         sensitivity=s["jac"]), u0=s["u0"])
+    pd_sim.create(1, "Controller")
+    own = fo.PrimalDual(s["problem"], 0.5, dual_step_size=10.0, sensitivity=s["jac"])
+    u_own = s["u0"].copy()
+    for t in range(3):
+        y_t = s["view"].apply(u_own)
+        pd_sim.step(60 * t, {"Controller-0": {lab: {"Grid-0.x": v} for lab, v in
+                                              zip(s["view"].labels, y_t, strict=True)}}, 0)
+        u_own = own.step(u_own, y_t).u_next
+        np.testing.assert_allclose(pd_sim.u, u_own, rtol=0, atol=1e-12)
     # a NaN measurement holds the set-point
     bad = {lab: {"Grid-0.x": np.nan} for lab in s["view"].labels}
     before = sim.u
