@@ -13,8 +13,9 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from ._tracking import TrackingSummary, dynamic_regret, tracking_error, tracking_summary
+from .tracking import TrackingSummary, dynamic_regret, tracking_error, tracking_summary
 from ._validation import as_vector, check_int, check_positive, dense_float
+from .errors import ShapeError
 from .problem import Problem
 from .sensitivity_check import (
     SensitivityCheck,
@@ -118,6 +119,10 @@ def kkt_residual(
     uu = as_vector(u, "u", size=problem.n_inputs)
     yy = as_vector(y, "y", size=problem.n_outputs)
     jac = dense_float(jacobian(uu) if callable(jacobian) else jacobian)
+    want = (problem.n_outputs, problem.n_inputs)
+    if jac.shape != want:
+        raise ShapeError(f"jacobian must be (or return) the (n_outputs, n_inputs) = {want} "
+                         f"matrix dh/du, got shape {jac.shape}")
     a, b = problem.input_set.as_inequalities()
     c, d = problem.output_inequalities()
     grad = problem.cost.total_gradient(uu, yy, jac)
