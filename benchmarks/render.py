@@ -6,8 +6,9 @@ Every measured number in README.md and docs/*.md sits between two markers::
     ... (written by this script) ...
     <!-- END bench_step:step -->
 
-The name is ``<results file>:<table>`` (a table of ``benchmarks/results/<file>.json``) or
-``<results file>:figures`` (its headline figures as a two-column table). Run::
+The name is ``<results file>:<table>`` (a table of ``benchmarks/results/<file>.json``),
+``<results file>:figures`` (its headline figures as a two-column table) or ``<results file>``
+alone (every table of the file; its figures when it has no table). Run::
 
     python benchmarks/render.py            # rewrite every block from benchmarks/results/*.json
     python benchmarks/render.py --check    # exit 1 and name the blocks that are out of date
@@ -145,6 +146,10 @@ def render_block(name: str, *, results_dir: Path = RESULTS_DIR) -> str:
         return (f"_Not measured yet: `benchmarks/results/{stem}.json` is missing; run the "
                 f"benchmark, then `python benchmarks/render.py`._\n")
     data = json.loads(path.read_text(encoding="utf-8"))
+    if table == "" and data.get("tables"):  # a bare name: every table, then the provenance
+        text = "\n\n".join(render_table(rows, TABLES.get(f"{stem}:{name_}"))
+                            for name_, rows in data["tables"].items())
+        return f"{text}\n\n{_provenance(stem, data)}\n"
     if table in ("", "figures"):
         figures = data.get("figures", {})
         rows = [{"figure": k, "value": v} for k, v in figures.items()]

@@ -53,10 +53,14 @@ def _matches(cell: str, value: object, spec: str | None) -> bool:
     if not isinstance(value, (int, float)) or isinstance(value, bool):
         return True  # text: compared by the up-to-date test
     got = float(cell.replace("−", "-"))
-    decimals = re.fullmatch(r"[+]?\.(\d+)f", spec or "")
-    if decimals:
-        return abs(got - value) <= 0.5 * 10 ** -int(decimals.group(1)) + 1e-12
-    return abs(got - value) <= 5e-4 * max(abs(value), 1e-300) + 1e-300
+    fmt = re.fullmatch(r"[+]?\.?(\d*)([fegd])", spec or (".4g" if isinstance(value, float) else "d"))
+    digits, kind = (int(fmt.group(1) or 0), fmt.group(2)) if fmt else (4, "g")
+    if kind == "f":
+        return abs(got - value) <= 0.5 * 10 ** -digits + 1e-12
+    if kind == "d":
+        return abs(got - value) <= 0.5
+    rel = 0.5 * 10 ** -(digits if kind == "e" else max(digits - 1, 0))
+    return abs(got - value) <= rel * abs(value) * 1.0001 + 1e-300
 
 
 def test_the_numbers_in_each_block_are_the_files() -> None:
@@ -69,6 +73,10 @@ def test_the_numbers_in_each_block_are_the_files() -> None:
                 assert "Not measured yet" in body
                 continue
             data = json.loads(path.read_text(encoding="utf-8"))
+            if table == "" and data.get("tables"):
+                table = next(iter(data["tables"]))  # the first table (the others follow it)
+                if len(data["tables"]) > 1:
+                    continue
             if table in ("", "figures"):
                 rows = [{"figure": k, "value": v} for k, v in data["figures"].items()]
                 columns = [("figure", "figure", None), ("value", "value", ".4g")]
