@@ -60,6 +60,13 @@ def test_end_loadings_are_the_engines_and_an_independent_power_flows(engine: str
     label = plant.line_labels[3]
     assert names[ends.start + 3] == f"line_loading[{label} from]"
     assert names[ends.start + nl + 3] == f"line_loading[{label} to]"
+    from feedbackopt.grid.labels import output_labels
+
+    labels = output_labels(plant)  # what messages name them by
+    assert len(labels) == plant.n_outputs
+    assert labels[ends.start + 3].startswith("loading[line 3") and labels[ends.start + 3].endswith(
+        " from]")
+    assert labels[ends.start + nl + 3].endswith(" to]")
     f, t = y[ends][:nl], y[ends][nl:]
     np.testing.assert_allclose(np.maximum(f, t), y[plant.line_slice], rtol=1e-12, atol=1e-15)
     # a fresh pandapower power flow at u, each end's current over the line's rated current

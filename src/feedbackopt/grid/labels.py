@@ -69,6 +69,10 @@ def output_labels(plant: GridPlant) -> list[str]:
     out += [_label("loading", "transformer", i, b, n)
             for i, (b, n) in enumerate(zip(trafos, trafo_names, strict=True))]
     rest = list(plant.output_names())[len(out):]  # losses, source power, line ends
+    if getattr(plant, "line_end_slice", None) is not None:  # loading[line 3 'Line 3' from]
+        ends = [_label("loading", "line", i, b, n)[:-1] + f" {end}]" for end in ("from", "to")
+                for i, (b, n) in enumerate(zip(lines, line_names, strict=True))]
+        rest = rest[:len(rest) - len(ends)] + ends
     return out + rest
 
 
