@@ -17,7 +17,7 @@ def european_lv_with_pv(*, scenario: str = "off_peak_1", n_pv: int = 24, pv_kw: 
     A PV inverter of ``pv_kw`` (kW, at full sun) and rating ``sizing * pv_kw`` (kVA) is
     added as an ``asymmetric_sgen`` on ``phase`` at every other house (the buses of
     ``net.asymmetric_load``), ``n_pv`` of them. The defaults put 72 kW on phase a at
-    light load: phase a rises to about 1.10 pu and the VUF to about 2 % at full output.
+    light load: at full output phase a rises above 1.05 pu and the VUF above 2 %.
 
     Parameters
     ----------

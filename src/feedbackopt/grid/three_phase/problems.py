@@ -25,7 +25,7 @@ FloatArray = NDArray[np.float64]
 
 __all__ = ["DEFAULT_VUF_LIMIT", "three_phase_output_set", "three_phase_problem"]
 
-#: EN 50160's limit on the voltage-unbalance factor |V2| / |V1| (10-minute values)
+#: EN 50160's limit on the voltage-unbalance factor ``|V2| / |V1|`` (10-minute values)
 DEFAULT_VUF_LIMIT = 0.02
 
 
