@@ -268,7 +268,7 @@ def _grid_figure(res: Any, plant: Any, problem: Any, out: dict[str, Any]) -> Any
     from .plotting import plot_grid_run
 
     return plot_grid_run(res, plant, problem=problem,
-                         title=f"{out['network']} on {out['engine']}: {out['algorithm']}")
+                         title=f"{out['network']} on {out['engine']}")
 
 
 def _save_plot(path: str, out: dict[str, Any], figure: Callable[[], Any]) -> Exception | None:
