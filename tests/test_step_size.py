@@ -73,7 +73,7 @@ def test_auto_shrinks_where_the_constant_alpha_fails() -> None:
     res = fo.simulate(plant, fo.ProjectedGradient(problem, AdaptiveStepSize(initial=3.0)), [0.8], 2000)
     assert res.status == "converged", res.message
     assert res.u_final[0] == pytest.approx(u_star, abs=1e-7)
-    assert res.step_sizes[0] == 3.0 and res.step_sizes[1] == 1.5
+    assert res.step_sizes[0] == 3.0 and res.step_sizes[2] == 1.5  # halved after the overshoot
     assert res.violation[-1] <= res.violation_tol
     # a linear cost: alpha_0 moves a tenth of U's diameter (6) along the gradient (norm 1)
     res = fo.simulate(plant, fo.ProjectedGradient(problem), [0.8], 2000)

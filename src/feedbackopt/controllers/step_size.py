@@ -20,7 +20,7 @@ predicted with what the plant then showed:
 * **Output prediction.** A row the step predicted to meet (``C_i (y + J du) <= d_i``) must not
   come out violated by more than ``kappa`` times the largest predicted row change (plus the
   dead zone): an error of the model that makes a violation disagrees; one that keeps the row
-  met does not.
+  met does not (nor does a violated row corrected by more than predicted).
 
 A disagreeing step shrinks the scale ``s`` of the step by ``shrink``; ``patience``
 agreeing steps in a row grow it by ``grow``, up to 1. The scale multiplies both parts of the
@@ -31,6 +31,10 @@ that the linearization over-corrects (the cycles of a transformer loading seen o
 nets); the damped row ``C(y + alpha J w) <= d + (1 - beta) max(0, C y - d)`` corrects the
 fraction ``beta`` per step. With ``beta > 0`` a fixed point (``w = 0``) still needs ``C y <= d``,
 so fixed points stay the KKT points of Theorem 3.
+
+A step QP that is infeasible (no input in U meets a violated row's linearization) is solved
+again with the fraction ``beta`` halved, down to the floor, before the step is called
+infeasible: a fraction of a violation is reachable wherever the rows can move at all.
 
 The scale never falls below ``floor`` silently: a step at the floor that still disagrees is
 counted (:attr:`AdaptiveStepSize.at_floor`), and :func:`feedbackopt.simulate` ends the run
@@ -54,7 +58,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from .._validation import check_positive
-from ..errors import InvalidArgumentError, InvalidTypeError
+from ..errors import InfeasibleStepError, InvalidArgumentError, InvalidTypeError
 
 FloatArray = NDArray[np.float64]
 
@@ -437,11 +441,25 @@ def guarded_step(ctrl: Any, u_in: Any, y_in: Any) -> Any:
     if ctrl._working is not None:
         ctrl._working.qp.damp = ctrl.damped_row_values if damping < 1.0 else None
     ctrl.step_size = alpha
-    if ctrl._compiled is not None:
-        info = ctrl._compiled.step(u, y, alpha)
-    else:
-        ctrl._step_index += 1
-        info = ctrl._project(u, y, jac, f, alpha)
+    while True:
+        try:
+            if ctrl._compiled is not None:
+                info = ctrl._compiled.step(u, y, alpha)
+            else:
+                ctrl._step_index += 1
+                info = ctrl._project(u, y, jac, f, alpha)
+            break
+        except InfeasibleStepError:
+            # the damped rows ask for a smaller fraction of the violation: always reachable
+            # for a small enough beta unless no input in U moves the rows at all
+            if not guard._shrink("beta_scale"):
+                raise
+            guard.last_reason = "the step QP was infeasible: a smaller fraction of the violation"
+            if ctrl._compiled is not None:
+                ctrl._leave_compiled_step()
+            ctrl.damping = ctrl._damping_user * guard.beta
+            if ctrl._working is not None:
+                ctrl._working.qp.damp = ctrl.damped_row_values
     du = info.u_next - u
     dv_pred = float(f @ du)
     rows_pred = None
