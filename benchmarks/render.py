@@ -89,6 +89,13 @@ TABLES["bench_scale_runs:runs"] = [
     ("daqp_cpu_ms_run_mean", "DAQP only: mean CPU ms / step", ".2f"),
     ("daqp_ms_run_first", "DAQP only: first step (ms)", ".1f")]
 
+TABLES["bench_safeguard:safeguard"] = [
+    ("case", "case", None), ("start", "start", None), ("step_size", "step size", None),
+    ("status", "status", None), ("steps", "steps", "d"),
+    ("max_transient_violation", "largest transient violation", ".3g"),
+    ("gap_to_long_run", "cost gap to a long run (relative)", ".1e"),
+    ("min_alpha", "smallest alpha", ".3g")]
+
 #: the rows a table shows (default: all): a predicate on the row
 ROW_FILTERS: dict[str, Callable[[dict[str, Any]], bool]] = {
     "bench_scale_quick:scale": lambda r: bool(r.get("auto")) and not r.get("skipped"),
