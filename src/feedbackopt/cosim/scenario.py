@@ -368,7 +368,8 @@ def run_world(*, controller: Any = None, u0: ArrayLike, view: MeasuredOutputs, n
     until, period : int
         Simulated seconds, and the controller's and the grid's step (s).
     sim_start : str, optional
-        The profiles' time stamp to start at (default: the file's first).
+        The profiles' time stamp to start at (default: that of :func:`peak_row`, the row the
+        controller's model is built at by default).
     controlled : tuple of int
         The controlled sgens, in the order of the plant's units.
     tolerance_mva : float, optional
@@ -395,7 +396,8 @@ def run_world(*, controller: Any = None, u0: ArrayLike, view: MeasuredOutputs, n
 
     u0 = np.asarray(u0, dtype=float)
     if sim_start is None:
-        sim_start = str(read_profiles(profiles).index[0])
+        table = read_profiles(profiles)
+        sim_start = str(table.index[peak_row(table)])
     sim_config: dict[str, Any] = {
         "Grid": {"python": "mosaik_components.pandapower:Simulator"},
         "CSV": {"python": "mosaik_csv:CSV"},
