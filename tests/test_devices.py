@@ -309,3 +309,29 @@ def test_source_and_sink_from_the_online_commands_tables(world, server):
     ]:
         with pytest.raises(InvalidArgumentError, match=match):
             from_config(table, role=role, problem=problem, shared={})
+
+
+@pytest.mark.slow
+def test_the_demo_fleet_serves_from_the_command_line():
+    import re
+    import signal
+    import subprocess
+    import sys
+
+    proc = subprocess.Popen([sys.executable, "-m", "feedbackopt.devices"], stdout=subprocess.PIPE,
+                            stderr=subprocess.DEVNULL, text=True)
+    try:
+        line = proc.stdout.readline()
+        m = re.fullmatch(r"serving 4 SunSpec inverters \(unit ids 1-4\) on 127\.0\.0\.1:(\d+)\n",
+                         line)
+        assert m, line
+        with SunSpecFleet("127.0.0.1", int(m.group(1)), IDS, timeout=2.0) as fleet:
+            assert all(set(fleet.models[u]) == {1, 701, 702, 704} for u in IDS)
+            y = SunSpecSource(fleet).read()
+            assert y.max() > V_MAX + 1e-3  # the peak, uncurtailed
+        proc.send_signal(signal.SIGINT)
+        assert proc.wait(timeout=30) == 0
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait(timeout=10)
