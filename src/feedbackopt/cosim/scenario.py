@@ -341,6 +341,33 @@ def _table(record: dict[int, Any], attr: str) -> pd.DataFrame:
     return pd.DataFrame.from_dict(rows, orient="index").sort_index()
 
 
+def _wire(world: Any, *, grid: Any, csv: Any, ctrl: Any, collector: Any, view: MeasuredOutputs,
+          columns: Any, buses: list[int], u0: FloatArray) -> None:
+    """Connect profiles -> grid, grid -> controller, controller -> grid (time-shifted, from
+    ``u0``) and grid -> recorder."""
+    m = len(buses)
+    ents = {e.eid: e for e in grid.children}
+    for col in columns:
+        for prefix, attr in (("P_load_bus", "P_load[MW]"), ("Q_load_bus", "Q_load[MVar]"),
+                             ("P_pv_bus", "P_gen[MW]")):
+            if col.startswith(prefix):
+                world.connect(csv, ents[f"Bus-{col.removeprefix(prefix)}"], (col, attr))
+    for lab in view.labels:
+        name, idx = lab[:-1].split("[")
+        src, attr = ((ents[f"Bus-{idx}"], "Vm[pu]") if name == "vm"
+                     else (ents[f"Line-{idx}"], "loading[%]"))
+        world.connect(src, ctrl, (attr, lab))
+    for k, b in enumerate(buses):
+        world.connect(ctrl, ents[f"Bus-{b}"], (f"p[{k}]", "P_gen[MW]"),
+                      (f"q[{k}]", "Q_gen[MVar]"), time_shifted=True,
+                      initial_data={f"p[{k}]": float(u0[k]), f"q[{k}]": float(u0[m + k])})
+    for e in grid.children:
+        if e.type == "Bus":
+            world.connect(e, collector, "Vm[pu]")
+        elif e.type == "Line":
+            world.connect(e, collector, "loading[%]")
+
+
 def run_world(*, controller: Any = None, u0: ArrayLike, view: MeasuredOutputs, net: Any,
               profiles: str | Path = PROFILES_FILE, until: int, period: int = 60,
               sim_start: str | None = None, controlled: tuple[int, ...] = CONTROLLED,
@@ -424,27 +451,8 @@ def run_world(*, controller: Any = None, u0: ArrayLike, view: MeasuredOutputs, n
         ctrl = ctrl_sim.Controller()
         collector_sim = world.start("Collector")
         collector = collector_sim.Dict()
-        ents = {e.eid: e for e in grid.children}
-        profile_attrs = read_profiles(profiles).columns
-        for col in profile_attrs:
-            for prefix, attr in (("P_load_bus", "P_load[MW]"), ("Q_load_bus", "Q_load[MVar]"),
-                                 ("P_pv_bus", "P_gen[MW]")):
-                if col.startswith(prefix):
-                    world.connect(csv, ents[f"Bus-{col.removeprefix(prefix)}"], (col, attr))
-        for lab in view.labels:
-            name, idx = lab[:-1].split("[")
-            src, attr = ((ents[f"Bus-{idx}"], "Vm[pu]") if name == "vm"
-                         else (ents[f"Line-{idx}"], "loading[%]"))
-            world.connect(src, ctrl, (attr, lab))
-        for k, b in enumerate(buses):
-            world.connect(ctrl, ents[f"Bus-{b}"], (f"p[{k}]", "P_gen[MW]"),
-                          (f"q[{k}]", "Q_gen[MVar]"), time_shifted=True,
-                          initial_data={f"p[{k}]": float(u0[k]), f"q[{k}]": float(u0[m + k])})
-        for e in grid.children:
-            if e.type == "Bus":
-                world.connect(e, collector, "Vm[pu]")
-            elif e.type == "Line":
-                world.connect(e, collector, "loading[%]")
+        _wire(world, grid=grid, csv=csv, ctrl=ctrl, collector=collector, view=view,
+              columns=read_profiles(profiles).columns, buses=buses, u0=u0)
         world.run(until=until, print_progress=False)
         history = ctrl_sim.get_history()
         record = collector_sim.get_dict(collector.eid)
