@@ -55,3 +55,18 @@ def test_labels_of_a_pandapower_net_give_position_index_and_name():
     assert np.all([lab.startswith("loading[transformer") for lab in
                    labels[plant.n_buses + plant.n_lines:plant.n_buses + plant.n_lines
                           + plant.n_transformers]])
+
+
+def test_a_simbench_net_keeps_its_bus_names_through_the_conversion():
+    pytest.importorskip("simbench")
+    from feedbackopt.grid import day
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        net = day.load_simbench("1-MV-rural--2-sw")
+        plant = day.simbench_plant(net)
+        problem = grid.grid_problem(plant, facets=8)
+    labels = problem.output_names
+    named = [lab for lab in labels[:plant.n_buses] if "'" in lab]
+    assert len(named) == plant.n_buses  # every bus of the GridNetwork has its SimBench name
+    assert all(lab.split("'")[1] in set(net.bus["name"]) for lab in named)

@@ -60,7 +60,14 @@ def output_labels(plant: GridPlant) -> list[str]:
     buses = list(plant.bus_labels)
     lines = list(plant.line_labels)
     trafos = list(plant.transformer_labels)
-    bus_names = _names(net.bus if pandapower else None, buses)
+    if pandapower:
+        bus_names = _names(net.bus, buses)
+    else:  # a GridNetwork converted from pandapower keeps its buses' names
+        table = getattr(net, "buses", None)
+        names = table["name"].tolist() if table is not None and "name" in table else []
+        bus_names = [str(names[int(b)]) if b.isdigit() and int(b) < len(names)
+                     and isinstance(names[int(b)], str) and names[int(b)].strip() else None
+                     for b in buses]
     line_names = _names(net.line if pandapower else None, lines)
     trafo_names = _names(net.trafo if pandapower else None, trafos)
     out = [_label("v", "bus", i, b, n) for i, (b, n) in enumerate(zip(buses, bus_names, strict=True))]

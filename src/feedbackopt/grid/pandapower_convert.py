@@ -152,6 +152,8 @@ def from_pandapower(net: Any) -> GridNetwork:
     })
     buses["u_pu_min"] = buses["u_pu_min"].fillna(0.95)
     buses["u_pu_max"] = buses["u_pu_max"].fillna(1.05)
+    if "name" in bus:  # kept for messages (grid.labels), not part of the electrical model
+        buses["name"] = [n if isinstance(n, str) else None for n in bus["name"]]
     f_hz = float(net.f_hz)
     ln = net.line[net.line["in_service"] & ~net.line.index.isin(list(open_lines))]
     length = ln["length_km"].to_numpy(float)
