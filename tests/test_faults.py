@@ -379,14 +379,15 @@ def _run_or_fail(die: bool = False, unpicklable: bool = False, **params: object)
 
 
 def test_sweep_worker_death_keeps_completed_rows_and_marks_the_lost() -> None:
+    """The run that kills its worker is 'crashed' with its exit code; the run the broken
+    pool took down with it is run again and completes (issue 21 item 10)."""
     params = [{"step_size": 0.1}, {"die": True}, {"step_size": 0.2}]
     res = fo.sweep(_run_or_fail, params, backend="processes", n_workers=1)
-    assert [r["status"] for r in res.rows] == ["converged", "error", "error"]
+    assert [r["status"] for r in res.rows] == ["converged", "crashed", "converged"]
     assert res.rows[0]["n_steps"] == ex.run(step_size=0.1).n_steps
-    for row in res.rows[1:]:
-        assert row["message"].startswith("lost: the worker did not return this run "
-                                         "(BrokenProcessPool")
-    assert res.n_failed == 2
+    assert res.rows[2]["n_steps"] == ex.run(step_size=0.2).n_steps
+    assert res.rows[1]["exit_code"] == 3 and "exit code 3" in res.rows[1]["message"]
+    assert res.n_failed == 1
 
 
 def test_sweep_unpicklable_result_keeps_its_row() -> None:
@@ -461,9 +462,13 @@ def test_lyapunov_and_transient_bound_check_their_arguments(problem: fo.Problem)
 
 
 def test_violation_of_a_nan_point_is_not_zero() -> None:
+    """A NaN point is refused, naming x, as contains and project refuse it (issue 21 item 12;
+    it was NaN before, never a silent 0)."""
     poly = fo.Polyhedron([[1.0, 0.0], [0.0, 1.0]], [1.0, 1.0])
-    assert np.isnan(poly.violation([np.nan, 0.0]))
-    assert np.isnan(fo.Box([0.0, 0.0], [1.0, 1.0]).violation([np.nan, 0.0]))
+    with pytest.raises(errors.NonFiniteError, match="x must not contain NaN"):
+        poly.violation([np.nan, 0.0])
+    with pytest.raises(errors.NonFiniteError, match="x must not contain NaN"):
+        fo.Box([0.0, 0.0], [1.0, 1.0]).violation([np.nan, 0.0])
     assert poly.violation([2.0, 0.0]) == 1.0
 
 

@@ -8,15 +8,18 @@ multipliers nu and mu of eq. (12) (stationarity_KKT) are reported.
 
 from __future__ import annotations
 
+import logging
 from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from ._validation import as_matrix, as_vector
+from ._validation import as_matrix, as_vector, check_int
 from .errors import EmptySetError, NonFiniteError, ShapeError
 
 FloatArray = NDArray[np.float64]
+
+logger = logging.getLogger(__name__)
 
 __all__ = ["ConstraintSet", "Box", "Polyhedron"]
 
@@ -196,9 +199,28 @@ class ConstraintSet:
         )
 
     def violation(self, x: ArrayLike) -> float:
-        """Largest constraint violation ``max(0, max_i (A x - b)_i)`` of a point."""
-        vals = self.row_values(np.asarray(x, dtype=np.float64))
-        return float(np.maximum(vals.max(), 0.0)) if vals.size else 0.0  # NaN stays NaN
+        """Largest constraint violation ``max(0, max_i (A x - b)_i)`` of a point.
+
+        Raises
+        ------
+        ShapeError, NonFiniteError
+            If ``x`` is not a vector of the set's dimension, or holds NaN (as
+            :meth:`contains` and :meth:`project` do; a NaN violation would compare as
+            "inside" nowhere and "outside" nowhere).
+        """
+        xx = self._point(x)
+        vals = self.row_values(xx)
+        v = float(np.maximum(vals.max(), 0.0)) if vals.size else 0.0
+        if v != v:  # NaN: from the point (the sets are finite); named as contains names it
+            as_vector(xx, "x", size=self.dim)  # NaN, or inf times a zero coefficient
+        return v
+
+    def _point(self, x: ArrayLike) -> FloatArray:
+        """``x`` as a float vector of the set's dimension (a ShapeError naming x if not)."""
+        xx = np.asarray(x, dtype=np.float64)
+        if xx.shape != (self.dim,):
+            xx = as_vector(x, "x", size=self.dim, allow_inf=True)
+        return xx
 
     def contains(self, x: ArrayLike, tol: float = 1e-9) -> bool:
         """Return True if ``x`` lies in the set up to the tolerance ``tol``."""
@@ -257,27 +279,46 @@ class ConstraintSet:
         """Draw ``n`` points uniformly from the set (requires a bounded set).
 
         Boxes are sampled directly; polyhedra by rejection from their bounding box.
+
+        Raises
+        ------
+        InvalidArgumentError
+            If ``n`` is not an int >= 0 (named).
+        EmptySetError
+            If the set is unbounded, or has no interior to sample (flat: an equality
+            written as two rows, or a sliver rejection sampling cannot hit).
         """
+        n = check_int(n, "n", minimum=0)
         rng = np.random.default_rng(rng)
         lo, hi = self.bounding_box()
         if not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi))):
-            raise EmptySetError("cannot sample an unbounded set")
+            raise EmptySetError("cannot sample an unbounded set (sample needs a bounded one)")
+        hi = np.maximum(hi, lo)  # a flat direction whose LP bounds crossed by round-off
         if self.is_box:
             return rng.uniform(lo, hi, size=(n, self.dim))
         out: list[FloatArray] = []
         count = 0
-        for _ in range(1000):
+        a, b = self.as_inequalities()
+        for _ in range(200):
             cand = rng.uniform(lo, hi, size=(max(4 * n, 64), self.dim))
-            keep = cand[[self.violation(c) <= 0.0 for c in cand]]
+            keep = cand[np.all(np.asarray(cand @ a.T) <= b, axis=1)] if a.shape[0] else cand
             out.append(keep)
             count += keep.shape[0]
             if count >= n:
                 break
         pts = np.vstack(out)
         if pts.shape[0] < n:
-            raise EmptySetError("rejection sampling found too few points: the set is too thin")
+            raise EmptySetError(
+                f"sample found {pts.shape[0]} of n = {n} points by rejection from the bounding "
+                "box: the set has no interior to sample (it is flat, e.g. an equality written as "
+                "two rows) or is too thin a sliver of its box")
         return pts[:n]
 
+
+#: the most seconds Polyhedron's emptiness LP may take (a set of 10**5 rows)
+EMPTINESS_TIME_LIMIT = 20.0
+#: above this many rows the emptiness LP runs without HiGHS's presolve
+PRESOLVE_MAX_ROWS = 2000
 
 #: Box.as_inequalities gives a dense A up to this dimension, a sparse one above
 DENSE_BOX_MAX = 2000
@@ -357,10 +398,13 @@ class Box(ConstraintSet):
         return True
 
     def violation(self, x: ArrayLike) -> float:
-        """Largest bound violation of a point."""
-        x = np.asarray(x, dtype=np.float64)
-        v = max(float(np.max(x - self.upper_rows, initial=0.0)),
-                float(np.max(self.lower_rows - x, initial=0.0)))
+        """Largest bound violation of a point (a ShapeError or NonFiniteError naming ``x``
+        for a point of the wrong size or with NaN, as :meth:`ConstraintSet.violation`)."""
+        xx = self._point(x)
+        v = max(float(np.max(xx - self.upper_rows, initial=0.0)),
+                float(np.max(self.lower_rows - xx, initial=0.0)))
+        if v != v or np.isnan(xx).any():
+            as_vector(xx, "x", size=self.dim, allow_inf=True)
         return v
 
     def project(self, x: ArrayLike) -> FloatArray:
@@ -388,6 +432,12 @@ class Polyhedron(ConstraintSet):
         Constraint matrix (finite). A sparse matrix is kept sparse (CSR).
     b : array_like, shape (m,)
         Right-hand side (finite, or ``+inf`` for a row that never binds).
+    point : array_like, shape (n,), optional
+        Keyword-only. A point the caller knows to lie in the set (a unit's operating
+        point in its capability polygon): when it does (one product ``A point <= b``),
+        the set is not empty and the emptiness LP is skipped. So is it when ``b >= 0``
+        (the origin is in the set). Otherwise the LP runs, for at most
+        :data:`EMPTINESS_TIME_LIMIT` seconds.
 
     Raises
     ------
@@ -395,12 +445,19 @@ class Polyhedron(ConstraintSet):
         If no point satisfies ``A x <= b`` (checked by a linear program).
     """
 
-    def __init__(self, A: ArrayLike, b: ArrayLike) -> None:  # noqa: N803 - paper notation
+    def __init__(self, A: ArrayLike, b: ArrayLike, *,  # noqa: N803 - paper notation
+                 point: ArrayLike | None = None) -> None:
         a = _as_constraint_matrix(A)
+        if a.shape[1] == 0:
+            raise ShapeError(f"A must have at least one column (one per variable), got shape {a.shape}")
         bb = as_vector(b, "b", size=a.shape[0], allow_inf=True)
         if np.any(bb == -np.inf):
             raise EmptySetError(f"Polyhedron is empty: b[{int(np.argmax(bb == -np.inf))}] is -inf")
         super().__init__(a, np.full(a.shape[0], -np.inf), bb)
+        if point is not None:
+            x0 = as_vector(point, "point", size=a.shape[1])
+            if np.all(np.asarray(a @ x0, dtype=np.float64) <= bb + 1e-12 * (1.0 + np.abs(bb))):
+                return  # a point of the set: not empty, no LP
         if self._is_empty():
             raise EmptySetError("Polyhedron is empty: no x satisfies A x <= b")
 
@@ -422,6 +479,8 @@ class Polyhedron(ConstraintSet):
         keep = ~zero & np.isfinite(b)
         if not np.any(keep):
             return False
+        if np.all(b[keep] >= 0.0):
+            return False  # x = 0 satisfies every row: no LP (capability polygons, boxes, ...)
         inv = 1.0 / norm[keep]
         if _is_sparse(a):
             import scipy.sparse as sps
@@ -430,8 +489,17 @@ class Polyhedron(ConstraintSet):
         else:
             a_s = a[keep] * inv[:, None]
         b_s = b[keep] * inv
+        # HiGHS's presolve compares rows pairwise (quadratic: 128 s of a 10**5-facet polygon);
+        # the simplex itself decides feasibility without it
+        opts: dict[str, Any] = {"time_limit": EMPTINESS_TIME_LIMIT}
+        if a_s.shape[0] > PRESOLVE_MAX_ROWS:
+            opts["presolve"] = False
         res = linprog(np.zeros(self.dim), A_ub=a_s, b_ub=b_s, bounds=[(None, None)] * self.dim,
-                      method="highs")
+                      method="highs", options=opts)
+        if res.status == 1:  # the time limit: not proven empty (a step QP would say so later)
+            logger.warning("Polyhedron: the emptiness check of %d rows x %d variables stopped at "
+                           "its time limit (%g s); the set is taken as non-empty",
+                           a_s.shape[0], self.dim, EMPTINESS_TIME_LIMIT)
         return bool(res.status == 2)
 
     @property

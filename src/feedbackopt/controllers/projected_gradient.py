@@ -393,7 +393,7 @@ class ProjectedGradient(Controller):
                 self.problem, u, y, metric, f, jac, alpha, weight=self.relaxation_weight)
             if w_relaxed is None:
                 raise relaxed_failed(self._where(u), status,
-                                     dense.data_hint(dense.output_values(y), f))
+                                     dense.data_hint(dense.output_values(y), f, metric))
             w = w_relaxed
             n_kept = self._n_ineq_out
             conflicting = np.flatnonzero(slack > 1e-9)

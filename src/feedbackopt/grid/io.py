@@ -449,6 +449,33 @@ def _pandapower_networks(name: str) -> Any:
     return net
 
 
+#: the element tables of a pandapower net the library reads (each must be a DataFrame)
+_PANDAPOWER_TABLES = ("bus", "line", "trafo", "trafo3w", "ext_grid", "load", "sgen", "gen",
+                      "storage", "shunt", "switch", "ward", "xward", "impedance", "dcline")
+
+
+def _check_tables(net: Any, name: str) -> None:
+    """Every element table the library reads is a DataFrame, with the columns it needs."""
+    for table in _PANDAPOWER_TABLES:
+        if table not in net:
+            continue
+        df = net[table]
+        if not isinstance(df, pd.DataFrame):
+            raise InvalidArgumentError(
+                f"{name}: table {table!r} is a {type(df).__name__}, not a table (a DataFrame): "
+                "the file is corrupted or was not written by pandapower.to_json")
+    if "bus" not in net or not len(net.bus):
+        raise InvalidArgumentError(f"{name}: the net has no buses (table 'bus' is missing or empty)")
+    for table, cols in (("bus", ("vn_kv",)), ("line", ("from_bus", "to_bus")),
+                        ("trafo", ("hv_bus", "lv_bus")), ("ext_grid", ("bus",))):
+        if table in net and len(net[table]):
+            missing = [c for c in cols if c not in net[table]]
+            if missing:
+                raise InvalidArgumentError(
+                    f"{name}: table {table!r} lacks the column(s) {missing}: the file is "
+                    "corrupted or not a pandapower net")
+
+
 def check_pandapower_net(net: Any, *, name: str = "the pandapower net") -> None:
     """Check the physics of a pandapower net where it enters, naming the element and field.
 
@@ -462,13 +489,15 @@ def check_pandapower_net(net: Any, *, name: str = "the pandapower net") -> None:
     Raises
     ------
     InvalidArgumentError
-        If no in-service ``ext_grid`` (nor a ``gen`` with ``slack=True``) gives a
+        If an element table is not a table or lacks its key columns (a corrupted file),
+        or no in-service ``ext_grid`` (nor a ``gen`` with ``slack=True``) gives a
         reference bus, or an in-service line has a negative, NaN or infinite
         ``r_ohm_per_km`` or ``x_ohm_per_km``, or a ``length_km`` that is not > 0.
     """
     def in_service(df: Any) -> Any:
         return df[df["in_service"].astype(bool)] if "in_service" in df else df
 
+    _check_tables(net, name)
     has_ext = "ext_grid" in net and len(in_service(net.ext_grid)) > 0
     gens = in_service(net.gen) if "gen" in net else None
     slack = (gens is not None and "slack" in gens

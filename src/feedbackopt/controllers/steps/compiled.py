@@ -253,4 +253,4 @@ class CompiledStep:
         if status == "infeasible":
             return c._conclude(u, y, c._metric, f, jac, None, None, alpha)
         raise SolverError(f"the step QP solver {dense.backend!r} failed ({c._where(u)})"
-                          + dense.data_hint(dense.output_values(y), f))
+                          + dense.data_hint(dense.output_values(y), f, c._metric))

@@ -413,7 +413,7 @@ class DenseStep:
             if sol.status == "infeasible":
                 return None, None
             raise SolverError(f"the step QP solver {self.backend!r} failed ({c._where(u)})"
-                              + self.data_hint(my, f))
+                              + self.data_hint(my, f, metric))
         alpha = self.alpha
         assert alpha is not None  # set by solve_step
         n_out = c._n_out_rows
@@ -423,7 +423,7 @@ class DenseStep:
                 return None, keep
             if sol.status != "optimal" or sol.x is None:
                 raise SolverError(f"the step QP solver {self.backend!r} failed "
-                                  f"({c._where(u)})" + self.data_hint(my, f))
+                                  f"({c._where(u)})" + self.data_hint(my, f, metric))
             w = sol.x
             if keep is None:
                 return (w, sol.multipliers), keep
@@ -506,24 +506,37 @@ class DenseStep:
             self.qp = None
         return sol
 
-    def data_hint(self, my: FloatArray, f: FloatArray) -> str:
+    def data_hint(self, my: FloatArray, f: FloatArray, metric: Any = None) -> str:
         """What makes a failed QP's data extreme, if anything (named, for the error message).
 
         Beyond about 1e12 the QP's bounds ``(d - C y) / alpha`` or its linear term leave the
-        solvers' absolute tolerances (1e-10) no digits: the measurement or the gradient is
-        the cause, not the problem's sets.
+        solvers' absolute tolerances (1e-10) no digits: the measurement, the gradient, the
+        step size (a tiny alpha blows the bounds up) or the metric G (a scale far from 1
+        against the gradient) is the cause, not the problem's sets.
         """
-        parts = []
+        parts, check = [], []
         name = "y" if self.c._out_matrix is None else "C y (the output rows at y)"
         for label, v in ((name, my), ("the cost gradient", f)):
             if v.size:
                 i = int(np.argmax(np.abs(v)))
                 if abs(v[i]) > 1e12:
                     parts.append(f"{label}[{i}] = {v[i]:.3g}")
+                    check.append("the measurement and the cost's gradient")
+        alpha = self.alpha
+        if alpha is not None and not 1e-12 <= alpha <= 1e12:
+            parts.append(f"step_size = {alpha:.3g} (the QP's bounds are (d - C y) / step_size)")
+            check.append("step_size")
+        if metric is not None:
+            diag = np.abs(metric.diagonal() if hasattr(metric, "diagonal") else np.diag(metric))
+            big = float(np.max(diag)) if diag.size else 1.0
+            small = float(np.min(diag)) if diag.size else 1.0
+            if not (1e-12 <= small and big <= 1e12):
+                parts.append(f"the metric G has diagonal entries from {small:.3g} to {big:.3g}")
+                check.append("metric")
         if not parts:
             return ""
         return ("; the QP's data are beyond the solver's precision (above 1e12): "
-                + ", ".join(parts) + " -- check the measurement and the cost's gradient")
+                + ", ".join(parts) + " -- check " + " and ".join(dict.fromkeys(check)))
 
 
 def _row_norms(m: Any) -> FloatArray:

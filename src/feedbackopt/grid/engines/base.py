@@ -267,6 +267,47 @@ def make_engine(network: Any, engine: str = DEFAULT_ENGINE, **options: Any) -> E
     Returns
     -------
     Engine
+
+    Raises
+    ------
+    InvalidArgumentError
+        For an unknown engine, or an option the engine does not take (named, with the
+        options it takes), rather than a TypeError from inside the engine.
     """
     cls = engine_class(engine)
+    accepted = engine_options(cls)
+    unknown = [k for k in options if accepted is not None and k not in accepted]
+    if unknown:
+        raise InvalidArgumentError(
+            f"engine {engine!r} takes no option {unknown[0]!r}; its options are "
+            f"{', '.join(sorted(accepted or ())) or 'none'}")
     return cls.from_network(network, **options)  # type: ignore[attr-defined,no-any-return]
+
+
+def engine_options(cls: type) -> set[str] | None:
+    """The keyword options an engine class's ``from_network`` takes (None: any).
+
+    A ``from_network(network, **options)`` that passes them on to the constructor takes
+    what ``__init__`` takes after the network.
+
+    Parameters
+    ----------
+    cls : type
+        An engine class.
+
+    Returns
+    -------
+    set of str or None
+    """
+    import inspect
+
+    names: set[str] = set()
+    # from_network is bound (the network first); the class's signature is __init__'s
+    for fun in (cls.from_network, cls):  # type: ignore[attr-defined]
+        params = list(inspect.signature(fun).parameters.values())[1:]
+        forwards = any(p.kind is inspect.Parameter.VAR_KEYWORD for p in params)
+        names |= {p.name for p in params if p.kind in (inspect.Parameter.KEYWORD_ONLY,
+                                                         inspect.Parameter.POSITIONAL_OR_KEYWORD)}
+        if not forwards:
+            return names
+    return None

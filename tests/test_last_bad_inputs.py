@@ -1,0 +1,121 @@
+"""The last bad inputs of issue 21 item 12: each gets an error naming the argument."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import feedbackopt as fo
+from feedbackopt import errors
+from feedbackopt.examples import haberle2021
+
+BOX = fo.Box(np.zeros(2), np.ones(2))
+POLY = fo.Polyhedron(np.array([[1.0, 1.0], [-1.0, 0.0], [0.0, -1.0]]), np.array([1.0, 0.0, 0.0]))
+
+
+@pytest.mark.parametrize("s", [BOX, POLY], ids=["Box", "Polyhedron"])
+def test_violation_refuses_what_contains_refuses(s: fo.ConstraintSet) -> None:
+    with pytest.raises(errors.NonFiniteError, match="x must not contain NaN; found NaN at index 1"):
+        s.violation([0.5, np.nan])
+    with pytest.raises(errors.NonFiniteError):
+        s.contains([0.5, np.nan])
+    with pytest.raises(errors.ShapeError, match=r"x must have shape \(2,\)"):
+        s.violation([0.5, 0.5, 0.5])
+    assert s.violation([0.25, 0.25]) == 0.0
+    assert s.violation([2.0, 0.0]) == pytest.approx(1.0)  # one unit past x1 <= 1 / x1 + x2 <= 1
+    assert BOX.violation([np.inf, 0.0]) == np.inf  # an infinite point is infinitely outside
+    with pytest.raises(errors.NonFiniteError, match="x"):
+        POLY.violation([np.inf, 0.0])  # inf * 0 in A x: no number, an error naming x
+
+
+def test_sampling_arguments_and_flat_sets_are_named() -> None:
+    with pytest.raises(errors.InvalidArgumentError, match="n must be an int >= 0, got -1"):
+        BOX.sample(n=-1)
+    assert BOX.sample(0).shape == (0, 2)
+    flat = fo.Polyhedron(np.array([[1.0, 1.0], [-1.0, -1.0], [1.0, 0.0], [-1.0, 0.0], [0.0, 1.0],
+                                   [0.0, -1.0]]), np.array([1.0, -1.0, 1.0, 1.0, 1.0, 1.0]))
+    with pytest.raises(errors.EmptySetError, match="sample found 0 of n = 5 points.*no interior"):
+        flat.sample(5, rng=0)
+    pts = POLY.sample(50, rng=1)
+    assert pts.shape == (50, 2) and np.all(pts.sum(axis=1) <= 1.0) and np.all(pts >= 0.0)
+    with pytest.raises(errors.ShapeError, match="A must have at least one column"):
+        fo.Polyhedron(np.zeros((2, 0)), np.ones(2))
+
+
+def test_the_emptiness_lp_is_skipped_or_bounded(monkeypatch: pytest.MonkeyPatch) -> None:
+    """A polygon of known shape needs no LP (a point of it, or the origin); a large LP runs
+    without HiGHS's quadratic presolve; the LP still finds an empty set."""
+    import scipy.optimize
+
+    seen: list[dict] = []
+    real = scipy.optimize.linprog
+
+    def spy(*args, **kwargs):  # noqa: ANN002, ANN003, ANN202
+        seen.append(kwargs.get("options") or {})
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(scipy.optimize, "linprog", spy)
+    n = 5000
+    th = np.linspace(0.0, 2 * np.pi, n, endpoint=False)
+    disc = np.column_stack((np.cos(th), np.sin(th)))
+    fo.Polyhedron(disc, np.ones(n))  # the origin is inside: no LP
+    shifted = np.vstack((disc, [[-1.0, 0.0]]))  # and p >= 0.5: the origin is outside
+    b = np.append(np.ones(n), -0.5)
+    fo.Polyhedron(shifted, b, point=[0.75, 0.0])  # a known point: no LP
+    assert seen == []
+    fo.Polyhedron(shifted, b)
+    assert seen[-1].get("presolve") is False and seen[-1]["time_limit"] > 0
+    with pytest.raises(errors.EmptySetError):
+        fo.Polyhedron(shifted, np.append(np.ones(n), -1.5))  # p >= 1.5 outside the disc
+    with pytest.raises(errors.ShapeError, match="point"):
+        fo.Polyhedron(shifted, b, point=[0.75])
+
+
+def test_kkt_residual_names_a_wrongly_shaped_jacobian() -> None:
+    ex = haberle2021.make()
+    with pytest.raises(errors.ShapeError, match=r"jacobian must be .* \(1, 2\) matrix dh/du, got shape \(2, 2\)"):
+        fo.analysis.kkt_residual(ex.problem, [0.0, 0.0], [0.0], np.ones((2, 2)))
+
+
+def test_an_engine_option_it_does_not_take_is_named() -> None:
+    pytest.importorskip("power_grid_model")
+    from feedbackopt import grid
+
+    net = grid.example_network("simple_example")
+    with pytest.raises(errors.InvalidArgumentError,
+                       match="engine 'power-grid-model' takes no option 'foo'; its options are .*tolerance"):
+        grid.GridPlant(net, foo=1)
+    assert grid.GridPlant(net, tolerance=1e-9).n_inputs > 0  # a real option still works
+
+
+def test_extreme_step_size_and_metric_are_named_in_the_failure() -> None:
+    ex = haberle2021.make()
+    tiny = fo.ProjectedGradient(ex.problem, 1e-300, sensitivity=haberle2021.jacobian)
+    res = fo.simulate(ex.plant, tiny, u0=[0.5, -0.5], n_steps=20)
+    assert res.status == "solver_error" and "step_size = 1e-300" in res.message
+    heavy = fo.ProjectedGradient(ex.problem, 0.1, sensitivity=haberle2021.jacobian,
+                                 metric=1e300 * np.eye(2))
+    res = fo.simulate(ex.plant, heavy, u0=[0.5, -0.5], n_steps=20)
+    assert res.status == "solver_error" and "check metric" in res.message
+    assert "metric G has diagonal entries from 1e+300" in res.message
+
+
+def test_a_corrupted_pandapower_table_names_the_file_and_the_table(tmp_path: Path) -> None:
+    pp = pytest.importorskip("pandapower")
+    import pandapower.networks as pn
+
+    from feedbackopt.grid.io import load_network
+
+    good = tmp_path / "good.json"
+    pp.to_json(pn.example_simple(), str(good))
+    data = json.loads(good.read_text())
+    data["_object"]["bus"] = "garbage"
+    bad = tmp_path / "bad.json"
+    bad.write_text(json.dumps(data))
+    with pytest.raises(errors.InvalidArgumentError,
+                       match=r"bad\.json.*table 'bus' is a str, not a table"):
+        load_network(str(bad))
+    assert type(load_network(str(good))).__name__ == "pandapowerNet"
