@@ -254,3 +254,26 @@ def test_phases_3_on_a_net_without_asymmetric_elements():
     vm = plant.phase_voltages(plant.apply(plant.initial_input()))
     np.testing.assert_allclose(vm[:, 0], vm[:, 1], atol=1e-9)  # balanced net, balanced answer
     assert plant.apply(plant.initial_input())[plant.vuf_slice].max() < 1e-9
+
+
+def test_refactorization_agrees_with_superlu(european):
+    """The compiled LU on the kept pattern gives SuperLU's (pivoted) dV/du."""
+    from feedbackopt import _kernels
+
+    u = european.initial_input()
+    european.apply(u)
+    fast = european.engine.linearization(input_scale=european.unit_scale)
+    st = fast.structure
+    kept, st.factor_pattern = st.factor_pattern, False
+    try:
+        ref = european.engine.linearization(input_scale=european.unit_scale)
+    finally:
+        st.factor_pattern = kept
+    if _kernels.available():
+        assert type(fast._lu).__name__ == "_Factors"
+    assert type(ref._lu).__name__ == "SuperLU"
+    a, b = fast.voltage_derivative(), ref.voltage_derivative()
+    assert np.abs(a - b).max() <= 1e-9 * np.abs(b).max()
+    idx = np.arange(0, european.n_outputs, 97)
+    np.testing.assert_allclose(fast.rows(idx), ref.rows(idx), rtol=0,
+                               atol=1e-9 * np.abs(ref.rows(idx)).max())

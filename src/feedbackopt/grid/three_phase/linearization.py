@@ -122,15 +122,72 @@ def _upper_solve(indptr, indices, data, y):  # noqa: ANN001, ANN202
                     y[i, c] -= v * y[j, c]
 
 
-_SWEEPS: list[object] = []
+def _refactor(n, ap, ai, ax, lp, li, lx, up, ui, ux, x):  # noqa: ANN001, ANN202
+    """Left-looking LU without pivoting on a known pattern (CSC): L unit lower, U upper.
+
+    Column j: scatter A[:, j], subtract L[:, k] x[k] for the rows k < j of U's pattern in
+    ascending order, then U[:, j] = x on its pattern and L[:, j] = x / U[j, j] below it.
+    """
+    for j in range(n):
+        for p in range(ap[j], ap[j + 1]):
+            x[ai[p]] = ax[p]
+        for q in range(up[j], up[j + 1]):
+            k = ui[q]
+            if k < j:
+                xk = x[k]
+                if xk != 0.0:
+                    for p in range(lp[k], lp[k + 1]):
+                        i = li[p]
+                        if i > k:
+                            x[i] -= lx[p] * xk
+        d = x[j]
+        for q in range(up[j], up[j + 1]):
+            ux[q] = x[ui[q]]
+            x[ui[q]] = 0.0
+        for p in range(lp[j], lp[j + 1]):
+            i = li[p]
+            if i > j:
+                lx[p] = x[i] / d
+            else:
+                lx[p] = 1.0
+            x[i] = 0.0
 
 
-def _sweeps() -> tuple[object, object] | None:
-    """The compiled forward sweeps (None without numba)."""
-    if not _SWEEPS:
-        _SWEEPS.append((_compiled.compile_kernel(_unit_lower_solve),
-                        _compiled.compile_kernel(_upper_solve)) if _compiled.available() else None)
-    return _SWEEPS[0]  # type: ignore[return-value]
+_KERNELS: list[object] = []
+
+
+def _sweeps() -> tuple[object, object, object] | None:
+    """The compiled forward sweeps and the refactorization (None without numba)."""
+    if not _KERNELS:
+        _KERNELS.append((_compiled.compile_kernel(_unit_lower_solve),
+                         _compiled.compile_kernel(_upper_solve),
+                         _compiled.compile_kernel(_refactor)) if _compiled.available() else None)
+    return _KERNELS[0]  # type: ignore[return-value]
+
+
+class _Factors:
+    """``A = L U`` from :func:`_refactor`, with the parts of SuperLU's interface used here."""
+
+    def __init__(self, low: sp.csc_matrix, up: sp.csc_matrix) -> None:
+        self.L, self.U = low, up
+        self.perm_r = self.perm_c = np.arange(low.shape[0])
+
+    def solve(self, b: FloatArray, trans: str = "N") -> FloatArray:
+        """``A x = b`` (or ``A^T x = b`` with ``trans="T"``), b of shape (n,) or (n, k)."""
+        from .._adjoint import _kernels as adjoint_kernels
+
+        one = np.ndim(b) == 1
+        z = np.array(np.reshape(b, (np.shape(b)[0], -1)), dtype=np.float64, order="C")
+        low, up = self.L, self.U
+        if trans == "N":
+            kernels: Any = _sweeps()
+            kernels[0](low.indptr, low.indices, low.data, z)
+            kernels[1](up.indptr, up.indices, up.data, z)
+        else:
+            upper_t, lower_t = adjoint_kernels()
+            upper_t(up.indptr, up.indices, up.data, z)
+            lower_t(low.indptr, low.indices, low.data, z)
+        return z[:, 0] if one else z
 
 
 class JacobianStructure:
@@ -163,6 +220,7 @@ class JacobianStructure:
         cols = np.concatenate([c, c + n, c, c + n])
         self.rows, self.cols = rows, cols
         self.order: NDArray[np.int64] | None = None  # the kept symmetric ordering
+        self.factor_pattern: Any = None  # (L, U) of the first LU; False: SuperLU each time
         self._csc: tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.int64]] | None = None
         br_l = (3 * outputs.line_rows[:, None] + np.arange(3)[None, :]).ravel()
         br_t = (3 * outputs.trafo_rows[:, None] + np.arange(3)[None, :]).ravel()
@@ -187,13 +245,43 @@ class JacobianStructure:
 
 
 def _factorize(struct: JacobianStructure, data: FloatArray) -> object:
-    """SuperLU of the Jacobian in the kept ordering (found at the first call)."""
+    """LU of the Jacobian in the kept ordering (found at the first call).
+
+    The first factorization is SuperLU's (a minimum-degree ordering, then without pivoting
+    in that order); its pattern is kept, and later ones are :func:`_refactor` on it
+    (compiled), unless numba is missing or a pivot is tiny (SuperLU again, with pivoting).
+    """
     opts = {"diag_pivot_thresh": 0.01, "options": {"SymmetricMode": True}}
     if struct.order is None:
         full = sp.csc_matrix((data, (struct.rows, struct.cols)), shape=(2 * struct.n,) * 2)
         struct.order = np.asarray(spla.splu(full, permc_spec="MMD_AT_PLUS_A", **opts).perm_c,
                                   dtype=np.int64)
-    return spla.splu(struct.matrix(data), permc_spec="NATURAL", **opts)
+    mat = struct.matrix(data)
+    kernels = _sweeps()
+    n = mat.shape[0]
+    if struct.factor_pattern is None and kernels is not None:
+        lu0 = spla.splu(mat, permc_spec="NATURAL", diag_pivot_thresh=0.0,
+                        options={"SymmetricMode": True})
+        if np.array_equal(lu0.perm_r, np.arange(n)) and np.array_equal(lu0.perm_c, np.arange(n)):
+            low, up = sp.csc_matrix(lu0.L), sp.csc_matrix(lu0.U)
+            low.sort_indices()
+            up.sort_indices()
+            struct.factor_pattern = (low, up)
+        else:
+            struct.factor_pattern = False
+    if kernels is None or not struct.factor_pattern:
+        return spla.splu(mat, permc_spec="NATURAL", **opts)
+    low0, up0 = struct.factor_pattern
+    low = sp.csc_matrix((np.empty_like(low0.data), low0.indices, low0.indptr), shape=low0.shape)
+    up = sp.csc_matrix((np.empty_like(up0.data), up0.indices, up0.indptr), shape=up0.shape)
+    mat.sort_indices()
+    refactor = kernels[2]
+    refactor(n, mat.indptr, mat.indices, mat.data, low.indptr,  # type: ignore[operator]
+             low.indices, low.data, up.indptr, up.indices, up.data, np.zeros(n))
+    diag = np.abs(up.diagonal())
+    if not np.all(np.isfinite(up.data)) or diag.min() <= 1e-12 * diag.max():
+        return spla.splu(mat, permc_spec="NATURAL", **opts)  # a tiny pivot: pivot after all
+    return _Factors(low, up)
 
 
 class ThreePhaseLinearization:
@@ -284,7 +372,7 @@ class ThreePhaseLinearization:
         # Pr Jp Pc = L U (scipy's convention): L U t = Pr b, x = Pc t
         np.add.at(z, (lu.perm_r[order[rows]], cols), vals)
         low, up = lu.L, lu.U
-        lower, upper = sweeps
+        lower, upper = sweeps[:2]  # type: ignore[index]
         lower(low.indptr, low.indices, low.data, z)  # type: ignore[operator]
         upper(up.indptr, up.indices, up.data, z)  # type: ignore[operator]
         return z[lu.perm_c[order]]
