@@ -7,7 +7,7 @@ input) and :func:`simulate`, which runs the loop and returns a :class:`Result`.
 
 import logging as _logging
 
-from . import analysis, errors, flow, sensitivity
+from . import analysis, errors, flow, plotting, sensitivity  # plotting imports matplotlib lazily
 from .controllers import Controller, Penalty, PrimalDual, ProjectedGradient, StepInfo
 from .plants import LTIPlant, NoisyPlant, ODEPlant, Plant, StaticPlant
 from .problem import Cost, Problem
@@ -42,6 +42,7 @@ __all__ = [
     "parameter_grid",
     "SweepResult",
     "analysis",
+    "plotting",
     "sensitivity",
     "flow",
     "errors",
