@@ -8,8 +8,8 @@ intervals) with its defaults (``grid_problem(plant, facets=16)`` per interval, a
 :func:`feedbackopt.grid.opf.reference_optimum` (SLSQP) on the same interval's problem, started
 from the previous interval's optimum; intervals where it does not end feasible (violation
 > 1e-6) are left out and counted. The input held at the end of interval t is the day's
-``(p_t, q_t)``; the tracking error is relative, ``||u_t - u*_t|| / ||u*_t||``
-(:func:`feedbackopt.analysis.tracking_error`), the regret per interval is
+``(p_t, q_t)``; the tracking error is ``||u_t - u*_t||`` divided by the day's largest
+``||u*_t||`` (:func:`feedbackopt.analysis.tracking_error`; at night ``u*_t = 0``), the regret per interval is
 :func:`feedbackopt.analysis.dynamic_regret` over the kept intervals divided by their number,
 relative to the mean optimal cost. Writes ``benchmarks/results/bench_day_tracking.json`` and
 ``docs/img/day_tracking.png``.
@@ -96,7 +96,9 @@ def measure(plant: Any, prof: Any, refs: list[Any], strategy: str, k: int) -> di
     finally:
         plant.units = units
         plant.set_loads(load_p, load_q)
-    err = fo.analysis.tracking_error(np.array(u_t), np.array(u_opt), relative=True)
+    opt = np.array(u_opt)
+    # relative to the day's largest optimum (at night u*_t = 0: a per-interval ratio explodes)
+    err = fo.analysis.tracking_error(np.array(u_t), opt) / float(np.linalg.norm(opt, axis=1).max())
     regret = fo.analysis.dynamic_regret(np.array(c_t), np.array(c_opt))
     scale = max(float(np.mean(np.abs(c_opt))), 1e-12)
     return {"strategy": strategy, "steps_per_interval": k, "intervals_with_reference": len(u_t),
@@ -119,7 +121,7 @@ def figure(rows: list[dict[str, Any]], path: Path) -> None:
                          label=strategy)
         axes[1].semilogx(ks, [r["relative_regret_per_interval"] for r in mine], "o-",
                          label=strategy)
-    axes[0].set_ylabel("mean ||u_t - u*_t|| / ||u*_t||")
+    axes[0].set_ylabel("mean ||u_t - u*_t|| / max_t ||u*_t||")
     axes[1].set_ylabel("regret per interval / mean optimal cost")
     for ax in axes:
         ax.set_xlabel("controller steps per interval")

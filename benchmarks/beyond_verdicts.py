@@ -133,8 +133,31 @@ def tracking() -> list[dict[str, str]]:
     return out
 
 
+def day_tracking() -> list[dict[str, str]]:
+    data = _load("bench_day_tracking")
+    claim = "On the day of operation, more steps per interval track the per-interval AC OPF better"
+    if data is None:
+        return [{"claim": claim, "measured": "not measured", "verdict": "-"}]
+    rows = data["tables"]["day_tracking"]
+    out = []
+    for strategy in sorted({r["strategy"] for r in rows}):
+        mine = sorted((r for r in rows if r["strategy"] == strategy),
+                      key=lambda r: r["steps_per_interval"])
+        lo, hi = mine[0], mine[-1]
+        out.append({"claim": f"{strategy}: {claim[0].lower()}{claim[1:]}",
+                    "measured": f"mean relative tracking error "
+                                f"{lo['mean_relative_tracking_error']:.3g} at "
+                                f"{lo['steps_per_interval']} step(s), "
+                                f"{hi['mean_relative_tracking_error']:.3g} at "
+                                f"{hi['steps_per_interval']}; largest violation "
+                                f"{lo['max_violation']:.3g} and {hi['max_violation']:.3g}",
+                    "verdict": "holds" if hi["mean_relative_tracking_error"]
+                    < lo["mean_relative_tracking_error"] else "does not hold"})
+    return out
+
+
 def main() -> None:
-    rows = zeroth_order() + robustness() + fast_sampling() + tracking()
+    rows = zeroth_order() + robustness() + fast_sampling() + tracking() + day_tracking()
     print(write_results("beyond_verdicts", tables={"verdicts": rows}))
 
 
