@@ -22,7 +22,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from ._text import entry_names
 from ._validation import as_vector, check_int, check_positive
-from .errors import InvalidArgumentError, InvalidTypeError, ModelError, ShapeError
+from .errors import FeedbackOptError, InvalidArgumentError, InvalidTypeError, ModelError, ShapeError
 
 FloatArray = NDArray[np.float64]
 
@@ -72,7 +72,9 @@ def finite_difference_jacobian(plant: Any, u: ArrayLike, *, step: float | ArrayL
     InvalidArgumentError
         If ``step`` is not positive and finite (named), or ``u`` is not a finite vector.
     ModelError
-        If the plant raises or returns a non-finite output at a perturbed point.
+        If the plant raises (anything but the library's own errors, a
+        :class:`~feedbackopt.errors.PlantError` say, which pass as they are) or returns a
+        non-finite output at a perturbed point.
     """
     u = as_vector(u, "u")
     try:
@@ -87,6 +89,8 @@ def finite_difference_jacobian(plant: Any, u: ArrayLike, *, step: float | ArrayL
     def at(x: FloatArray, j: int) -> FloatArray:
         try:
             y = np.asarray(fun(x), dtype=np.float64).ravel()
+        except FeedbackOptError:
+            raise  # the plant's own error (a PlantError of a power flow that diverged)
         except Exception as exc:  # noqa: BLE001 - a plant's failure is the plant's
             raise ModelError(f"the plant raised {type(exc).__name__} at u + step on input {j}: "
                              f"{exc}", culprit="plant") from exc

@@ -494,13 +494,14 @@ def finite_difference_jacobian(plant: GridPlant, u: ArrayLike, *,
     Returns
     -------
     ndarray (n_outputs, n_inputs)
+
+    Notes
+    -----
+    The core's mechanism (:func:`feedbackopt.analysis.finite_difference_jacobian`, which
+    :func:`feedbackopt.analysis.check_sensitivity` uses) with a step in power units; the
+    plant is applied at ``u`` again at the end.
     """
+    from ..sensitivity_check import finite_difference_jacobian as differences
+
     u = as_vector(u, "u", size=plant.n_inputs)
-    h = np.broadcast_to(np.asarray(step, dtype=float), u.shape)
-    jac = np.empty((plant.n_outputs, plant.n_inputs))
-    for j in range(plant.n_inputs):
-        e = np.zeros_like(u)
-        e[j] = h[j]
-        jac[:, j] = (plant.apply(u + e) - plant.apply(u - e)) / (2.0 * h[j])
-    plant.apply(u)
-    return jac
+    return differences(plant, u, step=step)
