@@ -135,17 +135,20 @@ def test_the_loop_rides_through_dropped_delayed_replies_and_a_failed_write(world
 
     ctrl = fo.ProjectedGradient(world["problem"], 0.5, sensitivity=world["jac"])
     runner = online.Runner(ctrl, source, sink, period=1.0, u0=world["u0"], clock=clock,
-                           missing="skip", handle_signals=False, callback=inject)
+                           missing="skip", handle_signals=False, callback=inject,
+                           clip_tol=1e-3)  # the registers' quantization is not a clip
     try:
         result = runner.run(60)
     finally:
         fleet.close()
     assert server.faults.injected == {"drop": 2, "delay": 2, "fail_writes": 1}
-    assert fleet.n_failed >= 3  # two replies that never came, one write the device refused
     assert result.status == "max_steps"
-    # the runner saw the faults the sink and source could not absorb (a unit's missing reading,
-    # a write no unit took) and held the set-point through them
-    assert result.n_faults >= 1, result.faults
+    # each reply that never came and the refused write failed exactly one request, absorbed by
+    # the source (a unit's NaN, the tick skipped) or the sink (a unit kept its last set-point);
+    # the delayed replies came within the timeout
+    assert fleet.n_failed == 3
+    assert source.n_unit_failures + sink.n_write_failures == 3
+    assert result.n_faults >= 1 and result.faults["rejected"] == 0, result.faults
     ref = world["ref"]
     # converged to the fixed point of simulate's loop, up to the registers' resolution
     # (voltages in 0.01 V = 4.3e-5 pu, P limits in 0.01 % of WMax, Q in 1 var)
