@@ -13,7 +13,6 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from .tracking import TrackingSummary, dynamic_regret, tracking_error, tracking_summary
 from ._validation import as_vector, check_int, check_positive, dense_float
 from .errors import ShapeError
 from .problem import Problem
@@ -23,6 +22,7 @@ from .sensitivity_check import (
     finite_difference_jacobian,
     sensitivity_suggestion,
 )
+from .tracking import TrackingSummary, dynamic_regret, tracking_error, tracking_summary
 
 FloatArray = NDArray[np.float64]
 MapLike = Callable[[FloatArray], ArrayLike]
