@@ -27,7 +27,8 @@ violation so far kept), a child still alive after twice that plus 2 minutes (the
 the reference included) is killed. Results go to
 ``benchmarks/results/grid_convergence.json`` after every row, in the table ``defaults``
 (no ``--step-size``) or ``step_size_<value>``; a rerun skips the rows a table already has
-(``--redo`` runs them again). ``--render`` writes the tables into ``docs/convergence.md``.
+(``--redo`` runs them again), with the counts per status in ``counts_<table>``.
+``--render`` runs ``benchmarks/render.py`` (docs/convergence.md shows the tables).
 """
 
 from __future__ import annotations
@@ -55,7 +56,6 @@ SCENARIOS = (0, 1, 2)
 LIMITS = {"v_min": 0.95, "v_max": 1.05, "max_loading": 1.0}
 #: a reference whose own violation exceeds this is not a feasible optimum (gap left out)
 REFERENCE_FEASIBLE = 1e-6
-DOC = HERE.parent / "docs" / "convergence.md"
 
 
 @dataclass(frozen=True)
@@ -226,12 +226,27 @@ def load() -> dict[str, Any]:
 
 
 def with_gap(row: dict[str, Any], refs: dict[str, dict[str, Any]]) -> dict[str, Any]:
-    """The row with its cost gap to the reference (None without a feasible reference)."""
+    """The row with its cost gap to the reference (None without a feasible reference) and a
+    note: the message of a run that did not converge, or where the reference started."""
     ref = refs.get(_key(row))
     gap = None
     if ref and ref.get("ref_ok") and row.get("cost") is not None:
         gap = (row["cost"] - ref["ref_cost"]) / max(abs(ref["ref_cost"]), 1e-300)
-    return {**row, "cost_gap": gap, "ref_start": ref.get("ref_start") if ref else None}
+    start = ref.get("ref_start") if ref else None
+    note = "" if row["status"] == "converged" else " ".join(str(row.get("message", "")).split())
+    if len(note) > 160:
+        note = note[:159] + "…"
+    if gap is not None and start == "final":
+        note = ("reference: SLSQP failed from the start, ran from the final set-points; "
+                + note).rstrip("; ")
+    return {**row, "cost_gap": gap, "ref_start": start, "note": note,
+            "scenario_label": "–" if row["scenario"] is None else str(row["scenario"]),
+            "pv_label": f"x{row['pv']}"}
+
+
+#: the statuses the count tables have a column for (the rest are counted under "other")
+STATUS_COLUMNS = ("converged", "max_steps", "stalled", "oscillating", "infeasible", "timeout",
+                  "refused", "error")
 
 
 def counts(rows: list[dict[str, Any]]) -> dict[str, int]:
@@ -249,15 +264,28 @@ def save(data: dict[str, Any], command: str) -> None:
     tables = data["tables"]
     refs = {r["key"] + "@" + r["engine"]: r for r in tables.get("reference", [])}
     figures: dict[str, Any] = {}
-    for name, rows in tables.items():
-        if name in ("reference", "runs"):
-            continue
-        tables[name] = [with_gap(r, refs) for r in rows]
+    for name in [n for n in tables if n not in ("reference", "runs")
+                 and not n.startswith("counts_")]:
+        order = {s.key: i for i, s in enumerate(row_specs())}
+        rows = sorted((with_gap(r, refs) for r in tables[name]), key=lambda r: (
+            order.get(RowSpec(r["net"], r["scenario"], r["pv"]).key, 1 << 30), r["engine"]))
+        tables[name] = rows
+        summary = []
         for engine in ENGINES:
             mine = [r for r in rows if r["engine"] == engine]
-            for status, n in counts(mine).items():
+            c = counts(mine)
+            for status, n in c.items():
                 figures[f"{name}.{engine}.{status}"] = n
             figures[f"{name}.{engine}.rows"] = len(mine)
+            quick = {s.key for s in row_specs(quick=True)}
+            cq = counts([r for r in mine if RowSpec(r["net"], r["scenario"], r["pv"]).key
+                         in quick])
+            for subset, cc in (("issue 17's 30 runs", cq), ("all rows run", c)):
+                summary.append({"engine": engine, "rows": subset, "n": sum(cc.values()),
+                                **{k: cc.get(k, 0) for k in STATUS_COLUMNS},
+                                "other": sum(v for k, v in cc.items()
+                                             if k not in STATUS_COLUMNS)})
+        tables[f"counts_{name}"] = summary
     write_results(NAME, figures=figures, tables=tables, command=command,
                   notes="one child process per row; ms per step: wall time of simulate over "
                         "its steps (mean over the whole run)")
@@ -361,66 +389,6 @@ def warm_up(engines: list[str]) -> None:
                 pass
 
 
-# -- the docs table --------------------------------------------------------------------------
-def _fmt(value: Any, spec: str) -> str:
-    return "–" if value is None else format(value, spec)
-
-
-def _cell(text: Any, limit: int = 90) -> str:
-    text = " ".join(str(text).split()).replace("|", "/")
-    return text if len(text) <= limit else text[:limit - 1] + "…"
-
-
-def markdown(data: dict[str, Any], table: str) -> str:
-    """One table of the results file as markdown: counts per engine, then every row."""
-    rows = data["tables"].get(table, [])
-    out = ["| engine | rows | " + " | ".join(STATUS_ORDER) + " |",
-           "|---|---:|" + "---:|" * len(STATUS_ORDER)]
-    for engine in ENGINES:
-        c = counts([r for r in rows if r["engine"] == engine])
-        n = sum(c.values())
-        out.append(f"| {engine} | {n} | " + " | ".join(str(c.get(s, 0)) for s in STATUS_ORDER)
-                   + " |")
-    others = sorted({r["status"] for r in rows} - set(STATUS_ORDER))
-    if others:
-        out.append(f"\nOther statuses: {', '.join(others)}.")
-    out += ["", "| net | scenario | PV | engine | status | steps | final violation | cost gap "
-            "| ms/step | message (not converged) |",
-            "|---|---:|---:|---|---|---:|---:|---:|---:|---|"]
-    order = {s.key: i for i, s in enumerate(row_specs())}
-    for r in sorted(rows, key=lambda r: (order.get(RowSpec(r["net"], r["scenario"],
-                                                           r["pv"]).key, 1 << 30),
-                                         r["net"], r["engine"])):
-        msg = "" if r["status"] == "converged" else _cell(r.get("message", ""))
-        scen = "–" if r["scenario"] is None else r["scenario"]
-        mark = " (f)" if r.get("ref_start") == "final" else ""
-        out.append(f"| {r['net']} | {scen} | x{r['pv']} | {r['engine']} | {r['status']} | "
-                   f"{_fmt(r.get('steps'), 'd')} | {_fmt(r.get('violation'), '.1e')} | "
-                   f"{_fmt(r.get('cost_gap'), '.1e')}{mark} | {_fmt(r.get('ms_per_step'), '.0f')} | "
-                   f"{msg} |")
-    return "\n".join(out)
-
-
-STATUS_ORDER = ("converged", "max_steps", "infeasible", "timeout", "refused", "error")
-
-
-def render(data: dict[str, Any], doc: Path) -> None:
-    """Write every table of ``data`` into ``doc`` between ``<!-- BEGIN grid_convergence:NAME -->``
-    and ``<!-- END grid_convergence:NAME -->`` (markers that are missing are appended)."""
-    text = doc.read_text(encoding="utf-8") if doc.exists() else ""
-    for table in data["tables"]:
-        if table in ("reference", "runs"):
-            continue
-        begin, end = f"<!-- BEGIN {NAME}:{table} -->", f"<!-- END {NAME}:{table} -->"
-        body = f"{begin}\n{markdown(data, table)}\n{end}"
-        if begin in text and end in text:
-            head, rest = text.split(begin, 1)
-            text = head + body + rest.split(end, 1)[1]
-        else:
-            text = text.rstrip("\n") + f"\n\n{body}\n"
-    doc.write_text(text, encoding="utf-8")
-
-
 def main(argv: list[str] | None = None) -> int:
     """Run the table (or render it)."""
     parser = argparse.ArgumentParser(description=__doc__,
@@ -444,11 +412,12 @@ def main(argv: list[str] | None = None) -> int:
                         help="what code the run measures, recorded in the table 'runs' (e.g. "
                              "'commit 992ee60 through PYTHONPATH')")
     parser.add_argument("--render", action="store_true",
-                        help="only write the tables of the results file into docs/convergence.md")
+                        help="only render the results into the docs (benchmarks/render.py)")
     args = parser.parse_args(argv)
     if args.render:
-        render(load(), DOC)
-        return 0
+        from render import main as render_main
+
+        return render_main([])
     if args.step_size is not None and not (math.isfinite(args.step_size) and args.step_size > 0):
         parser.error(f"--step-size must be a number > 0, got {args.step_size}")
     engines = list(args.engine or ENGINES)
@@ -478,13 +447,19 @@ def main(argv: list[str] | None = None) -> int:
     warm_up(engines)
 
     def on_row(row: dict[str, Any]) -> None:
+        # read the file again: another run (another table) may have written it meanwhile
+        fresh = load()
+        tabs = fresh.setdefault("tables", {})
+        tabs["runs"] = tables["runs"] + [r for r in tabs.get("runs", [])
+                                         if r not in tables["runs"]]
         ref = row.pop("_reference", None)
         if ref is not None:
-            tables["reference"] = [r for r in tables["reference"]
-                                   if r["key"] + "@" + r["engine"] != _key(row)] + [ref]
+            tabs["reference"] = [r for r in tabs.get("reference", [])
+                                 if r["key"] + "@" + r["engine"] != _key(row)] + [ref]
             refs[_key(row)] = ref
-        tables[table] = [r for r in tables[table] if _key(r) != _key(row)] + [row]
-        save(data, command)
+        tabs[table] = [r for r in tabs.get(table, []) if _key(r) != _key(row)] + [row]
+        tables[table] = tabs[table]
+        save(fresh, command)
         print(f"{row['net']} s{row['scenario']} x{row['pv']} {row['engine']}: {row['status']} "
               f"{row.get('steps', '-')} steps, viol {row.get('violation', float('nan')):.1e}, "
               f"{row.get('ms_per_step', float('nan')):.0f} ms/step", flush=True)

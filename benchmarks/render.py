@@ -96,6 +96,20 @@ TABLES["bench_safeguard:safeguard"] = [
     ("gap_to_long_run", "cost gap to a long run (relative)", ".1e"),
     ("min_alpha", "smallest alpha", ".3g")]
 
+# the convergence table of issue 17 (benchmarks/grid_convergence.py, docs/convergence.md)
+_CONVERGENCE_ROWS: list[Column] = [
+    ("net", "net", None), ("scenario_label", "scenario", None), ("pv_label", "PV", None),
+    ("engine", "engine", None), ("status", "status", None), ("steps", "steps", "d"),
+    ("violation", "final violation", ".1e"), ("cost_gap", "cost gap to the OPF", ".1e"),
+    ("ms_per_step", "mean ms / step (whole run)", ".0f"), ("note", "note", None)]
+_CONVERGENCE_COUNTS: list[Column] = [
+    ("engine", "engine", None), ("rows", "rows", None), ("n", "runs", "d"),
+    *[(k, k, "d") for k in ("converged", "max_steps", "stalled", "oscillating", "infeasible",
+                            "timeout", "refused", "error", "other")]]
+for _table in ("defaults", "before_step_size_0.5", "step_size_0.5"):
+    TABLES[f"grid_convergence:{_table}"] = _CONVERGENCE_ROWS
+    TABLES[f"grid_convergence:counts_{_table}"] = _CONVERGENCE_COUNTS
+
 #: the rows a table shows (default: all): a predicate on the row
 ROW_FILTERS: dict[str, Callable[[dict[str, Any]], bool]] = {
     "bench_scale_quick:scale": lambda r: bool(r.get("auto")) and not r.get("skipped"),
