@@ -90,6 +90,7 @@ def test_unknown_case_names_the_argument(tmp_path):
         run_study(tmp_path, cases=("ieee13",))
 
 
+@pytest.mark.slow
 def test_cli_runs_the_study_and_prints_one_line(tmp_path, monkeypatch, capsys):
     """``feedbackopt reproduce robustness --out DIR --quick`` reaches run_study (paper only here)."""
     import feedbackopt.reproduce.robustness as rob
