@@ -67,6 +67,8 @@ TABLES: dict[str, list[Column]] = {
                                     ("inputs", "inputs", "d"), ("outputs", "output rows", "d"),
                                     ("ms_step", "ms / step", ".1f"),
                                     ("peak_mb", "peak MB", ".0f")],
+    "bench_online:per_tick": [("loop", "loop", None), ("us_per_tick", "µs per tick", ".1f"),
+                              ("ratio_to_simulate", "ratio to simulate", ".2f")],
 }
 # feeder speed (docs/feeder_speed.md): the mean over a whole run first, the median of steady
 # steps beside it (issue 17 item 6)
