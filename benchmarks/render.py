@@ -67,6 +67,12 @@ TABLES: dict[str, list[Column]] = {
                                     ("inputs", "inputs", "d"), ("outputs", "output rows", "d"),
                                     ("ms_step", "ms / step", ".1f"),
                                     ("peak_mb", "peak MB", ".0f")],
+    "grid_coverage_small:coverage": [("net", "net", None), ("buses", "buses", "d"),
+                                     ("units", "units", "d"),
+                                     ("power-grid-model: steps", "steps", "d"),
+                                     ("power-grid-model: status", "status", None),
+                                     ("power-grid-model: ms/step", "ms / step", ".0f"),
+                                     ("power-grid-model: build s", "build (s)", ".1f")],
     "bench_online:per_tick": [("loop", "loop", None), ("us_per_tick", "µs per tick", ".1f"),
                               ("ratio_to_simulate", "ratio to simulate", ".2f")],
 }
