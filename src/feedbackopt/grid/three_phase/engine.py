@@ -3,7 +3,7 @@
 :class:`PgmThreePhaseEngine` builds the power-grid-model model once and per power flow
 updates the ``asym_gen`` set-points of the units
 (``calculate_power_flow(symmetric=False)``); its linearization is built from the same
-input arrays it solves (:func:`.admittance.pgm_three_phase_admittance`).
+input arrays it solves (:func:`feedbackopt.grid.three_phase.admittance.pgm_three_phase_admittance`).
 :class:`PandapowerThreePhaseEngine` runs pandapower's ``runpp_3ph`` on the net itself,
 the second engine and the parity check (it is slow: tens of seconds on the IEEE
 European LV feeder); its sensitivities are those of the power-grid-model model of
@@ -69,7 +69,7 @@ class PgmThreePhaseEngine:
     Parameters
     ----------
     net : pandapowerNet
-        The net (see :func:`.spec.three_phase_spec` for what is converted and checked).
+        The net (see :func:`feedbackopt.grid.three_phase.spec.three_phase_spec` for what is converted and checked).
     units : list of tuple, optional
         The controlled units, ``(element, index)`` or ``(element, index, phases)``.
     tolerance : float

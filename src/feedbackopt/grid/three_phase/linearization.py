@@ -5,7 +5,7 @@ phase), the complex power balance
 
 .. math::  F_i(V, u) = V_i \\overline{(Y V - I_{src})_i} - S_i(u, |V_i|) = 0,
 
-with ``Y`` the phase-domain admittance (:mod:`.admittance`), ``I_src`` the sources'
+with ``Y`` the phase-domain admittance (:mod:`feedbackopt.grid.three_phase.admittance`), ``I_src`` the sources'
 Norton currents and ``S_i`` the specified injection (the channels' set-points on
 their phases, minus the loads, constant-impedance and constant-current parts
 depending on ``|V_i|``). With ``V = V_r + j V_i`` and ``dF = A dV + B \\bar{dV}``,
