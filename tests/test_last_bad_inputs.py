@@ -119,3 +119,39 @@ def test_a_corrupted_pandapower_table_names_the_file_and_the_table(tmp_path: Pat
                        match=r"bad\.json.*table 'bus' is a str, not a table"):
         load_network(str(bad))
     assert type(load_network(str(good))).__name__ == "pandapowerNet"
+
+
+def test_a_day_whose_power_flow_fails_names_the_interval_and_the_network() -> None:
+    pytest.importorskip("power_grid_model")
+    import pandas as pd
+
+    from feedbackopt import grid
+    from feedbackopt.grid.day import simulate_day
+
+    plant = grid.GridPlant(grid.example_network("simple_example"))
+    profile = pd.DataFrame({"hour": [10.0, 11.0, 12.0], "pv": [0.5, 0.5, 0.5],
+                            "load": [1.0, 1e5, 1.0]})  # hour 11: a load no power flow carries
+    with pytest.raises(errors.PlantError, match=r"simple_example: no-control at interval 1 "
+                                                r"\(hour 11\) of the day: "):
+        simulate_day(plant, "no-control", profile=profile)
+    ok = simulate_day(plant, "no-control", profile=profile.iloc[[0, 2]])  # the plant is restored
+    assert ok.v_max.shape == (2,)
+
+
+def test_a_run_failure_exits_1_not_the_usage_code(monkeypatch: pytest.MonkeyPatch,
+                                                  capsys: pytest.CaptureFixture[str]) -> None:
+    pytest.importorskip("power_grid_model")
+    from feedbackopt import cli
+    from feedbackopt.grid import cli as grid_cli
+
+    def fails(args):  # noqa: ANN001, ANN202
+        raise errors.PlantError("simple_example: no-control at interval 1 (hour 11) of the day: "
+                                "the power flow did not converge")
+
+    monkeypatch.setattr(grid_cli, "run", fails)
+    assert cli.main(["grid", "simple_example"]) == cli.EXIT_RUN_FAILED == 1
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "interval 1 (hour 11)" in err
+    monkeypatch.setattr(grid_cli, "run", lambda args: (_ for _ in ()).throw(
+        errors.InvalidArgumentError("--v-max must be a number")))
+    assert cli.main(["grid", "simple_example"]) == cli.EXIT_ERROR == 2

@@ -32,7 +32,7 @@ from contextvars import ContextVar
 from pathlib import Path
 from typing import Any, NoReturn, TextIO
 
-from .errors import FeedbackOptError, InvalidArgumentError
+from .errors import FeedbackOptError, InvalidArgumentError, ModelError, PlantError, SolverError
 
 __all__ = ["SUBCOMMANDS", "build_parser", "main", "format_error", "check_output_file",
            "check_output_dir", "plot_formats", "finite_float", "positive_float",
@@ -47,6 +47,9 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
 
 #: exit status of an error (argparse's own, too)
 EXIT_ERROR = 2
+#: the exit status of a run that failed (a power flow that diverged, a model or solver failure)
+EXIT_RUN_FAILED = 1
+_RUN_FAILURES = (PlantError, ModelError, SolverError)
 
 _DEBUG_HINT = "rerun with --debug for the traceback"
 
@@ -201,8 +204,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     -------
     int
         The exit status: 0 success, 1 a run that ended with a status other than
-        converged or max_steps, 2 an error (printed as one line on stderr), 130 an
-        interrupt.
+        converged or max_steps, or failed (a power flow that diverged, a model or solver
+        failure; printed as one line on stderr), 2 any other error (a usage error), 130
+        an interrupt.
     """
     parser = build_parser()
     words = list(sys.argv[1:] if argv is None else argv)
@@ -239,7 +243,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             if getattr(args, "json", False):
                 print(json.dumps({"status": "error", "message": message}))
             print(f"{prog}: error: {message}", file=sys.stderr)
-            return EXIT_ERROR
+            # a run that failed (a power flow, a model, a solver) is not a usage error
+            return EXIT_RUN_FAILED if isinstance(exc, _RUN_FAILURES) else EXIT_ERROR
 
 
 # -- output paths, checked before a run -------------------------------------------------------

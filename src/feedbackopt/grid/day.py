@@ -35,7 +35,7 @@ import pandas as pd
 from numpy.typing import NDArray
 
 from .._threads import limit_blas_threads
-from ..errors import InvalidArgumentError
+from ..errors import InvalidArgumentError, PlantError
 from .io import is_simbench_code, load_simbench
 from .plant import GridPlant
 from .problems import grid_problem, voltage_loading_set
@@ -364,63 +364,68 @@ def _run_day(plant: GridPlant, strategy: str, prof: pd.DataFrame | DayProfile, t
                                                  "pa", "p", "q", "status", "message")}
     u = plant.initial_input()
     mu = None
+    network = getattr(getattr(plant, "network", None), "name", None) or "the network"
     try:
         for t in range(t_n):
-            if isinstance(prof, DayProfile):
-                plant.set_loads(prof.load_p[t], prof.load_q[t])
-                avail = np.minimum(prof.p_available[t], p_rated)
-            else:
-                pv, ld = float(prof["pv"].iloc[t]), float(prof["load"].iloc[t])
-                plant.set_loads(load_p * ld, load_q * ld)
-                avail = p_rated * pv
-            plant.units["p_max"] = avail
-            plant.units["p_norm"] = avail
-            status = message = ""
-            if strategy in ("no-control", "volt-var"):
-                u = np.concatenate([avail / sc, np.zeros(m) if strategy == "no-control"
-                                    else u[m:]])
-                y = plant.apply(u)
-                if strategy == "volt-var":
-                    for _ in range(steps_per_interval):
-                        q_cap = np.sqrt(np.maximum(s_rated**2 - u[:m] ** 2, 0.0))
-                        target = volt_var_curve(y[plant.voltage_slice][unit_bus]) * s_rated
-                        q_new = u[m:] + 0.5 * (np.clip(target, -q_cap, q_cap) - u[m:])
-                        u = np.concatenate([u[:m], q_new])
-                        y = plant.apply(u)
-            else:
-                with warnings.catch_warnings():
-                    warnings.simplefilter("ignore", UserWarning)
-                    problem = grid_problem(plant, v_min=v_min, v_max=v_max,
-                                           max_loading=max_loading, facets=facets)
-                u = problem.input_set.project(u)
-                if strategy == "projected-gradient":
-                    ctrl = _controller(strategy, problem, step_size, on_infeasible="relax")
+            try:
+                if isinstance(prof, DayProfile):
+                    plant.set_loads(prof.load_p[t], prof.load_q[t])
+                    avail = np.minimum(prof.p_available[t], p_rated)
                 else:
-                    ctrl = _controller(strategy, problem, step_size,
-                                       dual_step_size=dual_step_size, dual_initial=mu)
-                res = fo.simulate(plant, ctrl, u, steps_per_interval, tol=1e-9)
-                status = res.status
-                message = "" if status in OK_STATUSES else " ".join(str(res.message).split())
-                if res.status == "plant_error":
-                    raise RuntimeError(res.message)
-                u = res.u_final
-                y = res.y_final
-                mu = ctrl.dual_state()
-            vs = y[plant.voltage_slice]
-            excess = np.maximum(np.maximum(y - hi, lo - y), 0.0)  # per output, 0 inside
-            n_b = plant.n_buses
-            rec["vv"].append(float(excess[:n_b].max()))
-            rec["lv"].append(float(np.max(excess[n_b:], initial=0.0)))
-            rec["viol"].append(float(excess.max()))
-            rec["vmax"].append(float(vs.max()))
-            rec["vmin"].append(float(vs.min()))
-            rec["ll"].append(float(np.max(y[plant.line_slice], initial=0.0)))
-            rec["tl"].append(float(np.max(y[plant.transformer_slice], initial=0.0)))
-            rec["pa"].append(avail / sc)
-            rec["p"].append(u[:m].copy())
-            rec["q"].append(u[m:].copy())
-            rec["status"].append(status)
-            rec["message"].append(message)
+                    pv, ld = float(prof["pv"].iloc[t]), float(prof["load"].iloc[t])
+                    plant.set_loads(load_p * ld, load_q * ld)
+                    avail = p_rated * pv
+                plant.units["p_max"] = avail
+                plant.units["p_norm"] = avail
+                status = message = ""
+                if strategy in ("no-control", "volt-var"):
+                    u = np.concatenate([avail / sc, np.zeros(m) if strategy == "no-control"
+                                        else u[m:]])
+                    y = plant.apply(u)
+                    if strategy == "volt-var":
+                        for _ in range(steps_per_interval):
+                            q_cap = np.sqrt(np.maximum(s_rated**2 - u[:m] ** 2, 0.0))
+                            target = volt_var_curve(y[plant.voltage_slice][unit_bus]) * s_rated
+                            q_new = u[m:] + 0.5 * (np.clip(target, -q_cap, q_cap) - u[m:])
+                            u = np.concatenate([u[:m], q_new])
+                            y = plant.apply(u)
+                else:
+                    with warnings.catch_warnings():
+                        warnings.simplefilter("ignore", UserWarning)
+                        problem = grid_problem(plant, v_min=v_min, v_max=v_max,
+                                               max_loading=max_loading, facets=facets)
+                    u = problem.input_set.project(u)
+                    if strategy == "projected-gradient":
+                        ctrl = _controller(strategy, problem, step_size, on_infeasible="relax")
+                    else:
+                        ctrl = _controller(strategy, problem, step_size,
+                                           dual_step_size=dual_step_size, dual_initial=mu)
+                    res = fo.simulate(plant, ctrl, u, steps_per_interval, tol=1e-9)
+                    status = res.status
+                    message = "" if status in OK_STATUSES else " ".join(str(res.message).split())
+                    if res.status == "plant_error":
+                        raise PlantError(res.message)
+                    u = res.u_final
+                    y = res.y_final
+                    mu = ctrl.dual_state()
+                vs = y[plant.voltage_slice]
+                excess = np.maximum(np.maximum(y - hi, lo - y), 0.0)  # per output, 0 inside
+                n_b = plant.n_buses
+                rec["vv"].append(float(excess[:n_b].max()))
+                rec["lv"].append(float(np.max(excess[n_b:], initial=0.0)))
+                rec["viol"].append(float(excess.max()))
+                rec["vmax"].append(float(vs.max()))
+                rec["vmin"].append(float(vs.min()))
+                rec["ll"].append(float(np.max(y[plant.line_slice], initial=0.0)))
+                rec["tl"].append(float(np.max(y[plant.transformer_slice], initial=0.0)))
+                rec["pa"].append(avail / sc)
+                rec["p"].append(u[:m].copy())
+                rec["q"].append(u[m:].copy())
+                rec["status"].append(status)
+                rec["message"].append(message)
+            except PlantError as exc:  # which interval of which network, for the day's caller
+                raise PlantError(f"{network}: {strategy} at interval {t} (hour {float(hours[t]):g}) "
+                                 f"of the day: {exc}") from exc
     finally:
         plant.units = base_units
         plant.set_loads(load_p, load_q)
