@@ -100,7 +100,18 @@ class ThreePhaseDay:
 
 
 def peak_loads(plant: ThreePhaseGridPlant) -> tuple[FloatArray, FloatArray]:
-    """The per-phase loads (W, var) of ``net.asymmetric_load`` the day scales, ``(n, 3)`` each."""
+    """The per-phase loads of ``net.asymmetric_load`` that the day's load fraction scales.
+
+    Parameters
+    ----------
+    plant : ThreePhaseGridPlant
+        The plant (its net's loads, times their ``scaling``).
+
+    Returns
+    -------
+    tuple of ndarray (n, 3)
+        P (W) and Q (var) per load and phase.
+    """
     load = plant.network.asymmetric_load
     scale = load["scaling"].to_numpy(float)[:, None] if "scaling" in load else 1.0
     p = np.column_stack([load[f"p_{c}_mw"].to_numpy(float) for c in "abc"]) * scale * 1e6

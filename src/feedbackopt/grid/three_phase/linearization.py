@@ -308,6 +308,9 @@ class ThreePhaseLinearization:
         W (var) per input unit (1e3 for kW).
     load_dvm : ndarray complex (3 n,), optional
         ``d S_spec / d|V|`` of voltage-dependent loads and gens at each phase node.
+    structure : JacobianStructure, optional
+        The patterns and orderings of this model, kept by the engine between
+        linearizations (built here if not given).
     """
 
     def __init__(self, adm: ThreePhaseAdmittance, v: ComplexArray, unit_bus: NDArray[np.int64],
