@@ -74,7 +74,11 @@ class ProgressWatch:
     def update(self, *, step: int, u: FloatArray, violation: float, residual: float,
                residual_tol: float, relaxed: bool, at_floor: int = 0,
                scale_changed: bool = False) -> Verdict | None:
-        """Feed the step that produced ``u`` (measured violation, residual); a verdict or None."""
+        """Feed the step that produced ``u`` (measured violation, residual); a verdict or None.
+
+        ``u`` is the controller's state: the input, with the dual variables appended for a
+        scheme that has them (its input may repeat at U's corners while its duals grow).
+        """
         self._u.append(u)
         self._viol.append(violation)
         violated = violation > self.violation_tol

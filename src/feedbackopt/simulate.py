@@ -383,7 +383,10 @@ class _Loop:
             shrunk = int(getattr(guard, "n_shrunk", 0))
             changed = shrunk != getattr(self, "_shrunk_seen", 0)
             self._shrunk_seen = shrunk
-        verdict = self.watch.update(step=k, u=u_next, violation=viol, residual=info.residual,
+        state = u_next
+        if not self.watch.enforces_rows:  # a saddle-point scheme's state includes its duals
+            state = np.concatenate((u_next, np.asarray(info.output_multipliers, dtype=np.float64)))
+        verdict = self.watch.update(step=k, u=state, violation=viol, residual=info.residual,
                                     residual_tol=self.tol.residual, relaxed=bool(info.relaxed),
                                     at_floor=at_floor, scale_changed=changed)
         if verdict is None:

@@ -472,7 +472,8 @@ def _make_controller(algorithm: str, problem: Any, step_size: float | str, sensi
     return cls(problem, step_size, **kwargs)
 
 
-def _plant(network: Any, engine: str, transformer_loading: str | None, say: Say) -> Any:
+def _plant(network: Any, engine: str, transformer_loading: str | None, say: Say,
+           line_ends: bool = False) -> Any:
     """The GridPlant of the network on the engine; errors about the network name it."""
     from .plant import GridPlant
 
@@ -480,7 +481,16 @@ def _plant(network: Any, engine: str, transformer_loading: str | None, say: Say)
     options: dict[str, Any] = ({"transformer_loading": transformer_loading}
                                if engine == "power-grid-model" and transformer_loading else {})
     try:
-        return GridPlant(net, engine=engine, **options)
+        try:
+            # each line's loading at both ends: two smooth rows instead of the kink of
+            # max(from, to), which can hold a violation (issue 17 item 5); the projected
+            # gradient's rows only (a saddle-point scheme's duals on two nearly parallel rows
+            # act twice as strongly)
+            return GridPlant(net, engine=engine, line_ends=line_ends, **options)
+        except InvalidArgumentError as exc:
+            if "line_ends" not in str(exc):
+                raise
+            return GridPlant(net, engine=engine, **options)
     except InvalidArgumentError as exc:  # in the CLI's words
         text = _flag_words(str(exc)) if say is _as_flag else str(exc)
         if isinstance(network, str) and network not in text:
@@ -537,7 +547,8 @@ def _prepare(network: Any, *, say: Say, algorithm: str = "projected-gradient",
         raise InvalidArgumentError(
             f"{say('on_infeasible')} must be 'raise' or 'relax', got {on_infeasible!r}")
     _check_solver(solver, say)
-    plant = _plant(network, engine, transformer_loading, say)
+    plant = _plant(network, engine, transformer_loading, say,
+                   line_ends=algorithm == "projected-gradient")
     _check_limits(plant, v_min, v_max, max_loading, say)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", UserWarning)
