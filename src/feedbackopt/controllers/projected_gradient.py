@@ -155,8 +155,8 @@ class ProjectedGradient(Controller):
         rule = as_step_size(step_size)
         #: the step-size safeguard (``step_size="auto"``), None for the paper's constant alpha
         self.safeguard: AdaptiveStepSize | None = rule if isinstance(rule, AdaptiveStepSize) else None
-        super().__init__(problem, 1.0 if self.safeguard is not None else rule,
-                         sensitivity=opts["sensitivity"], solver=opts["solver"])
+        alpha = 1.0 if isinstance(rule, AdaptiveStepSize) else float(rule)
+        super().__init__(problem, alpha, sensitivity=opts["sensitivity"], solver=opts["solver"])
         if self.safeguard is not None:
             self.step_size = math.nan  # set at every step by the safeguard
         metric = opts["metric"]

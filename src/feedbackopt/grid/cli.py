@@ -749,6 +749,7 @@ def _day(network: Any, *, say: Say, intervals: int = 96, steps_per_interval: int
     if step_size == "auto":
         step_size = 0.5  # the day keeps a constant alpha for every strategy (comparable)
     _check_number(step_size, "step_size", say)
+    alpha = float(step_size)
     _check_number(dual_step_size, "dual_step_size", say)
     if isinstance(facets, bool) or not isinstance(facets, (int, np.integer)) or facets < 4:
         raise InvalidArgumentError(f"{say('facets')} must be an integer >= 4, got {facets!r}")
@@ -787,7 +788,7 @@ def _day(network: Any, *, say: Say, intervals: int = 96, steps_per_interval: int
             raise InvalidArgumentError(f"{say('profile')}: {exc}") from exc
         intervals = len(prof)
     results = [simulate_day(plant, s, profile=prof, steps_per_interval=int(steps_per_interval),
-                            step_size=step_size, dual_step_size=dual_step_size,
+                            step_size=alpha, dual_step_size=dual_step_size,
                             facets=int(facets), v_min=v_min, v_max=v_max,
                             max_loading=max_loading)
                for s in STRATEGIES]
