@@ -28,14 +28,22 @@ class PlottedRun(Protocol):
     result module calls plotting, never the other way round).
     """
 
-    u: Any
-    y: Any
-    cost: Any
-    violation: Any
-    status: str
-    n_steps: int
-    controller: str
-    step_size: float
+    @property
+    def u(self) -> Any: ...
+    @property
+    def y(self) -> Any: ...
+    @property
+    def cost(self) -> Any: ...
+    @property
+    def violation(self) -> Any: ...
+    @property
+    def status(self) -> str: ...
+    @property
+    def n_steps(self) -> int: ...
+    @property
+    def controller(self) -> str: ...
+    @property
+    def step_size(self) -> float: ...
 
 
 __all__ = ["output_limits", "plot_result", "plot_results"]
