@@ -232,7 +232,8 @@ def test_grid_plant_picks_the_model():
         balanced = grid.GridPlant(net, phases=1, units=[("sgen", 0)])
     assert isinstance(auto, ThreePhaseGridPlant) and auto.n_outputs == 4 * 8 + 3 * (6 + 1)
     assert not isinstance(balanced, ThreePhaseGridPlant) and balanced.n_outputs == 8 + 6 + 1
-    assert "three-phase" in auto.describe() and "three-phase" not in balanced.describe()
+    assert auto.describe().startswith("three-phase (unbalanced) model")
+    assert "- model: balanced" in balanced.describe()
     problem = grid.grid_problem(auto, v_max=1.05)
     assert problem.output_set.upper[auto.vuf_slice].max() == 0.02
     with pytest.raises(InvalidArgumentError, match="phases must be 1"):

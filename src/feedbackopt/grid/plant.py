@@ -167,6 +167,8 @@ class GridPlant:
                  + (", losses" if self.with_losses else "")
                  + (", source P and Q" if self.with_source_power else "")
                  + (", line loadings at both ends" if self.with_line_ends else "")]
+        lines.append("- model: balanced (one positive-sequence voltage per bus); "
+                     "GridPlant(net, phases=3) is the unbalanced three-phase one")
         lines += [f"- {note}" for note in self.description.notes]
         return "\n".join(lines)
 
