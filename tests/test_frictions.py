@@ -109,3 +109,10 @@ def test_plot_day_has_a_legend_entry_for_each_limit_line() -> None:
     assert loading.get_lines()[-1].get_ydata()[0] == pytest.approx(0.8)
     with pytest.raises(errors.InvalidArgumentError, match="max_loading"):
         plot_day([day], max_loading=-1.0)  # type: ignore[list-item]
+
+
+def test_simulate_progress_only_on_a_terminal(capfd: pytest.CaptureFixture[str]) -> None:
+    ex = haberle2021.make()
+    ctrl = fo.ProjectedGradient(ex.problem, 0.1, sensitivity=haberle2021.jacobian)
+    res = fo.simulate(ex.plant, ctrl, u0=[0.5, -0.5], n_steps=100, progress=True)
+    assert res.n_steps > 0 and capfd.readouterr().err == ""

@@ -593,7 +593,7 @@ def simulate(
     if progress:
         from tqdm.auto import tqdm
 
-        bar = tqdm(total=int(n_steps), desc=controller.name, leave=False)
+        bar = tqdm(total=int(n_steps), desc=controller.name, leave=False, disable=None)  # a terminal only
     try:
         with limit_blas_threads(threads):
             loop.run(bar)
