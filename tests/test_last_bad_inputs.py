@@ -155,3 +155,29 @@ def test_a_run_failure_exits_1_not_the_usage_code(monkeypatch: pytest.MonkeyPatc
     monkeypatch.setattr(grid_cli, "run", lambda args: (_ for _ in ()).throw(
         errors.InvalidArgumentError("--v-max must be a number")))
     assert cli.main(["grid", "simple_example"]) == cli.EXIT_ERROR == 2
+
+
+def test_callback_answers_and_mutations_are_named() -> None:
+    ex = haberle2021.make()
+
+    def run(callback):  # noqa: ANN001, ANN202
+        ctrl = fo.ProjectedGradient(ex.problem, 0.1, sensitivity=haberle2021.jacobian)
+        return fo.simulate(ex.plant, ctrl, u0=[0.5, -0.5], n_steps=50, callback=callback)
+
+    def array_answer(j, u, y, info):  # noqa: ANN001, ANN202
+        return np.array([j > 3, False])
+
+    res = run(array_answer)
+    assert res.status == "callback_error" and "returned ndarray at step 1" in res.message
+    assert "raised" not in res.message
+
+    def mutate(j, u, y, info):  # noqa: ANN001, ANN202
+        u[0] = 5.0
+
+    res = run(mutate)
+    assert res.status == "callback_error" and "tried to change u or y in place" in res.message
+    assert np.all(res.u <= 1.0)  # the record is the loop's own: nothing outside U was applied
+    seen: list[np.ndarray] = []
+    res = run(lambda j, u, y, info: seen.append(u.copy()) or j >= 4)  # copying is fine
+    assert res.status == "stopped" and len(seen) == 5
+    np.testing.assert_array_equal(seen[-1], res.u_final)

@@ -189,14 +189,28 @@ def _record(hist: _History, info: StepInfo, u_next: FloatArray, y_next: FloatArr
 
 
 def _call_back(callback: Callback, j: int, u: FloatArray, y: FloatArray, info: StepInfo) -> bool:
+    name = getattr(callback, "__name__", type(callback).__name__)
+    # u and y as read-only views: they are the loop's next input and its record
+    u_view, y_view = u.view(), y.view()
+    u_view.flags.writeable = y_view.flags.writeable = False
     try:
-        return bool(callback(j, u, y, info))
+        answer = callback(j, u_view, y_view, info)
     except StopIteration:
         return True
+    except ValueError as exc:
+        if "read-only" in str(exc):
+            raise _RunEnd("callback_error", f"the callback {name} tried to change u or y in place "
+                          f"at step {j + 1}; they are the loop's input and record (read-only): "
+                          "copy them first", exc) from exc
+        raise _RunEnd("callback_error", f"the callback {name} raised at step {j + 1}: "
+                      f"ValueError: {exc}", exc) from exc
     except Exception as exc:  # noqa: BLE001 - a failing callback is a status, the run is kept
-        name = getattr(callback, "__name__", type(callback).__name__)
         raise _RunEnd("callback_error", f"the callback {name} raised at step {j + 1}: "
                       f"{type(exc).__name__}: {exc}", exc) from exc
+    if answer is None or isinstance(answer, bool | np.bool_):
+        return bool(answer)
+    raise _RunEnd("callback_error", f"the callback {name} returned {type(answer).__name__} at "
+                  f"step {j + 1}; it must return True (stop the run), False or None")
 
 
 # -- arguments ------------------------------------------------------------------------------------
