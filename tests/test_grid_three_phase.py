@@ -278,3 +278,17 @@ def test_refactorization_agrees_with_superlu(european):
     idx = np.arange(0, european.n_outputs, 97)
     np.testing.assert_allclose(fast.rows(idx), ref.rows(idx), rtol=0,
                                atol=1e-9 * np.abs(ref.rows(idx)).max())
+
+
+def test_three_phase_engine_and_unit_errors():
+    net = small_unbalanced_feeder()
+    with pytest.raises(InvalidArgumentError, match="engine must be one of"):
+        _plant(net, engine="opendss")
+    with pytest.raises(InvalidArgumentError, match="per-phase control of a balanced sgen"):
+        _plant(net, engine="pandapower", units=[("sgen", 0, "abc")])
+    with pytest.raises(InvalidArgumentError, match=r"units\[1\].*listed twice"):
+        _plant(net, units=[("sgen", 0), ("sgen", 0)])
+    with pytest.raises(InvalidArgumentError, match=r"units\[0\].*has power on phase\(s\) a"):
+        _plant(net, units=[("asymmetric_sgen", 0, "b")])
+    with pytest.raises(InvalidArgumentError, match="balanced plant only"):
+        _plant(net, losses=True)
