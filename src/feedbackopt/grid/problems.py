@@ -112,27 +112,37 @@ def capability_set(plant: GridPlant, *, facets: int = 32,
                 rhs.append(r)
         pf = g["pf_min"].to_numpy(float)[k]
         if power_factor and not np.isnan(pf) and pf < 1.0 or (power_factor and pf == 1.0):
-            t = np.tan(np.arccos(pf))
-            if p_lo[k] >= 0:
-                sign = 1.0
-            elif p_hi[k] <= 0:
-                sign = -1.0
-            else:
-                warnings.warn(
-                    f"unit {k} can both generate and consume (p_min < 0 < p_max): its "
-                    "power-factor limit makes a non-convex set and is skipped",
-                    UserWarning, stacklevel=2)
-                continue
-            for qs in (1.0, -1.0):
-                row = np.zeros(2 * m)
-                row[m + k] = qs
-                row[k] = -sign * t
-                rows.append(row)
-                rhs.append(0.0)
+            _power_factor_rows(k, m, pf, p_lo[k], p_hi[k], rows, rhs)
     if not rows:
         return Box(lower, upper)
     a_box, b_box = Box(lower, upper).as_inequalities()
     return CapabilitySet(np.vstack([a_box, np.array(rows)]), np.concatenate([b_box, rhs]), m)
+
+def _power_factor_rows(k: int, m: int, pf: float, p_lo: float, p_hi: float,
+                       rows: list[FloatArray], rhs: list[float]) -> None:
+    """Append ``|q_k| <= tan(arccos(pf)) |p_k|`` as two rows of ``u = [p; q]`` (m units).
+
+    For a unit that only generates or only consumes; one that can do both gets a warning
+    and no rows (the set would not be convex).
+    """
+    t = np.tan(np.arccos(pf))
+    if p_lo >= 0:
+        sign = 1.0
+    elif p_hi <= 0:
+        sign = -1.0
+    else:
+        warnings.warn(
+            f"unit {k} can both generate and consume (p_min < 0 < p_max): its "
+            "power-factor limit makes a non-convex set and is skipped",
+            UserWarning, stacklevel=3)  # capability_set's caller
+        return
+    for qs in (1.0, -1.0):
+        row = np.zeros(2 * m)
+        row[m + k] = qs
+        row[k] = -sign * t
+        rows.append(row)
+        rhs.append(0.0)
+
 
 
 class CapabilitySet(Polyhedron):
