@@ -13,7 +13,6 @@ MAX_FUNCTION_LINES = 100
 KNOWN_OVER: dict[str, str] = {
     "feedbackopt/simulate.py": "the lead's step-size safeguard and stopping rule (issue 17), in progress",
     "feedbackopt/simulate.py:simulate": "the same",
-    "feedbackopt/grid/problems.py:capability_set": "101 lines; its file was being edited (issue 18)",
 }
 
 
