@@ -181,3 +181,17 @@ def test_callback_answers_and_mutations_are_named() -> None:
     res = run(lambda j, u, y, info: seen.append(u.copy()) or j >= 4)  # copying is fine
     assert res.status == "stopped" and len(seen) == 5
     np.testing.assert_array_equal(seen[-1], res.u_final)
+
+
+def test_grid_problem_names_its_own_arguments_not_the_box_inside() -> None:
+    pytest.importorskip("power_grid_model")
+    from feedbackopt import grid
+
+    plant = grid.GridPlant(grid.example_network("simple_example"))
+    for kw, name in (({"v_min": np.nan}, "v_min"), ({"max_loading": np.nan}, "max_loading"),
+                     ({"v_max": "1.05"}, "v_max")):
+        with pytest.raises(errors.InvalidArgumentError, match=rf"^{name} must be a number") as exc:
+            grid.grid_problem(plant, **kw)
+        assert "lower" not in str(exc.value) and "upper" not in str(exc.value)
+    problem = grid.grid_problem(plant, v_max=1.04)
+    assert problem.output_set.upper[0] == pytest.approx(1.04)

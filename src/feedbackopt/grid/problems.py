@@ -6,6 +6,7 @@ All builders read the limits of a :class:`~feedbackopt.grid.plant.GridPlant`
 
 from __future__ import annotations
 
+import math
 import warnings
 from typing import Literal
 
@@ -28,7 +29,12 @@ def _per_element(value: float | ArrayLike | None, default: FloatArray, name: str
     if value is None:
         return default.astype(float).copy()
     if np.ndim(value) == 0:
-        return np.full(default.shape, float(value))  # type: ignore[arg-type]
+        if isinstance(value, (str, bytes, bool)) or not np.isreal(value):
+            raise InvalidArgumentError(f"{name} must be a number or one per element, got {value!r}")
+        x = float(value)  # type: ignore[arg-type]
+        if math.isnan(x):
+            raise InvalidArgumentError(f"{name} must be a number, got nan")
+        return np.full(default.shape, x)
     return as_vector(value, name, size=default.size, allow_inf=True)
 
 
