@@ -144,6 +144,7 @@ class WorkingSetQP:
         # not apply), and whether the metric last seen is the identity
         self._structured: Any = None
         self._pending_warm: tuple[Any, ...] | None = None
+        self._last_relaxed = False
         self._metric_checked: Any = None
         self._metric_is_eye = False
 
@@ -256,6 +257,7 @@ class WorkingSetQP:
             w_out = np.union1d(w_out, add).astype(np.intp)
             w_in = np.union1d(w_in, np.flatnonzero(bad_in)).astype(np.intp)
         self.last_rounds = rounds
+        self._last_relaxed = relax
         self._last_change = np.abs(pred - my)
         self._last_u = u.copy()
         return self._record(sol, w_out, w_in, rounds, alpha)
@@ -340,6 +342,8 @@ class WorkingSetQP:
             return None
         if self._step <= 1:  # cold: DAQP (a good guess of the faces is what this one lacks)
             return None
+        if self._last_relaxed:  # the last step's QP was infeasible: this one likely too, and
+            return None  # the structured solver proves that no faster than DAQP
         if self._structured is None:
             from ..._qp.structured import SeparableQP
 
