@@ -121,7 +121,7 @@ def controller_class(name: str) -> type[Controller]:
         ) from None
 
 
-def controller_options(cls: type) -> tuple[dict[str, inspect.Parameter], bool]:
+def controller_options(controller: type) -> tuple[dict[str, inspect.Parameter], bool]:
     """The options a controller class takes after ``problem`` and ``step_size``.
 
     A constructor that takes ``**options`` and forwards them to its base class takes what
@@ -130,7 +130,7 @@ def controller_options(cls: type) -> tuple[dict[str, inspect.Parameter], bool]:
 
     Parameters
     ----------
-    cls : type
+    controller : type
         A controller class.
 
     Returns
@@ -141,7 +141,7 @@ def controller_options(cls: type) -> tuple[dict[str, inspect.Parameter], bool]:
     """
     found: dict[str, inspect.Parameter] = {}
     positional: list[str] = []
-    for klass in cls.__mro__:
+    for klass in controller.__mro__:
         init = klass.__dict__.get("__init__")
         if init is None:
             continue
