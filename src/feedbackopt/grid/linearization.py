@@ -60,9 +60,20 @@ class BranchLoading:
 
 
 def end_specs(spec: BranchLoading) -> tuple[BranchLoading, BranchLoading]:
-    """The loading at each end of ``spec``'s branches alone: ``q_from / rating_from`` and
-    ``q_to / rating_to``, each smooth where their maximum has a kink (the other end's rating
-    set to infinity, so that it never counts as the worse end)."""
+    """The loading at each end of ``spec``'s branches alone.
+
+    Parameters
+    ----------
+    spec : BranchLoading
+        ``max(q_from / rating_from, q_to / rating_to)`` of some branches.
+
+    Returns
+    -------
+    (BranchLoading, BranchLoading)
+        ``q_from / rating_from`` and ``q_to / rating_to``, each smooth where their maximum
+        has a kink (the other end's rating set to infinity, so that it never counts as the
+        worse end).
+    """
     inf = np.full(spec.rows.size, np.inf)
     return (BranchLoading(spec.rows, spec.rating_from, inf, spec.kind),
             BranchLoading(spec.rows, inf, spec.rating_to, spec.kind))

@@ -70,9 +70,21 @@ class PowerFlowResult:
 
 def end_loadings(loading: FloatArray, i_from: FloatArray, i_to: FloatArray
                  ) -> tuple[FloatArray, FloatArray]:
-    """Each end's loading from the engine's loading ``max(i_from, i_to) / rating`` (same
-    rating at both ends) and the two end currents: ``loading * i_end / max(i_from, i_to)``
-    (0 where both currents are 0)."""
+    """Each end's loading from the engine's loading and the two end currents.
+
+    Parameters
+    ----------
+    loading : ndarray
+        The engine's loading ``max(i_from, i_to) / rating`` (the same rating at both ends).
+    i_from, i_to : ndarray
+        The current magnitudes at the two ends (any one unit).
+
+    Returns
+    -------
+    (ndarray, ndarray)
+        ``loading * i_end / max(i_from, i_to)`` for the from and the to end (0 where both
+        currents are 0).
+    """
     top = np.maximum(i_from, i_to)
     per_current = np.divide(loading, top, out=np.zeros_like(top, dtype=float), where=top > 0)
     return per_current * i_from, per_current * i_to
