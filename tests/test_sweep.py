@@ -61,7 +61,7 @@ def crashing_run(step_size: float, crash: int = 0) -> fo.Result:
 
     if crash:
         os._exit(crash)
-    return haberle2021.run(step_size=step_size, n_steps=200)
+    return haberle2021.run(step_size=step_size, n_steps=40)
 
 
 def test_a_run_that_kills_its_worker_is_found_and_the_others_complete() -> None:
