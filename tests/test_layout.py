@@ -11,8 +11,6 @@ MAX_FUNCTION_LINES = 100
 #: known exceptions, each with the reason it is still there; the test fails when one is fixed
 #: (remove it here then) so that the list only shrinks
 KNOWN_OVER: dict[str, str] = {
-    "feedbackopt/simulate.py": "the lead's step-size safeguard and stopping rule (issue 17), in progress",
-    "feedbackopt/simulate.py:simulate": "the same",
 }
 
 

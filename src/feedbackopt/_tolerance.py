@@ -93,3 +93,13 @@ class Tolerance:
             return f"tol = {self.value:g} {self.unit} per step"
         return (f"tol = {self.value:g} relative (residual {self.residual:.3g}, "
                 f"violation {self.violation:.3g})")
+
+
+def _plant_accuracy(plant: Any) -> float | None:
+    """``plant.output_accuracy`` (the engine's accuracy, output units) if it declares one."""
+    acc = getattr(plant, "output_accuracy", None)
+    try:
+        acc = None if acc is None else float(acc)
+    except (TypeError, ValueError):
+        return None
+    return acc if acc is not None and math.isfinite(acc) and acc > 0 else None

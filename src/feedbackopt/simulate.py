@@ -16,10 +16,11 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from ._diagnose import _diagnose_models
 from ._history import _History
 from ._text import entry_names, plural, short_vector
 from ._threads import check_blas_threads, limit_blas_threads
-from ._tolerance import Tolerance
+from ._tolerance import Tolerance, _plant_accuracy
 from ._validation import as_vector, check_int, worst_row
 from ._watch import AccuracyPlateau, ProgressWatch, advice, describe_rows, output_row_names
 from .controllers.base import Controller, StepInfo
@@ -90,31 +91,6 @@ def _observe(controller: Controller, u: FloatArray, y: FloatArray, step: int) ->
             f"the sensitivity model's observe(u, y) failed at step {step}: "
             f"{type(exc).__name__}: {exc}", culprit="sensitivity.observe")
         raise _RunEnd("model_error", str(err), err) from exc
-
-
-def _diagnose_models(controller: Controller, u: FloatArray, y: FloatArray) -> ModelError | None:
-    """Evaluate the controller's models at (u, y); a ModelError naming the first that is bad."""
-    problem = controller.problem
-    p, n = problem.n_inputs, problem.n_outputs
-    checks: list[tuple[str, Callable[[], Any], tuple[int, ...]]] = [
-        ("sensitivity", lambda: controller.sensitivity(u), (n, p)),
-        ("cost.grad_u", lambda: problem.cost.grad_u(u, y), (p,)),
-        ("cost.grad_y", lambda: problem.cost.grad_y(u, y), (n,)),
-    ]
-    metric = getattr(controller, "metric", None)
-    if callable(metric):
-        checks.append(("metric", lambda: metric(u), (p, p)))
-    for culprit, evaluate, shape in checks:
-        try:
-            value = np.asarray(evaluate(), dtype=np.float64)
-        except Exception as exc:  # noqa: BLE001 - the diagnosis reports it
-            return ModelError(f"{culprit} raised {type(exc).__name__}: {exc}", culprit=culprit)
-        if value.shape != shape:
-            return ModelError(f"{culprit} returned shape {value.shape}, expected {shape}",
-                              culprit=culprit)
-        if not np.isfinite(value).all():
-            return ModelError(f"{culprit} returned non-finite entries", culprit=culprit)
-    return None
 
 
 def _controller_step(controller: Controller, u: FloatArray, y: FloatArray, j: int) -> StepInfo:
@@ -233,6 +209,19 @@ def _check_arguments(plant: Any, controller: Any, n_steps: Any, callback: Any) -
             )
 
 
+def _start_input(plant: Any, controller: Controller, u0: ArrayLike) -> FloatArray:
+    """``u0`` as a vector of U (an error naming u0 and the worst row otherwise)."""
+    problem = controller.problem
+    u = as_vector(u0, "u0", size=problem.n_inputs)
+    if not problem.input_set.contains(u, tol=1e-9):
+        worst = worst_row(problem.input_set, u, names=_names(plant, "input_names", u.shape[0]))
+        raise InvalidArgumentError(
+            f"u0 = {short_vector(u, 'inputs')} is not in the input set: {worst}; start from "
+            "a point of U (input_set.project(u0) is the nearest)"
+        )
+    return u
+
+
 def _reset_plant(plant: Any) -> None:
     """``plant.reset()`` if the plant has one: every run starts from its initial state."""
     reset = getattr(plant, "reset", None)
@@ -243,16 +232,6 @@ def _reset_plant(plant: Any) -> None:
     except Exception as exc:  # noqa: BLE001 - named, before the run starts
         raise PlantError(f"{_plant_name(plant)}.reset() failed before the run: "
                          f"{type(exc).__name__}: {exc}") from exc
-
-
-def _plant_accuracy(plant: Any) -> float | None:
-    """``plant.output_accuracy`` (the engine's accuracy, output units) if it declares one."""
-    acc = getattr(plant, "output_accuracy", None)
-    try:
-        acc = None if acc is None else float(acc)
-    except (TypeError, ValueError):
-        return None
-    return acc if acc is not None and math.isfinite(acc) and acc > 0 else None
 
 
 def _lipschitz(output_lipschitz: Any, l_rows: int) -> FloatArray | None:
@@ -588,30 +567,29 @@ def simulate(
     _check_arguments(plant, controller, n_steps, callback)
     rule = Tolerance(tol, plant)
     threads = check_blas_threads(blas_threads)
-    problem = controller.problem
-    u = as_vector(u0, "u0", size=problem.n_inputs)
-    if not problem.input_set.contains(u, tol=1e-9):
-        worst = worst_row(problem.input_set, u, names=_names(plant, "input_names", u.shape[0]))
-        raise InvalidArgumentError(
-            f"u0 = {short_vector(u, 'inputs')} is not in the input set: {worst}; start from "
-            "a point of U (input_set.project(u0) is the nearest)"
-        )
-    ell = _lipschitz(output_lipschitz, problem.n_output_constraints)
+    u = _start_input(plant, controller, u0)
+    ell = _lipschitz(output_lipschitz, controller.problem.n_output_constraints)
     controller.bind(plant)
     if reset_plant:
         _reset_plant(plant)
     controller.reset()
     loop = _Loop(plant, controller, u, int(n_steps), rule, callback, ell)
     loop.watching = bool(watch)
+    _run_loop(loop, threads, progress)
+    return _assemble(loop, plant)
+
+
+def _run_loop(loop: _Loop, threads: int | None, progress: bool) -> None:
+    """The loop under the BLAS thread limit, with a progress bar on a terminal if asked."""
     bar = None
     if progress:
         from tqdm.auto import tqdm
 
-        bar = tqdm(total=int(n_steps), desc=controller.name, leave=False, disable=None)  # a terminal only
+        bar = tqdm(total=loop.n_steps, desc=loop.controller.name, leave=False,
+                   disable=None)  # a terminal only
     try:
         with limit_blas_threads(threads):
             loop.run(bar)
     finally:
         if bar is not None:
             bar.close()
-    return _assemble(loop, plant)

@@ -223,6 +223,7 @@ class ProjectedGradient(Controller):
     def reset(self) -> None:
         """Forget the warm start and the row scaling (and the safeguard's state)."""
         super().reset()
+        self._first_gradient: FloatArray | None = None
         if self.safeguard is not None:
             self.safeguard.reset()
             self.step_size = math.nan
@@ -286,11 +287,16 @@ class ProjectedGradient(Controller):
             raise ModelError(f"{exc} ({self._where(u)})", culprit="metric") from exc
 
     def residual_scale(self, u: FloatArray, y: FloatArray) -> float:
-        """``||G^-1 grad Phi~(u)||``: the scale of the step residual (``simulate``'s relative tol)."""
-        jac = self.sensitivity(u)
-        f = self.cost_gradient(u, y, jac)
-        g = self.metric(u)
-        if self._metric is None and self._metric_fun is None:
+        """``||G^-1 grad Phi~(u_0)||`` of the first step: the scale of ``simulate``'s relative tol.
+
+        The gradient kept from the first step (no model is called again); NaN before it. The
+        metric applies when it is a constant one (a callable metric: the plain norm).
+        """
+        f = getattr(self, "_first_gradient", None)
+        if f is None:
+            return math.nan
+        g = self._metric
+        if g is None or self._metric_fun is not None:
             return float(np.linalg.norm(f))
         g = g.toarray() if hasattr(g, "toarray") else np.asarray(g)
         return float(np.linalg.norm(np.linalg.solve(g, f)))
@@ -327,6 +333,8 @@ class ProjectedGradient(Controller):
         self._step_index += 1
         jac = self.sensitivity(u)
         f = self.cost_gradient(u, y, jac)  # eq. (7)'s linear term, H^T grad Phi
+        if self._step_index == 1:
+            self._first_gradient = f
         return self._project(u, y, jac, f, alpha)
 
     def _project(self, u: FloatArray, y: FloatArray, jac: Any, f: FloatArray, alpha: float

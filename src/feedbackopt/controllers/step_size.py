@@ -420,6 +420,7 @@ def guarded_step(ctrl: Any, u_in: Any, y_in: Any) -> Any:
     jac = ctrl.sensitivity(u)
     f = ctrl.cost_gradient(u, y, jac)
     if guard.alpha0 is None:
+        ctrl._first_gradient = f
         if not ctrl._metric_given and guard.metric == "curvature":
             _curvature_metric(ctrl, u, y, jac, f)
         g = ctrl.metric(u)
