@@ -27,6 +27,18 @@ class Tolerance:
     ``"<number> <unit>"`` is absolute: the largest input change of a step, in the plant's
     input unit (``plant.input_unit`` or ``plant.power_unit``, e.g. ``"1e-3 kW"``), with the
     violation relative as above; ``"<number> relative"`` is the float's rule.
+
+    Parameters
+    ----------
+    tol : float or str
+        The tolerance: a relative number, ``"<number> <unit>"`` or ``"<number> relative"``.
+    plant : Plant
+        The plant, for its input unit (``input_unit`` or ``power_unit``).
+
+    Raises
+    ------
+    InvalidArgumentError
+        Naming ``tol``: not a number, a negative one, or a unit other than the plant's.
     """
 
     def __init__(self, tol: Any, plant: Any) -> None:

@@ -318,7 +318,21 @@ class AdaptiveStepSize:
 def as_step_size(step_size: Any) -> float | AdaptiveStepSize:
     """``step_size`` as a positive float or an :class:`AdaptiveStepSize` (naming it if bad).
 
-    ``"auto"`` is a fresh :class:`AdaptiveStepSize` with its defaults.
+    Parameters
+    ----------
+    step_size : float, "auto" or AdaptiveStepSize
+        A constant alpha > 0, ``"auto"`` (a fresh :class:`AdaptiveStepSize` with its
+        defaults) or a configured safeguard.
+
+    Returns
+    -------
+    float or AdaptiveStepSize
+
+    Raises
+    ------
+    InvalidTypeError, InvalidArgumentError
+        Naming ``step_size``: another string (a number given as text is called so), not a
+        number, or not finite and > 0.
     """
     if isinstance(step_size, AdaptiveStepSize):
         return step_size
