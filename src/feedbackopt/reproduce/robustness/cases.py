@@ -90,6 +90,17 @@ def paper_case(*, quick: bool = False) -> Case:
 
     The optimum ``(-0.5, 1)`` with ``Phi~* = -1.625`` is the multi-start SLSQP reference of
     :mod:`feedbackopt.reproduce.haberle2021.reference`.
+
+    Parameters
+    ----------
+    quick : bool
+        Shorter step budgets (600 steps for the new scheme and 3000 for the saddle point
+        instead of 2000 and 10000).
+
+    Returns
+    -------
+    Case
+        The case ``"paper"`` with absolute gaps and the settings of both schemes.
     """
     from ...examples import haberle2021 as ex
 
@@ -111,6 +122,18 @@ def lv_97bus_case(*, quick: bool = False) -> Case:
     residual of 1e-10 (its KKT residual is reported with the study); the far point of the
     frozen models is ``u = 0`` (no PV injection). The scaled, rotated and random models perturb
     the linearization at the optimum, held constant.
+
+    Parameters
+    ----------
+    quick : bool
+        Shorter step budgets (150 steps for the new scheme and 300 for the saddle point
+        instead of 300 and 600); the reference optimum is computed the same way either way.
+
+    Returns
+    -------
+    Case
+        The case ``"lv_97bus"`` with gaps relative to ``|cost_star|``, ``base_at_star=True``
+        and the settings of both schemes.
     """
     from ... import grid
     from ...controllers import ProjectedGradient
@@ -213,7 +236,19 @@ def _rls(t: float) -> Callable[[Case], Any]:
 
 
 def perturbations(*, quick: bool = False) -> list[Perturbation]:
-    """The study's wrong sensitivities, each family from no error to a large one."""
+    """The study's wrong sensitivities, each family from no error to a large one.
+
+    Parameters
+    ----------
+    quick : bool
+        A coarse grid of sizes per family (the smoke test) instead of the full one.
+
+    Returns
+    -------
+    list of Perturbation
+        The families ``"scaled"``, ``"rotated"``, ``"random"``, ``"frozen"``, ``"broyden"``
+        and ``"rls"`` in that order, each over its grid of sizes in increasing order.
+    """
     scales = (0.1, 0.3, 0.5, 0.7, 1.0, 2.0, 10.0) if quick else \
         (0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 1.0, 2.0, 5.0, 10.0)
     angles = (0.0, 45.0, 80.0, 100.0) if quick else (0.0, 15.0, 30.0, 45.0, 60.0, 75.0, 85.0,

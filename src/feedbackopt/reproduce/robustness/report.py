@@ -24,7 +24,20 @@ _UNITS = {"scaled": "factor", "rotated": "degrees", "random": "relative error",
 
 
 def write_csv(rows: list[dict[str, Any]], path: Path) -> Path:
-    """Every run, one row each (the columns of :func:`~.study.run_one`)."""
+    """Every run, one row each (the columns of :func:`~.study.run_one`).
+
+    Parameters
+    ----------
+    rows : list of dict
+        The rows of :func:`~.study.run_all` (not empty: the first row's keys are the header).
+    path : Path
+        The CSV file to write (overwritten).
+
+    Returns
+    -------
+    Path
+        ``path``.
+    """
     with path.open("w", newline="", encoding="utf-8") as fh:
         writer = csv.DictWriter(fh, fieldnames=list(rows[0]))
         writer.writeheader()
@@ -36,6 +49,18 @@ def write_figures(rows: list[dict[str, Any]], folder: Path) -> list[Path]:
     """One figure per case: four measures against the model's relative error at u*.
 
     Filled markers: converged runs; open markers: not converged (budget or error).
+
+    Parameters
+    ----------
+    rows : list of dict
+        The rows of :func:`~.study.run_all`.
+    folder : Path
+        The existing folder the figures are written into, as ``robustness_<case>.png``.
+
+    Returns
+    -------
+    list of Path
+        The figures written, one per case in sorted order of case names.
     """
     import matplotlib.pyplot as plt
 
@@ -119,7 +144,22 @@ def _key(r: dict[str, Any]) -> tuple[str, str, str]:
 
 
 def write_claims(rows: list[dict[str, Any]], path: Path, *, command: str) -> Path:
-    """``claims.md``: where each scheme stops being safe, the prediction, and the verdicts."""
+    """``claims.md``: where each scheme stops being safe, the prediction, and the verdicts.
+
+    Parameters
+    ----------
+    rows : list of dict
+        The rows of :func:`~.study.run_all` (with ``safe`` and ``predicted_safe``).
+    path : Path
+        The Markdown file to write (overwritten).
+    command : str
+        The command line the file says it was produced by.
+
+    Returns
+    -------
+    Path
+        ``path``.
+    """
     pred = {_key(r): r for r in safe_ranges(rows, "predicted_safe")}
     lines = [
         "# Robustness to a wrong sensitivity: measured verdicts",

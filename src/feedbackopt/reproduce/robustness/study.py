@@ -64,6 +64,14 @@ def _active(case: Case) -> tuple[FloatArray, FloatArray, FloatArray]:
 def prediction(case: Case, model_at_star: FloatArray) -> dict[str, float]:
     """The local prediction for a model ``Jh`` at u* (see the module docstring).
 
+    Parameters
+    ----------
+    case : Case
+        The case; its true sensitivity, active input and output rows are taken at
+        ``case.u_star``.
+    model_at_star : ndarray
+        The model's sensitivity ``Jh`` at u*, of shape ``(n_outputs, n_inputs)``.
+
     Returns
     -------
     dict
@@ -93,10 +101,25 @@ def _model_error(case: Case, model: Any) -> tuple[float, FloatArray]:
 def run_one(case: Case, scheme: str, pert: Perturbation) -> dict[str, Any]:
     """One run of ``scheme`` on ``case`` with the perturbed sensitivity, measured.
 
+    Parameters
+    ----------
+    case : Case
+        The plant, problem, start and reference optimum.
+    scheme : str
+        A key of ``case.settings`` (``"new scheme"`` or ``"saddle point"``): the controller,
+        its options and its number of steps.
+    pert : Perturbation
+        Builds the controller's (wrong) sensitivity from ``case``.
+
     Returns
     -------
     dict
-        One row of the study's table.
+        One row of the study's table: ``case``, ``scheme``, ``family``, ``size``,
+        ``model_error`` (relative Frobenius error of the model at u*), ``status``,
+        ``converged``, ``steps``, ``final_gap``, ``final_violation``,
+        ``max_transient_violation``, ``kkt_residual_true`` (NaN for ``final_gap`` and
+        ``kkt_residual_true`` when the run ends non-finite) and the keys of
+        :func:`prediction`.
     """
     name, opts, n_steps = case.settings[scheme]
     model = pert.make(case)
@@ -126,6 +149,23 @@ def run_all(cases: list[Case], perts: list[Perturbation] | dict[str, list[Pertur
     ``perts`` is one list for every case or a dict case name -> list. The new scheme runs with
     its default ``on_infeasible="raise"``: a model that makes the step QP infeasible ends the
     run with ``InfeasibleStepError`` as its status (not safe).
+
+    Parameters
+    ----------
+    cases : list of Case
+        The cases to run, in order.
+    perts : list of Perturbation or dict of str to list of Perturbation
+        The perturbations of every case, or per case name.
+    progress : callable, optional
+        Called as ``progress(case_name, scheme)`` after each scheme's runs on a case; None
+        for no report.
+
+    Returns
+    -------
+    list of dict
+        The rows of :func:`run_one`, by case, scheme and perturbation, each with ``safe``
+        (measured) and ``predicted_safe`` (``rho_new < 1`` for the new scheme,
+        ``saddle_min_real > 0`` for the saddle point) added.
     """
     rows: list[dict[str, Any]] = []
     for case in cases:
