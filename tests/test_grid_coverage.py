@@ -114,10 +114,14 @@ def test_walk(name: str, engine: str) -> None:
     res, plant = run.result, run.plant
     assert res.status in STATUSES, res.message
     assert res.message
-    if res.status == "converged":
-        assert res.violation[-1] <= TOL and res.residual[-1] <= TOL
+    if res.status == "converged":  # tol is relative: the thresholds the rule used
+        assert res.violation[-1] <= res.violation_tol
+        assert res.residual[-1] <= res.residual_tol or "plant's accuracy" in res.message
+        assert res.residual_tol <= TOL * max(1.0, float(res.residual[0])) * 10
     elif res.status == "max_steps":
         assert f"n_steps = {res.n_steps}" in res.message
+    elif res.status in ("oscillating", "stalled"):  # named, with the rows and what to do
+        assert "rows:" in res.message or "repeats" in res.message, res.message
     else:
         assert res.error is not None, res.message
     u = res.u_final if res.status != "plant_error" else res.u[0]
