@@ -423,3 +423,22 @@ def test_labels_of_a_combined_source_and_sink():
     assert r.input_labels == ["u[0]", "u[1]"] and r.output_labels == ["a", "b"]
     res = r.run(200)
     np.testing.assert_allclose(res.u_final, [0.0, 0.0], atol=1e-9)  # min |y|^2 with y = u
+
+
+def test_watch_names_a_limit_cycle_as_simulate_does() -> None:
+    """Runner(watch=True): the period-2 cycle of a constant alpha above alpha* is 'oscillating'."""
+    cost = fo.Cost(fun=lambda u, y: 5.0 * float(u @ u), grad_u=lambda u, y: 10.0 * u,
+                   grad_y=lambda u, y: np.zeros(2))
+    problem = fo.Problem(cost, fo.Box([-1, -1], [1, 1]), fo.Box([-5, -5], [5, 5]))
+    plant = fo.StaticPlant(lambda u: u.copy(), n_inputs=2, jacobian=lambda u: np.eye(2))
+    ctrl = fo.ProjectedGradient(problem, 0.3, sensitivity=np.eye(2))
+    io = online.PlantIO(plant)
+    sim = fo.simulate(plant, fo.ProjectedGradient(problem, 0.3, sensitivity=np.eye(2)), [0.5, -0.3], 500)
+    res = online.Runner(ctrl, io, io, period=1.0, u0=[0.5, -0.3], clock=online.SimulatedClock(),
+                        handle_signals=False, watch=True).run(500)
+    assert sim.status == res.status == "oscillating"
+    assert "repeats every 2 steps" in res.message
+    assert res.n_steps < 60
+    res = online.Runner(fo.ProjectedGradient(problem, 0.3, sensitivity=np.eye(2)), io, io, period=1.0,
+                        u0=[0.5, -0.3], clock=online.SimulatedClock(), handle_signals=False).run(100)
+    assert res.status == "max_steps"  # without watch an online loop runs on

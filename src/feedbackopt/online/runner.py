@@ -23,6 +23,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from .._text import plural, short_vector
 from .._validation import as_vector, check_int, check_positive, worst_row
+from .._watch import ProgressWatch, advice
 from ..controllers.base import Controller, StepInfo
 from ..errors import InvalidArgumentError, InvalidTypeError, MissingSensitivityError
 from ..simulate import _call_back, _check_input, _controller_step, _observe, _RunEnd
@@ -112,6 +113,10 @@ class Runner:
     tol : float, optional
         End with status "converged" when a step's residual and the violation measured after
         it are below ``tol`` (None, the default: run on, as an online loop does).
+    watch : bool
+        End with status "oscillating" (a limit cycle of the applied input) or "stalled" (a
+        held violation) as :func:`feedbackopt.simulate` does (its ``watch``); False (the
+        default) runs on, beside a system that still needs set-points.
     callback : callable, optional
         ``callback(j, u_applied, y, step_info)`` after controller step j; True or
         ``StopIteration`` ends the run ("stopped"), another exception is "callback_error".
@@ -141,7 +146,8 @@ class Runner:
                  tol: float | None = None, callback: Callback | None = None,
                  max_faulty_ticks: int | None = None, write_initial: bool = True,
                  handle_signals: bool = True, clip_tol: float = 1e-9, fsync: bool = False,
-                 start_tick: int = 0, meta: dict[str, Any] | None = None) -> None:
+                 start_tick: int = 0, meta: dict[str, Any] | None = None,
+                 watch: bool = False) -> None:
         if not isinstance(controller, Controller):
             raise InvalidTypeError(f"controller must be a feedbackopt controller, got "
                                    f"{type(controller).__name__}")
@@ -187,6 +193,7 @@ class Runner:
         self.clip_tol = check_positive(clip_tol, "clip_tol", allow_zero=True)
         self.fsync = bool(fsync)
         self.meta = dict(meta or {})
+        self.watch = bool(watch)
         self.dual_restore: FloatArray | None = None  # set by resume()
         self._used = False
 
@@ -298,6 +305,10 @@ class _RunState:
         self.faulty_in_a_row = 0
         self.writer: LogWriter | None = None
         self.blocking_read: BlockingCall | None = None
+        self.watcher = (ProgressWatch(n_rows=runner.l_rows, violation_tol=runner.tol or 1e-8,
+                                      adaptive=getattr(ctrl, "safeguard", None) is not None,
+                                      enforces_rows=bool(getattr(ctrl, "lemma3_applies", False)))
+                        if runner.watch else None)
         self.names = _Names(runner.input_labels, runner.output_labels)
         dual = ctrl.dual_state()
         self.n_dual = 0 if dual is None else int(np.asarray(dual).size)
@@ -457,7 +468,7 @@ class _RunState:
         self.faulty_in_a_row = 0
         rows = self._measured(y, t_tick, tick)
         row["g"], row["violation"] = rows, self._violation(rows)
-        if self._converged(rows):
+        if self._converged(rows) or self._watched(rows):
             row["event"] = "final"
             return row, True
         if final:
@@ -524,6 +535,21 @@ class _RunState:
                             f"output violation {viol:.3g} below tol = {tol:g}")
             return True
         return False
+
+    def _watched(self, rows: FloatArray) -> bool:
+        """A limit cycle or a held violation ends the run (Runner(watch=True)), as in simulate."""
+        if self.watcher is None or self.rec.k == 0:
+            return False
+        verdict = self.watcher.update(step=self.j, u=self.u.copy(), violation=self._violation(rows),
+                                      residual=self.rec.residual(self.rec.k - 1),
+                                      residual_tol=self.r.tol or 0.0, relaxed=False)
+        if verdict is None:
+            return False
+        self.status = verdict.status
+        self.message = (f"{verdict.status} after {plural(self.j, 'step')}: {verdict.message}; "
+                        + advice(verdict.status, adaptive=self.watcher.adaptive,
+                                 user_sensitivity=False))
+        return True
 
     async def _step(self, row: dict[str, Any], y: FloatArray) -> bool:
         """Step the controller and write the set-point; True if the callback ended the run."""
