@@ -173,7 +173,8 @@ def run_row(spec: RowSpec, engine: str, options: dict[str, Any],
         row["buses"] = len(net.bus)
         t0 = time.perf_counter()
         try:
-            plant = grid.GridPlant(net, engine=engine)
+            plant = grid.GridPlant(net, engine=engine,
+                                   **({"line_ends": True} if options.get("line_ends") else {}))
         except FeedbackOptError as exc:
             return {**row, "status": "refused", "message": str(exc)[:300]}, None
         problem = grid.grid_problem(plant, **LIMITS)
@@ -405,6 +406,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--timeout", type=float, default=300.0, help="seconds per row")
     parser.add_argument("--workers", type=int, default=2, choices=(1, 2))
     parser.add_argument("--reference-max-inputs", type=int, default=400)
+    parser.add_argument("--line-ends", action="store_true",
+                        help="GridPlant(line_ends=True): limits on both ends of each line "
+                             "(table <name>_line_ends)")
     parser.add_argument("--redo", action="store_true", help="rerun rows the table already has")
     parser.add_argument("--table", default=None,
                         help="the table's name (default: defaults or step_size_<value>)")
@@ -423,7 +427,7 @@ def main(argv: list[str] | None = None) -> int:
     engines = list(args.engine or ENGINES)
     import feedbackopt
 
-    table = args.table or table_name(args.step_size)
+    table = args.table or table_name(args.step_size) + ("_line_ends" if args.line_ends else "")
     data = load()
     tables = data.setdefault("tables", {})
     tables.setdefault("runs", []).append({
@@ -440,7 +444,8 @@ def main(argv: list[str] | None = None) -> int:
     jobs = [(s, e) for s in specs for e in engines
             if args.redo or s.key + "@" + e not in done]
     options = {"step_size": args.step_size, "tol": args.tol, "max_steps": args.max_steps,
-               "reference_max_inputs": args.reference_max_inputs, "timeout": args.timeout}
+               "reference_max_inputs": args.reference_max_inputs, "timeout": args.timeout,
+               "line_ends": args.line_ends}
     command = "python benchmarks/grid_convergence.py " + " ".join(argv if argv is not None
                                                                    else sys.argv[1:])
     print(f"{table}: {len(jobs)} runs ({len(done)} already in the table)", flush=True)
