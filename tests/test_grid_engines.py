@@ -62,13 +62,13 @@ def test_a_registered_engine_runs_a_plant(lv97: grid.GridNetwork,
     class Tight(engines.PowerGridModelEngine):
         @classmethod
         def from_network(cls, network, **options):  # type: ignore[no-untyped-def]
-            return cls(network, tolerance=1e-12, **options)
+            return cls(network, tolerance=1e-10, **options)  # a margin over the floor
 
     assert "pgm-halved-tolerance" in engines.engine_names()
     plant = grid.GridPlant(lv97, engine="pgm-halved-tolerance")
     ref = grid.GridPlant(lv97)
     u = ref.initial_input()
-    assert plant.engine.tolerance == 1e-12 and plant.engine_name == "pgm-halved-tolerance"
+    assert plant.engine.tolerance == 1e-10 and plant.engine_name == "pgm-halved-tolerance"
     np.testing.assert_allclose(plant.apply(u), ref.apply(u), atol=1e-9)
     with pytest.raises(InvalidArgumentError, match="is taken by"):
         engines.register_engine("pandapower")(Tight)
