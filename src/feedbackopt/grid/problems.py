@@ -360,7 +360,23 @@ def grid_problem(plant: GridPlant, *, v_min: float | ArrayLike | None = None,
         With ``output_names`` set to :func:`~feedbackopt.grid.labels.output_labels` (the
         messages name buses and branches); a warning when a slack bus, which no set-point can
         move, is held outside its band.
+
+    Notes
+    -----
+    On a three-phase plant (:class:`~feedbackopt.grid.three_phase.ThreePhaseGridPlant`)
+    this is :func:`~feedbackopt.grid.three_phase.problems.three_phase_problem` (the bands
+    and limits per phase, the VUF at most 2 %).
     """
+    if getattr(plant, "phases", 1) == 3:
+        from .three_phase.problems import three_phase_problem
+
+        if loss_weight:
+            raise InvalidArgumentError("loss_weight: the three-phase plant has no losses output")
+        return three_phase_problem(plant, v_min=v_min, v_max=v_max,  # type: ignore[arg-type]
+                                   max_loading=max_loading,
+                                   max_transformer_loading=max_transformer_loading,
+                                   facets=facets, polygon=polygon,
+                                   voltage_weight=voltage_weight)
     cost = setpoint_cost(plant, voltage_weight=voltage_weight, loss_weight=loss_weight)
     u_set = capability_set(plant, facets=facets, polygon=polygon)
     y_set = voltage_loading_set(plant, v_min=v_min, v_max=v_max, max_loading=max_loading,
