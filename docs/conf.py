@@ -8,6 +8,7 @@ name has no part starting with an underscore), members from the module's ``__all
 from __future__ import annotations
 
 import importlib
+import importlib.util
 import inspect
 import pkgutil
 import re
@@ -44,7 +45,12 @@ numpydoc_xref_param_type = False
 autodoc_default_options = {"members": True, "undoc-members": False, "show-inheritance": True}
 autodoc_member_order = "bysource"
 autodoc_typehints = "none"
-autodoc_mock_imports: list[str] = []
+#: optional dependencies (extras): those not installed are mocked, so that the site builds
+#: from the docs extra alone (pages of modules that need them still list their members)
+_OPTIONAL = ("mosaik_api_v3", "mosaik", "mosaik_components", "mosaik_csv", "pymodbus", "sunspec2",
+             "pyarrow", "selenium", "yaml", "power_grid_model", "power_grid_model_io", "pandapower",
+             "simbench", "control", "dask", "distributed", "numba", "cvxpy")
+autodoc_mock_imports: list[str] = [m for m in _OPTIONAL if importlib.util.find_spec(m) is None]
 suppress_warnings = ["myst.header"]
 
 html_theme = "pydata_sphinx_theme"
@@ -74,7 +80,10 @@ def _split_members(module: object, name: str) -> tuple[list[str], list[tuple[str
     for member in getattr(module, "__all__", []):
         if member.startswith("__"):
             continue
-        obj = getattr(module, member)
+        try:
+            obj = getattr(module, member)
+        except ImportError:  # a lazily imported name whose extra is not installed: left out
+            continue
         if inspect.ismodule(obj):
             reexports.append((member, "py:mod", obj.__name__))
             continue
@@ -101,10 +110,13 @@ def _module_page(name: str) -> str:
 
 def write_api_pages(out: Path) -> list[str]:
     """Write one page per public module into ``out`` and an index; return the module names."""
+    from sphinx.ext.autodoc.mock import mock
+
     out.mkdir(exist_ok=True)
-    modules = public_modules()
-    for name in modules:
-        _write_if_changed(out / f"{name}.rst", _module_page(name))
+    with mock(autodoc_mock_imports):  # the extras that are not installed
+        modules = public_modules()
+        for name in modules:
+            _write_if_changed(out / f"{name}.rst", _module_page(name))
     for stale in out.glob("*.rst"):  # pages of modules that no longer exist
         if stale.stem not in modules:
             stale.unlink()

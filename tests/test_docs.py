@@ -51,7 +51,10 @@ def public_objects() -> dict[str, object]:
     for name in public_modules():
         module = _import_quietly(name)
         for member in getattr(module, "__all__", []):
-            obj = getattr(module, member)
+            try:
+                obj = getattr(module, member)
+            except ImportError:  # a lazily imported name whose extra is not installed
+                continue
             if not (inspect.isclass(obj) or inspect.isfunction(obj)) or id(obj) in seen:
                 continue
             seen.add(id(obj))
