@@ -103,8 +103,7 @@ class Tolerance:
     def describe(self) -> str:
         if self.unit is not None:
             return f"tol = {self.value:g} {self.unit} per step"
-        return (f"tol = {self.value:g} relative (residual {self.residual:.3g}, "
-                f"violation {self.violation:.3g})")
+        return f"tol = {self.value:g}, relative to the problem's scale"
 
 
 def _plant_accuracy(plant: Any) -> float | None:

@@ -239,6 +239,7 @@ class AccuracyPlateau:
             return None
         what = (f"the engine's accuracy ({acc:g} in output units)" if self.accuracy
                 else "the plant's numerical noise")
-        return (f"the residual has stopped falling at about {r:.3g} (above {self.tol.describe()}) "
+        return (f"the residual has stopped falling at about {r:.3g} (above {self.tol.residual:.3g}, "
+                f"{self.tol.describe()}) "
                 f"and jitters with {what}; over the last 20 steps the cost varied by {spread:.3g} "
                 f"({spread / size:.1g} relative), output violation {viol:.3g}")

@@ -350,12 +350,14 @@ class _Loop:
                 if moved <= tol.value:
                     self.status = "converged"
                     self.message = (f"converged after {plural(k, 'step')}: inputs moved {moved:.3g} "
-                                    f"{tol.unit} and output violation {viol:.3g}, below {tol.describe()}")
+                                    f"{tol.unit} <= {tol.value:g} {tol.unit} and output violation "
+                                    f"{viol:.3g} <= {tol.violation:.3g} ({tol.describe()})")
                     return True
             elif info.residual <= tol.residual:
                 self.status = "converged"
                 self.message = (f"converged after {plural(k, 'step')}: residual {info.residual:.3g} "
-                                f"and output violation {viol:.3g} below {tol.describe()}")
+                                f"<= {tol.residual:.3g} and output violation {viol:.3g} <= "
+                                f"{tol.violation:.3g} ({tol.describe()})")
                 return True
         verdict = self.plateau.update(info.residual, viol, k, self.hist,
                                       self.controller.problem.cost.fun)
