@@ -110,6 +110,7 @@ def _module_page(name: str) -> str:
 
 def write_api_pages(out: Path) -> list[str]:
     """Write one page per public module into ``out`` and an index; return the module names."""
+    import pandas  # noqa: F401 - imported for real first: pandas probes pyarrow, a mock would fool it
     from sphinx.ext.autodoc.mock import mock
 
     out.mkdir(exist_ok=True)
