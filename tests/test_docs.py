@@ -105,7 +105,9 @@ def docstring_problems(obj: object) -> list[str]:
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         parsed = NumpyDocString(doc)
-    problems = [f"numpydoc: {w.message}" for w in caught]
+    # numpydoc's own warnings only: a ResourceWarning of an earlier test's socket, collected
+    # while parsing, is not the docstring's
+    problems = [f"numpydoc: {w.message}" for w in caught if not issubclass(w.category, ResourceWarning)]
     if inspect.isclass(obj) and obj.__init__ is object.__init__:  # type: ignore[misc]
         return problems
     names, var_pos, var_kw = _signature_names(obj)
