@@ -72,6 +72,7 @@ class Tolerance:
             self.value = check_positive(tol, "tol", allow_zero=True)
         self.residual = self.value  # absolute thresholds, set by start()
         self.violation = self.value
+        self.violation_scale = 1.0
 
     def start(self, controller: Any, u: FloatArray, y: FloatArray, first_residual: float
               ) -> None:
@@ -99,6 +100,7 @@ class Tolerance:
             except Exception:  # noqa: BLE001
                 pass
         self.violation = self.value * vscale
+        self.violation_scale = vscale
 
     def describe(self) -> str:
         if self.unit is not None:
