@@ -275,7 +275,6 @@ class _Loop:
         self.safeguard = getattr(controller, "safeguard", None)
         self.watching = True
         self.watch: ProgressWatch | None = None
-        self.accuracy = _plant_accuracy(plant)
         self.plateau = AccuracyPlateau(tol, _plant_accuracy(plant))
 
     def _rows(self, y: FloatArray) -> FloatArray:
