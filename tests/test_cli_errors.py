@@ -139,6 +139,10 @@ def test_a_utf16_file_runs_like_the_utf8_one(capsys: pytest.CaptureFixture[str],
     (["--v-min", "nan"], "argument --v-min: expected a finite number, got 'nan'"),
     (["--v-max", "-1"], "argument --v-max"),
     (["--step-size", "inf"], "argument --step-size"),
+    (["--step-size", "fast"],
+     "argument --step-size: expected 'auto' or a finite number > 0, got 'fast'"),
+    (["--step-size", "-1"],
+     "argument --step-size: expected 'auto' or a finite number > 0, got '-1'"),
     (["--max-iter", "0"], "argument --max-iter"),
     (["--facets", "3"], "argument --facets"),
     (["--sensitivity-update", "bogus"], "argument --sensitivity-update"),
@@ -431,7 +435,7 @@ def test_a_simbench_profile_day_out_of_range_names_the_flag(
      "argument --max-iter: expected an integer >= 1, got '-3'"),
     (["grid", "--json"], "the following arguments are required: network"),
     (["grid", "lv_97bus", "--js", "--step-size", "nan"],  # an abbreviation argparse accepts
-     "argument --step-size: expected a finite number, got 'nan'"),
+     "argument --step-size: expected 'auto' or a finite number > 0, got 'nan'"),
     (["grid", "lv_97bus", "--json", "--bogus"], "unrecognized arguments: --bogus"),
 ])
 def test_argument_errors_with_json_print_the_json_error_too(

@@ -51,7 +51,13 @@ __all__ = ["add_arguments", "run", "run_network", "run_day"]
 
 def _step_size_arg(text: str) -> float | str:
     """An argparse ``type`` for --step-size: ``auto`` or a finite number > 0."""
-    return "auto" if text == "auto" else positive_float(text)
+    if text == "auto":
+        return "auto"
+    try:
+        return positive_float(text)
+    except argparse.ArgumentTypeError:
+        raise argparse.ArgumentTypeError(
+            f"expected 'auto' or a finite number > 0, got {text!r}") from None
 
 
 def _sensitivity_update(text: str) -> str | int:
