@@ -110,7 +110,9 @@ def from_config(table: Mapping[str, Any], *, role: str, problem: Any,
         The configured problem: a source gives ``problem.n_outputs`` voltages (one per unit),
         a sink takes ``problem.n_inputs = 2 * units`` set-points.
     shared : dict
-        State shared by the source and the sink of one run (one connection per fleet).
+        State shared by the source and the sink of one run (one connection per fleet);
+        ``shared["clock"]``, if given, is the run's ``clock() -> seconds`` (the rate limit
+        and the staleness are timed on it).
 
     Returns
     -------
@@ -138,7 +140,8 @@ def from_config(table: Mapping[str, Any], *, role: str, problem: Any,
     if role == "source" and problem.n_outputs != n_y:
         raise InvalidArgumentError(f"source.unit_ids: {m} inverters give {n_y} voltages"
                                    f"{' (3 phases each)' if phases else ''}, the problem has "
-                                   f"{problem.n_outputs} outputs")
+                                   f"{problem.n_outputs} outputs (problem.outputs = 'units' "
+                                   "keeps the voltages at the units' buses)")
     if role == "sink" and problem.n_inputs != 2 * m:
         raise InvalidArgumentError(f"sink.unit_ids: {m} inverters take {2 * m} set-points (P and "
                                    f"Q each), the problem has {problem.n_inputs} inputs")
@@ -149,7 +152,7 @@ def from_config(table: Mapping[str, Any], *, role: str, problem: Any,
         shared[key] = fleet
     if role == "source":
         v_nominal = _numbers(table, role, "v_nominal", m)
-        made = SunSpecSource(fleet, v_nominal=v_nominal, phases=phases)
+        made = SunSpecSource(fleet, v_nominal=v_nominal, phases=phases, clock=shared.get("clock"))
         shared[key + "#source"] = made
         return made
     stale_after = _number(table, role, "stale_after")
@@ -172,7 +175,7 @@ def from_config(table: Mapping[str, Any], *, role: str, problem: Any,
                            max_rate=max_rate, safe_setpoint=safe, stale_after=stale_after,
                            source=source if stale_after is not None else None,
                            revert_after=_number(table, role, "revert_after"),
-                           read_back=read_back, **limits)
+                           read_back=read_back, clock=shared.get("clock"), **limits)
     except InvalidArgumentError as exc:
         raise InvalidArgumentError(f"[sink]: {exc}") from exc
     watchdog = _number(table, role, "watchdog")

@@ -4,8 +4,11 @@ and the log; errors name the key.
 ::
 
     [problem]
-    example = "haberle2021"        # the paper's example (Häberle et al. 2021, section V), or
-    # network = "simbench:1-LV-rural1--0-sw"   with engine, v_min, v_max, max_loading, facets
+    example = "haberle2021"        # the paper's example (Häberle et al. 2021, section V),
+    # example = "sunspec-demo"     the demo fleet of python -m feedbackopt.devices (v_max, engine),
+    # network = "1-LV-rural1--0-sw"   with engine, v_min, v_max, max_loading, facets
+    # outputs = "units"            the voltages at the units' buses only (what an inverter
+    #                              fleet measures); default "all" (every output of the grid)
 
     [controller]
     algorithm = "projected-gradient"   # or "primal-dual" (dual_step_size), "penalty" (penalty_weight)
@@ -27,6 +30,8 @@ and the log; errors name the key.
     hold_periods = 2
     output_bounds = [-10.0, 10.0]
     max_faulty_ticks = 30
+    tol = 1e-6                     # end as "converged" below it (default: run on)
+    clip_tol = 1e-3                # a gap applied/requested above it counts as clipped
 
     [dashboard]
     port = 8050                    # serve the live view on 127.0.0.1 while running
@@ -48,17 +53,21 @@ from ..errors import FeedbackOptError, InvalidArgumentError, MissingDependencyEr
 __all__ = ["OnlineConfig", "build", "load_config"]
 
 _SECTIONS: dict[str, set[str]] = {
-    "problem": {"example", "network", "engine", "v_min", "v_max", "max_loading", "facets"},
+    "problem": {"example", "network", "engine", "v_min", "v_max", "max_loading", "facets",
+                "outputs"},
     "controller": {"algorithm", "step_size", "dual_step_size", "penalty_weight", "on_infeasible",
                    "solver"},
     "source": {"type"}, "sink": {"type"},
     "run": {"period", "clock", "n_steps", "until", "log", "u0", "read_timeout", "missing",
             "hold_periods", "output_bounds", "tol", "max_faulty_ticks", "write_initial",
-            "fsync"},
+            "fsync", "clip_tol"},
     "dashboard": {"port"},
 }
 _OPEN_SECTIONS = {"source", "sink"}  # device types take their own keys
-_EXAMPLES = ("haberle2021",)
+_EXAMPLES = ("haberle2021", "sunspec-demo")
+_OUTPUTS = ("all", "units")
+#: the keys problem.example = "sunspec-demo" takes
+_DEMO_KEYS = {"v_max", "engine", "outputs"}
 
 
 @dataclass
@@ -188,36 +197,102 @@ def _problem(cfg: OnlineConfig) -> tuple[Any, Any, Any]:
                if k in ctrl}
     for k in ("dual_step_size", "penalty_weight"):
         _number(ctrl, "controller", k, where)
+    outputs = prob.get("outputs", "all")
+    if outputs not in _OUTPUTS:
+        raise InvalidArgumentError(f"{where}: problem.outputs must be one of {', '.join(_OUTPUTS)}, "
+                                   f"got {outputs!r}")
     if "example" in prob:
-        extra = sorted(set(prob) - {"example"})
-        if extra:
-            raise InvalidArgumentError(f"{where}: problem.{extra[0]} applies to problem.network only")
-        if prob["example"] not in _EXAMPLES:
-            raise InvalidArgumentError(f"{where}: problem.example must be one of {', '.join(_EXAMPLES)}, "
-                                       f"got {prob['example']!r}")
-        from ..controllers import controller_class, controller_names
-        from ..examples import haberle2021
-
-        if algorithm not in controller_names():
-            raise InvalidArgumentError(f"{where}: controller.algorithm must be one of "
-                                       f"{', '.join(controller_names())}, got {algorithm!r}")
-        ex = haberle2021.make()
-        cls = controller_class(algorithm)
-        controller = _named(where, "[controller]",
-                            lambda: cls(ex.problem, 0.1 if step is None else step, **options))
-        return ex.problem, ex.plant, controller
+        return _example(cfg, algorithm, step, options, outputs)
     from ..grid.cli import _prepare
 
     def say(name: str) -> str:
         section = "controller" if name in _SECTIONS["controller"] else "problem"
         return f"{section}.{name}"
 
-    kwargs = {k: v for k, v in prob.items() if k != "network"}
+    kwargs = {k: v for k, v in prob.items() if k not in ("network", "outputs")}
     kwargs.update(options, algorithm=algorithm)
     if step is not None:
         kwargs["step_size"] = step
     prep = _named(where, "[problem]", lambda: _prepare(prob["network"], say=say, **kwargs))
+    if outputs == "units":
+        limits = {k: prob[k] for k in ("v_min", "v_max", "max_loading", "facets") if k in prob}
+        return _on_units(where, prep.plant, algorithm, step, options, limits)
     return prep.controller.problem, prep.plant, prep.controller
+
+
+def _example(cfg: OnlineConfig, algorithm: str, step: Any, options: dict[str, Any],
+             outputs: str) -> tuple[Any, Any, Any]:
+    """(problem, plant, controller) of problem.example."""
+    where, prob = cfg.path, cfg.data["problem"]
+    name = prob["example"]
+    if name not in _EXAMPLES:
+        raise InvalidArgumentError(f"{where}: problem.example must be one of {', '.join(_EXAMPLES)}, "
+                                   f"got {name!r}")
+    allowed = _DEMO_KEYS if name == "sunspec-demo" else set()
+    extra = sorted(set(prob) - {"example"} - allowed)
+    if extra:
+        raise InvalidArgumentError(f"{where}: problem.{extra[0]} does not apply to problem.example "
+                                   f"= {name!r}" + (f" (keys: {', '.join(sorted(allowed))})"
+                                                    if allowed else ""))
+    from ..controllers import controller_class, controller_names
+
+    if algorithm not in controller_names():
+        raise InvalidArgumentError(f"{where}: controller.algorithm must be one of "
+                                   f"{', '.join(controller_names())}, got {algorithm!r}")
+    if name == "sunspec-demo":
+        return _sunspec_demo(where, prob, algorithm, step, options, outputs)
+    if outputs != "all":
+        raise InvalidArgumentError(f"{where}: problem.outputs = {outputs!r} applies to grid "
+                                   "problems (problem.network, problem.example = 'sunspec-demo')")
+    from ..examples import haberle2021
+
+    ex = haberle2021.make()
+    cls = controller_class(algorithm)
+    controller = _named(where, "[controller]",
+                        lambda: cls(ex.problem, 0.1 if step is None else step, **options))
+    return ex.problem, ex.plant, controller
+
+
+def _sunspec_demo(where: str, prob: Mapping[str, Any], algorithm: str, step: Any,
+                  options: dict[str, Any], outputs: str) -> tuple[Any, Any, Any]:
+    """The demo fleet's grid (:func:`feedbackopt.devices.demo.demo_plant`) as the model."""
+    v_max = _number(prob, "problem", "v_max", where)
+    engine = prob.get("engine", "power-grid-model")
+    if not isinstance(engine, str):
+        raise InvalidArgumentError(f"{where}: problem.engine must be a name, got {engine!r}")
+    from ..devices.demo import demo_plant
+
+    plant = _named(where, "problem.engine", lambda: demo_plant(
+        v_max=1.028 if v_max is None else float(v_max), engine=engine))
+    if outputs == "units":
+        return _on_units(where, plant, algorithm, step, options, {})
+    from ..grid.problems import grid_problem
+
+    problem = grid_problem(plant)
+    from ..controllers import controller_class
+
+    cls = controller_class(algorithm)
+    default: Any = "auto" if algorithm == "projected-gradient" else 0.5
+    controller = _named(where, "[controller]", lambda: cls(
+        problem, default if step is None else step, **options))
+    return problem, plant, controller
+
+
+def _on_units(where: str, plant: Any, algorithm: str, step: Any, options: dict[str, Any],
+              limits: dict[str, Any]) -> tuple[Any, Any, Any]:
+    """The problem on the voltages at the units' buses (:func:`~feedbackopt.grid.measured.
+    measured_problem`), the reduced plant and a controller with the rows' sensitivity."""
+    from ..controllers import controller_class
+    from ..grid.measured import measured_problem
+
+    buses = plant.units["bus"].to_numpy(dtype=np.int64)
+    rows = np.arange(plant.n_outputs)[plant.voltage_slice][buses]
+    view, problem = _named(where, "[problem]", lambda: measured_problem(plant, rows, **limits))
+    cls = controller_class(algorithm)
+    default: Any = "auto" if algorithm == "projected-gradient" else 0.5
+    controller = _named(where, "[controller]", lambda: cls(
+        problem, default if step is None else step, sensitivity=view.jacobian, **options))
+    return problem, view, controller
 
 
 def _endpoint(cfg: OnlineConfig, role: str, plant: Any, problem: Any, shared: dict[str, Any]) -> Any:
@@ -254,6 +329,8 @@ def _u0(run: Mapping[str, Any], plant: Any, problem: Any, where: str) -> Any:
             raise InvalidArgumentError(f"{where}: run.u0 must be a list of numbers, got {u0!r}")
         return np.asarray(u0, dtype=np.float64)
     initial = getattr(plant, "initial_input", None)
+    if initial is None:  # a plant reduced to its measured outputs: the full plant's
+        initial = getattr(getattr(plant, "plant", None), "initial_input", None)
     if callable(initial):
         return np.asarray(initial(), dtype=np.float64)
     return problem.input_set.project(np.zeros(problem.n_inputs))
@@ -279,23 +356,24 @@ def build(cfg: OnlineConfig, *, resume_from: str | None = None) -> tuple[Any, di
     from .runner import Runner
 
     where, run = cfg.path, cfg.data["run"]
-    problem, plant, controller = _problem(cfg)
-    shared: dict[str, Any] = {}
-    source = _endpoint(cfg, "source", plant, problem, shared)
-    sink = _endpoint(cfg, "sink", plant, problem, shared)
     clock_name = run.get("clock", "wall")
     if clock_name not in ("wall", "simulated"):
         raise InvalidArgumentError(f"{where}: run.clock must be 'wall' or 'simulated', got {clock_name!r}")
     clock = WallClock() if clock_name == "wall" else SimulatedClock()
+    problem, plant, controller = _problem(cfg)
+    shared: dict[str, Any] = {"clock": clock.now}  # devices time their rate limit and staleness
+    source = _endpoint(cfg, "source", plant, problem, shared)
+    sink = _endpoint(cfg, "sink", plant, problem, shared)
     options: dict[str, Any] = {"clock": clock, "meta": {"config": cfg.data, "config_path": cfg.path}}
     for key, integer in (("period", False), ("read_timeout", False), ("hold_periods", True),
                          ("max_faulty_ticks", True)):
         value = _number(run, "run", key, where, integer=integer)
         if value is not None:
             options[key] = value
-    tol = _number(run, "run", "tol", where, positive=False)
-    if tol is not None:
-        options["tol"] = tol
+    for key in ("tol", "clip_tol"):
+        value = _number(run, "run", key, where, positive=False)
+        if value is not None:
+            options[key] = value
     for key in ("missing", "write_initial", "fsync"):
         if key in run:
             options[key] = run[key]
