@@ -70,3 +70,54 @@ def test_a_simbench_net_keeps_its_bus_names_through_the_conversion():
     named = [lab for lab in labels[:plant.n_buses] if "'" in lab]
     assert len(named) == plant.n_buses  # every bus of the GridNetwork has its SimBench name
     assert all(lab.split("'")[1] in set(net.bus["name"]) for lab in named)
+
+
+def _check_branch_names(net, network, labels, n_buses: int) -> None:
+    """Every converted line and transformer carries the name of the pandapower row it came from
+    (checked by its impedance and rating: a bus-bus switch fused away renumbers the buses)."""
+    lines, trafos = net.line.set_index("name"), net.trafo.set_index("name")
+    for k, name in enumerate(network.lines["name"]):
+        row = lines.loc[name]
+        assert network.lines["r1"].iloc[k] == pytest.approx(
+            row.r_ohm_per_km * row.length_km / row.parallel, rel=1e-12)
+        assert network.lines["i_n"].iloc[k] == pytest.approx(
+            row.max_i_ka * 1e3 * row.df * row.parallel, rel=1e-12)
+    for k, name in enumerate(network.transformers["name"]):
+        row = trafos.loc[name]
+        assert (network.transformers["sn"].iloc[k], network.transformers["u2"].iloc[k]) == (
+            pytest.approx(row.sn_mva * 1e6), pytest.approx(row.vn_lv_kv * 1e3))
+    for kind, ours, offset in (("line", network.lines, n_buses),
+                               ("transformer", network.transformers,
+                                n_buses + len(network.lines))):
+        assert len(ours) and ours["name"].notna().all()
+        assert labels[offset:offset + len(ours)] == [
+            f"loading[{kind} {k} {name!r}]" for k, name in enumerate(ours["name"])]
+
+
+def test_a_simbench_net_keeps_its_line_and_transformer_names_through_the_conversion():
+    pytest.importorskip("simbench")
+    from feedbackopt.grid import day
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        net = day.load_simbench("1-MV-rural--2-sw")
+        plant = day.simbench_plant(net)
+        problem = grid.grid_problem(plant, facets=8)
+    assert plant.n_lines > 50 and plant.n_transformers >= 1
+    _check_branch_names(net, plant.network, problem.output_names, plant.n_buses)
+
+
+def test_a_pandapower_networks_net_keeps_its_branch_names_past_its_open_lines():
+    pn = pytest.importorskip("pandapower.networks")
+    from feedbackopt.grid.peer import as_grid_network
+
+    net = pn.mv_oberrhein()  # six lines open by a switch: the conversion leaves them out
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        network = as_grid_network(net)
+        plant = grid.GridPlant(network)
+    dropped = [i for i, name in enumerate(net.line.name) if name not in set(network.lines.name)]
+    assert dropped[0] == 8 and len(dropped) == len(net.line) - len(network.lines) == 6
+    labels = output_labels(plant)
+    assert labels[plant.n_buses + 8] == f"loading[line 8 {net.line.name.iloc[9]!r}]"
+    _check_branch_names(net, network, labels, plant.n_buses)

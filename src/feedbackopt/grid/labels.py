@@ -34,6 +34,14 @@ def _names(table: Any, labels: list[str]) -> list[str | None]:
     return out
 
 
+def _positional_names(table: Any, labels: list[str]) -> list[str | None]:
+    """The ``name`` column of a GridNetwork table for labels that are row positions."""
+    names = table["name"].tolist() if table is not None and "name" in table else []
+    return [str(names[int(b)]) if b.isdigit() and int(b) < len(names)
+            and isinstance(names[int(b)], str) and names[int(b)].strip() else None
+            for b in labels]
+
+
 def _label(kind: str, what: str, position: int, label: str, name: str | None) -> str:
     ident = label if label == str(position) else f"{position} ({label})"
     return f"{kind}[{what} {ident}" + (f" {name!r}]" if name else "]")
@@ -62,14 +70,12 @@ def output_labels(plant: GridPlant) -> list[str]:
     trafos = list(plant.transformer_labels)
     if pandapower:
         bus_names = _names(net.bus, buses)
-    else:  # a GridNetwork converted from pandapower keeps its buses' names
-        table = getattr(net, "buses", None)
-        names = table["name"].tolist() if table is not None and "name" in table else []
-        bus_names = [str(names[int(b)]) if b.isdigit() and int(b) < len(names)
-                     and isinstance(names[int(b)], str) and names[int(b)].strip() else None
-                     for b in buses]
-    line_names = _names(net.line if pandapower else None, lines)
-    trafo_names = _names(net.trafo if pandapower else None, trafos)
+        line_names = _names(net.line, lines)
+        trafo_names = _names(net.trafo, trafos)
+    else:  # a GridNetwork converted from pandapower keeps the names of its elements
+        bus_names = _positional_names(getattr(net, "buses", None), buses)
+        line_names = _positional_names(getattr(net, "lines", None), lines)
+        trafo_names = _positional_names(getattr(net, "transformers", None), trafos)
     out = [_label("v", "bus", i, b, n) for i, (b, n) in enumerate(zip(buses, bus_names, strict=True))]
     out += [_label("loading", "line", i, b, n)
             for i, (b, n) in enumerate(zip(lines, line_names, strict=True))]

@@ -153,7 +153,7 @@ def from_pandapower(net: Any) -> GridNetwork:
     buses["u_pu_min"] = buses["u_pu_min"].fillna(0.95)
     buses["u_pu_max"] = buses["u_pu_max"].fillna(1.05)
     if "name" in bus:  # kept for messages (grid.labels), not part of the electrical model
-        buses["name"] = [n if isinstance(n, str) else None for n in bus["name"]]
+        buses["name"] = _text_names(bus["name"])
     f_hz = float(net.f_hz)
     ln = net.line[net.line["in_service"] & ~net.line.index.isin(list(open_lines))]
     length = ln["length_km"].to_numpy(float)
@@ -170,10 +170,14 @@ def from_pandapower(net: Any) -> GridNetwork:
         "tan1": np.divide(g_s, b_s, out=np.zeros_like(b_s), where=b_s > 0),
         "i_n": ln["max_i_ka"].to_numpy(float) * 1e3 * ln["df"].to_numpy(float) * par,
     })
+    if "name" in ln:  # kept for messages like the buses' names
+        lines["name"] = _text_names(ln["name"])
     tr = net.trafo[net.trafo["in_service"] & ~net.trafo.index.isin(list(open_trafos))]
     if len(tr) and (tr["parallel"] != 1).any():
         raise InvalidArgumentError("trafo with parallel != 1: not supported by the conversion")
     transformers = _transformer_table(tr, pos)
+    if "name" in tr and len(tr):
+        transformers["name"] = _text_names(tr["name"])
     eg = net.ext_grid[net.ext_grid["in_service"]]
     if (eg["va_degree"].abs() > 1e-12).any():
         raise InvalidArgumentError("ext_grid with va_degree != 0 is not supported by the conversion")
@@ -204,6 +208,11 @@ def from_pandapower(net: Any) -> GridNetwork:
         extra["generators"] = gens
     return GridNetwork(buses=buses, lines=lines, transformers=transformers, sources=sources,
                        loads=loads, name=str(net.name or "pandapower"), **extra)
+
+
+def _text_names(column: pd.Series) -> list[str | None]:
+    """A pandapower ``name`` column as text, None where a row has no name."""
+    return [n if isinstance(n, str) and n.strip() else None for n in column]
 
 
 def _transformer_table(tr: pd.DataFrame, pos: dict[int, int]) -> pd.DataFrame:
