@@ -488,19 +488,12 @@ def main(argv: list[str] | None = None) -> None:
     if args.parts:
         from threadpoolctl import threadpool_limits
 
-        part_rows: list[dict[str, Any]] = []
         with threadpool_limits(limits=1):
             for p in args.parts:
                 got = parts(p)
                 print(f"dense p = {p}, one DAQP step after 30 closed-loop steps (us, least of 7):")
                 for k, v in got.items():
                     print(f"  {k:<28} {v:9.1f}  ({v / got['floor: daqp update + solve']:.2f}x the floor)")
-                    part_rows.append({"p": p, "piece": k, "us": v,
-                                      "ratio_to_floor": v / got["floor: daqp update + solve"]})
-        write_results("bench_scale_parts", command="python benchmarks/bench_scale.py --parts "
-                      + " ".join(map(str, args.parts)), tables={"parts": part_rows},
-                      notes="dense problems, one DAQP step after 30 closed-loop steps, least of 7 "
-                            "timings per piece, BLAS threads 1")
         return
     if args.runs:
         _runs_only(args.runs)
