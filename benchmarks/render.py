@@ -118,10 +118,22 @@ for _table in ("defaults", "before_step_size_0.5", "step_size_0.5", "defaults_li
     TABLES[f"grid_convergence:{_table}"] = _CONVERGENCE_ROWS
     TABLES[f"grid_convergence:counts_{_table}"] = _CONVERGENCE_COUNTS
 
+#: a second view of a table under another block name: the table it shows (its columns and row
+#: filter are the view's own entries in TABLES and ROW_FILTERS)
+VIEWS: dict[str, str] = {"bench_scale_quick:scale_all": "scale"}
+TABLES["bench_scale_quick:scale_all"] = [
+    ("kind", "problem", None), ("p", "p", "d"), ("nnz", "nnz(J)", "d"), ("solver", "solver", None),
+    ("auto", "auto picks it", None), ("ms_step", "ms / step (default)", ".3f"),
+    ("ms_step_unscreened", "unscreened", ".3f"), ("ms_floor", "floor (bare solver)", ".3f"),
+    ("ratio", "step / floor", ".2f"), ("ratio_unscreened", "unscreened / floor", ".2f"),
+    ("kept_rows", "kept rows (of 2p)", ".0f"), ("peak_mb", "peak MB", ".1f"),
+    ("step_vs_floor_answer", "max abs(w - floor's)", ".0e")]
+
 #: the rows a table shows (default: all): a predicate on the row
 ROW_FILTERS: dict[str, Callable[[dict[str, Any]], bool]] = {
     "bench_scale_quick:scale": lambda r: bool(r.get("auto")) and not r.get("skipped"),
     "bench_scale:scale": lambda r: bool(r.get("auto")) and not r.get("skipped"),
+    "bench_scale_quick:scale_all": lambda r: not r.get("skipped"),
 }
 
 
@@ -184,7 +196,7 @@ def render_block(name: str, *, results_dir: Path = RESULTS_DIR) -> str:
         rows = [{"figure": k, "value": v} for k, v in figures.items()]
         text = render_table(rows, [("figure", "figure", None), ("value", "value", ".4g")])
     else:
-        rows = data.get("tables", {}).get(table)
+        rows = data.get("tables", {}).get(VIEWS.get(name, table))
         if rows is None:
             raise KeyError(f"{path.name} has no table {table!r} (it has "
                            f"{sorted(data.get('tables', {}))})")

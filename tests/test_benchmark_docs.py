@@ -81,7 +81,7 @@ def test_the_numbers_in_each_block_are_the_files() -> None:
                 rows = [{"figure": k, "value": v} for k, v in data["figures"].items()]
                 columns = [("figure", "figure", None), ("value", "value", ".4g")]
             else:
-                rows = data["tables"][table]
+                rows = data["tables"][render.VIEWS.get(name, table)]
                 keep = render.ROW_FILTERS.get(name)
                 rows = [r for r in rows if keep is None or keep(r)]
                 columns = render.TABLES.get(name) or [(k, k, None) for k in rows[0]]
