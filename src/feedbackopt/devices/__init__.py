@@ -8,6 +8,9 @@
   limits and reactive power set-points to model 704 (DER AC controls), guarded by a
   :class:`~feedbackopt.devices.safety.SetpointGuard` (limits from model 702's ratings, a rate
   limit, a safe set-point on stale measurements or a stopped controller);
+* :class:`~feedbackopt.devices.aio.AsyncSunSpecSource`,
+  :class:`~feedbackopt.devices.aio.AsyncSunSpecSink`: the same over pymodbus' asyncio client
+  (:class:`~feedbackopt.devices.fleet.AsyncSunSpecFleet`), awaited in the runner's event loop;
 * :class:`~feedbackopt.devices.server.InverterFleetServer`: a simulated fleet (a pymodbus server
   on 127.0.0.1 with a SunSpec map per unit id) with a grid power flow behind it.
 
@@ -25,6 +28,7 @@ _NAMES = {
     "SunSpecFleet": "sunspec", "SunSpecSource": "sunspec", "SunSpecSink": "sunspec",
     "DeviceError": "sunspec", "read_ratings": "sunspec", "SetpointGuard": "safety",
     "InverterFleetServer": "server", "demo_plant": "demo", "from_config": "config",
+    "AsyncSunSpecFleet": "fleet", "AsyncSunSpecSource": "aio", "AsyncSunSpecSink": "aio",
 }
 
 __all__ = sorted(_NAMES)

@@ -9,6 +9,7 @@
     unit_ids = [1, 2, 3, 4]        # one inverter each; y = their voltages (pu)
     timeout = 1.0                  # seconds per reply
     retries = 1
+    # asyncio = true               # pymodbus' asyncio client, awaited in the runner's loop
     # v_nominal = 230.0            # default: each inverter's VNomRtg (model 702)
     # phases = true                # one voltage per phase and inverter
 
@@ -22,8 +23,9 @@
     max_rate = 1.0                 # input units per second
     stale_after = 30.0             # seconds; the safe set-point when measurements are older
     safe_setpoint = [20.9, 41.29, 9.57, 12.02, 0.0, 0.0, 0.0, 0.0]
-    watchdog = 10.0                # seconds without a write: the safe set-point
+    watchdog = 10.0                # seconds without a write: the safe set-point (not with asyncio)
     revert_after = 60              # the inverters' own revert timers (model 704), seconds
+    on_exit = "safe"               # when the run ends: the safe set-point, or "hold" the last
 
 An error names the key (``sink.max_rate must be a number > 0 or a list of numbers``).
 """
@@ -38,13 +40,13 @@ from ..errors import InvalidArgumentError
 
 __all__ = ["from_config", "SOURCE_KEYS", "SINK_KEYS"]
 
-_CONNECTION = {"type", "host", "port", "unit_ids", "timeout", "retries"}
+_CONNECTION = {"type", "host", "port", "unit_ids", "timeout", "retries", "asyncio"}
 #: the keys of a ``[source]`` table of type "sunspec"
 SOURCE_KEYS = _CONNECTION | {"v_nominal", "phases"}
 #: the keys of a ``[sink]`` table of type "sunspec"
 SINK_KEYS = _CONNECTION | {"unit_scale", "p_min", "p_max", "q_min", "q_max", "max_rate",
                            "safe_setpoint", "stale_after", "read_back", "watchdog",
-                           "revert_after"}
+                           "revert_after", "on_exit"}
 
 
 def _number(table: Mapping[str, Any], role: str, key: str, *, positive: bool = True,
@@ -119,7 +121,7 @@ def from_config(table: Mapping[str, Any], *, role: str, problem: Any,
     SunSpecSource or SunSpecSink
         Connected (the sink with its watchdog started when ``watchdog`` is given).
     """
-    from .sunspec import SunSpecFleet, SunSpecSink, SunSpecSource
+    from .sunspec import SunSpecFleet
 
     if role not in ("source", "sink"):
         raise InvalidArgumentError(f"role must be 'source' or 'sink', got {role!r}")
@@ -145,21 +147,39 @@ def from_config(table: Mapping[str, Any], *, role: str, problem: Any,
     if role == "sink" and problem.n_inputs != 2 * m:
         raise InvalidArgumentError(f"sink.unit_ids: {m} inverters take {2 * m} set-points (P and "
                                    f"Q each), the problem has {problem.n_inputs} inputs")
-    key = f"sunspec://{host}:{port}/{','.join(map(str, ids))}"
-    fleet = shared.get(key)
+    use_async = table.get("asyncio", False)
+    if not isinstance(use_async, bool):
+        raise InvalidArgumentError(f"{role}.asyncio must be true or false, got {use_async!r}")
+    if use_async and "watchdog" in table:
+        raise InvalidArgumentError("sink.watchdog needs sink.asyncio = false (a watchdog in the "
+                                   "controller's own event loop cannot see it stall; "
+                                   "sink.revert_after can)")
+    key = f"sunspec{'+asyncio' if use_async else ''}://{host}:{port}/{','.join(map(str, ids))}"
+    fleet: Any = shared.get(key)
     if fleet is None:
-        fleet = SunSpecFleet(host, port, ids, timeout=timeout, retries=retries).connect()
+        if use_async:
+            fleet = _async_fleet(host, port, ids, timeout, retries)
+        else:
+            fleet = SunSpecFleet(host, port, ids, timeout=timeout, retries=retries).connect()
         shared[key] = fleet
+    Source: Any
+    Sink: Any
+    if use_async:
+        from .aio import AsyncSunSpecSink as Sink
+        from .aio import AsyncSunSpecSource as Source
+    else:
+        from .sunspec import SunSpecSink as Sink
+        from .sunspec import SunSpecSource as Source
     if role == "source":
         v_nominal = _numbers(table, role, "v_nominal", m)
-        made = SunSpecSource(fleet, v_nominal=v_nominal, phases=phases, clock=shared.get("clock"))
+        made = Source(fleet, v_nominal=v_nominal, phases=phases, clock=shared.get("clock"))
         shared[key + "#source"] = made
         return made
     stale_after = _number(table, role, "stale_after")
     source = shared.get(key + "#source")
     if stale_after is not None and source is None:
         raise InvalidArgumentError("sink.stale_after needs a [source] of type 'sunspec' on the same "
-                                   "host, port and unit_ids")
+                                   "host, port and unit_ids (and the same asyncio)")
     read_back = table.get("read_back", True)
     if not isinstance(read_back, bool):
         raise InvalidArgumentError(f"sink.read_back must be true or false, got {read_back!r}")
@@ -171,14 +191,40 @@ def from_config(table: Mapping[str, Any], *, role: str, problem: Any,
         if not isinstance(safe, list):
             raise InvalidArgumentError(f"sink.safe_setpoint must be a list of {2 * m} numbers")
     try:
-        sink = SunSpecSink(fleet, unit_scale=_number(table, role, "unit_scale", default=1e3) or 1e3,
+        sink = Sink(fleet, unit_scale=_number(table, role, "unit_scale", default=1e3) or 1e3,
                            max_rate=max_rate, safe_setpoint=safe, stale_after=stale_after,
                            source=source if stale_after is not None else None,
                            revert_after=_number(table, role, "revert_after"),
                            read_back=read_back, clock=shared.get("clock"), **limits)
     except InvalidArgumentError as exc:
         raise InvalidArgumentError(f"[sink]: {exc}") from exc
+    on_exit = table.get("on_exit", "safe")
+    if on_exit not in ("safe", "hold"):
+        raise InvalidArgumentError(f"sink.on_exit must be 'safe' or 'hold', got {on_exit!r}")
+    sink.fallback_on_close = on_exit == "safe"
     watchdog = _number(table, role, "watchdog")
     if watchdog is not None:
         sink.start_watchdog(watchdog)
     return sink
+
+
+def _async_fleet(host: str, port: int, ids: list[int], timeout: float, retries: int) -> Any:
+    """An :class:`~feedbackopt.devices.fleet.AsyncSunSpecFleet`, checked now: connected and
+    scanned in a loop of its own (outside a running loop) and closed again; the runner's
+    loop connects it for the run."""
+    import asyncio
+
+    from .fleet import AsyncSunSpecFleet
+
+    fleet = AsyncSunSpecFleet(host, port, ids, timeout=timeout, retries=retries)
+    try:
+        asyncio.get_running_loop()
+    except RuntimeError:
+        async def probe() -> None:
+            try:
+                await fleet.connect()
+            finally:
+                fleet.close()
+
+        asyncio.run(probe())
+    return fleet

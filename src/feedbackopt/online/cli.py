@@ -63,8 +63,12 @@ def run(args: argparse.Namespace) -> int:
         0 (converged, max_steps, stopped), 130 (interrupted) or 1 (another status). Errors
         are raised and printed as one line by :func:`feedbackopt.cli.main`.
     """
+    import logging
+
     from .config import build, load_config
 
+    # pymodbus logs every timeout with a frame dump; the run counts them as faults instead
+    logging.getLogger("pymodbus").addHandler(logging.NullHandler())
     words = list(args.target)
     resume_log = None
     if words[0] == "dashboard":
@@ -98,11 +102,35 @@ def run(args: argparse.Namespace) -> int:
     finally:
         if board is not None:
             board.stop()
+        closed = _close_endpoints(runner)
     log = f"; log {runner.log}" if runner.log is not None else ""
-    print(f"{res.status}: {res.n_ticks} ticks, {res.n_steps} steps, faults: {res.fault_summary()}{log}")
+    print(f"{res.status}: {res.n_ticks} ticks, {res.n_steps} steps, faults: {res.fault_summary()}{log}"
+          f"{closed}")
     if res.status in ("converged", "max_steps", "stopped"):
         return 0
     return 130 if res.status == "interrupted" else 1
+
+
+def _close_endpoints(runner: Any) -> str:
+    """Close the sink (a device sink writes its safe set-point unless ``on_exit = "hold"``)
+    and the connections; returns "" or what failed, for the one line."""
+    import asyncio
+    import inspect
+
+    failed = []
+    for obj in (runner.sink, runner.source):
+        close = getattr(obj, "aclose", None) or getattr(obj, "close", None)
+        fleet = getattr(obj, "fleet", None)
+        try:
+            if callable(close):
+                out = close()
+                if inspect.isawaitable(out):
+                    asyncio.run(out)  # type: ignore[arg-type]
+            if fleet is not None and callable(getattr(fleet, "close", None)):
+                fleet.close()
+        except Exception as exc:  # noqa: BLE001 - the run's line is printed all the same
+            failed.append(f"{type(obj).__name__}.close: {type(exc).__name__}: {exc}")
+    return f"; not closed cleanly: {'; '.join(failed)}" if failed else ""
 
 
 def _serve(words: list[str], port: int | None) -> int:

@@ -1,0 +1,125 @@
+"""The asyncio twins of the SunSpec source and sink: ``await read()``, ``await write(u)``.
+
+:class:`AsyncSunSpecSource` and :class:`AsyncSunSpecSink` run the register plans of
+:class:`~feedbackopt.devices.sunspec.SunSpecSource` and
+:class:`~feedbackopt.devices.sunspec.SunSpecSink` (the same reads, writes, limits, rate
+limit and fallbacks) over an :class:`~feedbackopt.devices.fleet.AsyncSunSpecFleet`, so that
+:class:`~feedbackopt.online.Runner` awaits them in its event loop: on a real clock a read
+still waiting at ``read_timeout`` is cancelled (no thread left hanging), and other tasks of
+the program go on while the inverters answer.
+
+The fleet connects in the loop that first uses it; what the synchronous classes read at
+construction (the ratings of model 702, what model 704 holds) is read at the first
+:meth:`AsyncSunSpecSource.read` / :meth:`AsyncSunSpecSink.write` (or :meth:`setup`).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from ..errors import InvalidArgumentError
+from .fleet import AsyncSunSpecFleet, drive_async
+from .sunspec import SinkCore, SourceCore
+
+FloatArray = NDArray[np.float64]
+
+__all__ = ["AsyncSunSpecFleet", "AsyncSunSpecSink", "AsyncSunSpecSource"]
+
+
+class AsyncSunSpecSource(SourceCore):
+    """Measurements from model 701 of each inverter: ``await read() -> y``, voltages in pu.
+
+    Parameters
+    ----------
+    fleet : AsyncSunSpecFleet
+        Connected or not (it connects in the loop of the first read).
+    v_nominal : float or array_like, optional
+        Volts that 1 pu stands for, per unit (default: each unit's ``VNomRtg`` of model 702,
+        read at the first :meth:`read`).
+    phases : bool
+        One output per phase and unit, as :class:`~feedbackopt.devices.sunspec.SunSpecSource`.
+    clock : callable, optional
+        ``clock() -> seconds`` (default ``time.monotonic``).
+
+    Notes
+    -----
+    Everything else is :class:`~feedbackopt.devices.sunspec.SunSpecSource`'s: NaN for a unit
+    that does not answer, ``TimeoutError`` if none does, :attr:`last` and :meth:`age`.
+    """
+
+    def __init__(self, fleet: AsyncSunSpecFleet, *, v_nominal: Any = None, phases: bool = False,
+                 clock: Callable[[], float] | None = None) -> None:
+        if not isinstance(fleet, AsyncSunSpecFleet):
+            raise InvalidArgumentError(f"fleet must be an AsyncSunSpecFleet, got "
+                                       f"{type(fleet).__name__} (SunSpecSource takes a SunSpecFleet)")
+        super().__init__(fleet, v_nominal=v_nominal, phases=phases, clock=clock)
+
+    async def read(self) -> FloatArray:
+        """The voltages (pu) at the inverters, NaN for a unit that did not answer."""
+        return await drive_async(self.fleet, self._read_plan())
+
+
+class AsyncSunSpecSink(SinkCore):
+    """Set-points to model 704 of each inverter: ``await write(u) -> applied u``, guarded.
+
+    The parameters and what the sink enforces are
+    :class:`~feedbackopt.devices.sunspec.SunSpecSink`'s (limits intersected with the ratings,
+    the rate limit, only its own registers, the safe set-point on stale measurements, model
+    704's revert timers), over an :class:`~feedbackopt.devices.fleet.AsyncSunSpecFleet`. It
+    has no watchdog thread: a sink that lives in the controller's event loop cannot guard
+    against that loop stalling; ``revert_after`` (the inverters' own timers) can, and
+    outlives the process too.
+
+    Parameters
+    ----------
+    fleet : AsyncSunSpecFleet
+        Connected or not.
+    unit_scale, p_min, p_max, q_min, q_max, max_rate, safe_setpoint, stale_after, \
+revert_after, read_back, clock
+        As :class:`~feedbackopt.devices.sunspec.SunSpecSink`.
+    source : AsyncSunSpecSource, optional
+        Whose measurement age counts (with ``stale_after``).
+    """
+
+    def __init__(self, fleet: AsyncSunSpecFleet, *, unit_scale: float = 1e3, p_min: Any = None,
+                 p_max: Any = None, q_min: Any = None, q_max: Any = None,
+                 max_rate: Any = None, safe_setpoint: Any = None,
+                 stale_after: float | None = None, source: AsyncSunSpecSource | None = None,
+                 revert_after: float | None = None, read_back: bool = True,
+                 clock: Callable[[], float] | None = None) -> None:
+        if not isinstance(fleet, AsyncSunSpecFleet):
+            raise InvalidArgumentError(f"fleet must be an AsyncSunSpecFleet, got "
+                                       f"{type(fleet).__name__} (SunSpecSink takes a SunSpecFleet)")
+        super().__init__(fleet, unit_scale=unit_scale, p_min=p_min, p_max=p_max, q_min=q_min,
+                         q_max=q_max, max_rate=max_rate, safe_setpoint=safe_setpoint,
+                         stale_after=stale_after, source=source, revert_after=revert_after,
+                         read_back=read_back, clock=clock)
+
+    async def setup(self) -> None:
+        """Read the ratings and what the inverters hold (done by the first write if not)."""
+        await drive_async(self.fleet, self._setup_plan())
+
+    async def write(self, u: Any) -> FloatArray:
+        """Send ``u`` through the guard; return what the inverters applied."""
+        if self.guard is None:
+            await self.setup()
+        return await drive_async(self.fleet, self._write_plan(u))
+
+    async def fallback(self) -> FloatArray:
+        """Write the safe set-point now (not rate-limited); return what was applied."""
+        if self.guard is None:
+            await self.setup()
+        return await drive_async(self.fleet, self._fallback_plan())
+
+    async def aclose(self, *, fallback: bool | None = None) -> None:
+        """Leave the inverters at the safe set-point (``fallback``; None:
+        :attr:`fallback_on_close`, True unless changed), then close the fleet."""
+        try:
+            if self.fallback_on_close if fallback is None else fallback:
+                await self.fallback()
+        finally:
+            self.fleet.close()
