@@ -221,3 +221,67 @@ def test_a_new_run_refuses_a_log_that_holds_one(tmp_path):
     with pytest.raises(InvalidArgumentError, match="already holds a run"):
         online.Runner(primal_dual(example), io, io, period=1.0, u0=U0, log=log)
     assert len(online.read_log(log)) == 4  # untouched: 3 ticks and the end row
+
+
+def _same(tail, path, since=0):
+    import pandas as pd
+
+    full = online.read_log(path)
+    part = tail.frame(since)
+    pd.testing.assert_frame_equal(part, full.iloc[since:].reset_index(drop=True))
+    assert part.attrs == full.attrs
+
+
+def test_the_incremental_reader_reads_only_what_was_appended_and_equals_a_full_read(tmp_path):
+    from feedbackopt.online.log import LogTail
+
+    example = ex.make()
+    io = online.PlantIO(example.plant)
+    path = tmp_path / "log"
+    tail = LogTail(path)
+    assert tail.poll() == 0 and tail.n_segments == 0  # no log yet
+    seen = []
+
+    def check(j, u, y, info):  # mid-run: the segment is open and growing
+        seen.append(tail.poll())
+        _same(tail, path)
+        _same(tail, path, since=max(0, tail.n_rows - 2))
+        assert tail.truncated == [0] and tail.status == "running"
+        return False
+
+    online.Runner(primal_dual(example), io, io, period=0.5, u0=U0, clock=online.SimulatedClock(),
+                  log=path, callback=check).run(6)
+    assert seen == [0, 1, 1, 1, 1, 1]  # each poll read exactly the one tick appended since
+    assert tail.poll() == 3  # the last step, the final tick and the end row
+    _same(tail, path)
+    assert tail.truncated == [] and tail.status == "max_steps"
+    assert tail.poll() == 0  # nothing new, nothing read
+    seg = path / "segment-0000.arrows"
+    assert tail._segments[0].offset == seg.stat().st_size - 8  # up to the end-of-stream marker
+    # a resume appends a segment: picked up, the frame still equals a full read
+    runner = online.resume(path, primal_dual(example), io, io, clock=online.SimulatedClock())
+    runner.run(3)
+    assert tail.poll() == 5 and tail.n_segments == 2
+    _same(tail, path)
+    _same(tail, path, since=7)
+    faults = online.read_log(path).filter(like="fault:").sum()
+    assert tail.faults == {k.split(":", 1)[1]: int(v) for k, v in faults.items()}
+
+
+def test_the_incremental_reader_waits_for_a_batch_still_being_written(tmp_path):
+    from feedbackopt.online.log import LogTail
+
+    example = ex.make()
+    io = online.PlantIO(example.plant)
+    online.Runner(primal_dual(example), io, io, period=0.5, u0=U0, clock=online.SimulatedClock(),
+                  log=tmp_path / "whole").run(4)
+    whole = (tmp_path / "whole" / "segment-0000.arrows").read_bytes()
+    cut = tmp_path / "cut"
+    cut.mkdir()
+    seg = cut / "segment-0000.arrows"
+    tail = LogTail(cut)
+    for size in (0, 300, len(whole) // 2, len(whole) - 9, len(whole)):  # the file as it grows
+        seg.write_bytes(whole[:size])
+        tail.poll()
+        _same(tail, cut)
+    assert tail.n_rows == 6 and tail.truncated == []

@@ -5,7 +5,9 @@ so a process killed with SIGKILL leaves a log that reads up to its last complete
 half-written last batch is dropped by :func:`read_log`). A log is a directory; each run (and
 each :func:`~feedbackopt.online.resume`) adds a segment file ``segment-NNNN.arrows`` to it.
 :func:`read_log` joins the segments into a :class:`pandas.DataFrame`; :func:`to_parquet`
-writes that as one Parquet file for pandas, polars or DuckDB.
+writes that as one Parquet file for pandas, polars or DuckDB. :class:`LogTail` follows a log
+that is being written: each :meth:`LogTail.poll` reads only the record batches appended since
+the last (the dashboard's way), and :meth:`LogTail.frame` is :func:`read_log`'s frame.
 
 Columns (``<label>`` the source's / sink's labels, ``i`` an output row):
 
@@ -47,7 +49,7 @@ from .result import FAULTS
 if TYPE_CHECKING:
     import pandas as pd
 
-__all__ = ["LogWriter", "log_segments", "read_log", "read_log_meta", "to_parquet"]
+__all__ = ["LogTail", "LogWriter", "log_segments", "read_log", "read_log_meta", "to_parquet"]
 
 #: key of the run's description in each segment's schema metadata
 META_KEY = b"feedbackopt"
@@ -216,6 +218,157 @@ def _has_end_marker(path: Path) -> bool:
             return False
         f.seek(-8, os.SEEK_END)
         return f.read(8) == b"\xff\xff\xff\xff\x00\x00\x00\x00"
+
+
+_EOS = b"\xff\xff\xff\xff\x00\x00\x00\x00"
+
+
+class _SegmentTail:
+    """One segment followed from a byte offset: the complete batches read so far."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+        self.offset = 0
+        self.schema: Any = None
+        self.meta: dict[str, Any] = {}
+        self.batches: list[Any] = []
+        self.n_rows = 0
+        self.closed = False
+        self.faults = dict.fromkeys(FAULTS, 0)
+        self.end_status: str | None = None
+
+    def poll(self, pa: Any) -> int:
+        """Read the messages complete on disk after :attr:`offset`; returns the new rows."""
+        if self.closed:
+            return 0
+        new = 0
+        with open(self.path, "rb") as f:
+            size = os.fstat(f.fileno()).st_size
+            f.seek(self.offset)
+            while self.offset < size:
+                if f.read(8) == _EOS:  # the writer closed the stream
+                    self.closed = True
+                    break
+                f.seek(self.offset)
+                try:
+                    message = pa.ipc.read_message(f)
+                except (OSError, EOFError, pa.ArrowInvalid):  # still being written: next poll
+                    break
+                self.offset = f.tell()
+                if self.schema is None:
+                    self.schema = pa.ipc.read_schema(message)
+                    raw = (self.schema.metadata or {}).get(META_KEY, b"{}")
+                    self.meta = json.loads(raw.decode())
+                    continue
+                batch = pa.ipc.read_record_batch(message, self.schema)
+                self._count(batch)
+                self.batches.append(batch)
+                new += batch.num_rows
+        self.n_rows += new
+        return new
+
+    def _count(self, batch: Any) -> None:
+        names = batch.schema.names
+        for name in FAULTS:
+            if f"fault:{name}" in names:
+                self.faults[name] += int(np.sum(batch.column(f"fault:{name}").to_numpy(
+                    zero_copy_only=False)))
+        events = batch.column("event").to_pylist()
+        for i, event in enumerate(events):
+            if event == "end":
+                self.end_status = str(batch.column("status")[i].as_py())
+
+    def table(self, pa: Any, start: int) -> Any:
+        """The rows from ``start`` on, as a pyarrow Table."""
+        table = pa.Table.from_batches(self.batches, schema=self.schema)
+        return table.slice(start)
+
+
+class LogTail:
+    """Follows a log while it is written: each :meth:`poll` reads only what was appended.
+
+    Every segment is read from the byte after its last complete record batch; a batch still
+    being written is read at a later poll, a new segment (a resume) is picked up when it
+    appears. :meth:`frame` returns what :func:`read_log` would return now.
+
+    Parameters
+    ----------
+    path : path-like
+        The log directory (it may not exist yet).
+    """
+
+    def __init__(self, path: str | os.PathLike[str]) -> None:
+        self.path = Path(path)
+        self._segments: list[_SegmentTail] = []
+        self._pa = _pyarrow()
+
+    def poll(self) -> int:
+        """Read what was appended since the last poll; returns the number of new rows."""
+        if not self.path.exists():
+            return 0
+        paths = log_segments(self.path)
+        for p in paths[len(self._segments):]:
+            self._segments.append(_SegmentTail(p))
+        return sum(seg.poll(self._pa) for seg in self._segments)
+
+    @property
+    def n_rows(self) -> int:
+        """Rows read so far."""
+        return sum(seg.n_rows for seg in self._segments)
+
+    @property
+    def n_segments(self) -> int:
+        """Segments found so far."""
+        return len(self._segments)
+
+    @property
+    def metas(self) -> list[dict[str, Any]]:
+        """Each segment's run description (empty while its schema is not on disk)."""
+        return [seg.meta for seg in self._segments]
+
+    @property
+    def truncated(self) -> list[int]:
+        """Indices of the segments not closed (being written, or left by a killed run)."""
+        return [i for i, seg in enumerate(self._segments) if not seg.closed]
+
+    @property
+    def faults(self) -> dict[str, int]:
+        """Ticks flagged with each fault, over the whole log."""
+        return {name: sum(seg.faults[name] for seg in self._segments) for name in FAULTS}
+
+    @property
+    def status(self) -> str:
+        """The status of the last segment with rows: its end row's, else "running"."""
+        for seg in reversed(self._segments):
+            if seg.n_rows:
+                return seg.end_status or "running"
+        return "running"
+
+    def frame(self, since: int = 0) -> pd.DataFrame:
+        """The rows from row ``since`` on, as :func:`read_log` gives them (``read_log(path)
+        .iloc[since:]``, index from 0, with the same ``attrs``)."""
+        import pandas as pd
+
+        frames, first = [], 0
+        for i, seg in enumerate(self._segments):
+            start, first = max(since - first, 0), first + seg.n_rows
+            if seg.n_rows > start:
+                frame = seg.table(self._pa, start).to_pandas()
+                frame.insert(0, "segment", i)
+                frames.append(frame)
+        if frames:
+            df = pd.concat(frames, ignore_index=True)
+        else:
+            with_schema = [(i, s) for i, s in enumerate(self._segments) if s.schema is not None]
+            if with_schema:
+                i, seg = with_schema[-1]
+                df = seg.table(self._pa, seg.n_rows).to_pandas()
+                df.insert(0, "segment", i)
+            else:
+                df = pd.DataFrame(columns=["segment"])
+        df.attrs["meta"] = self.metas
+        df.attrs["truncated"] = self.truncated
+        return df
 
 
 def read_log_meta(path: str | os.PathLike[str]) -> list[dict[str, Any]]:

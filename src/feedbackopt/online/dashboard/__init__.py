@@ -4,7 +4,8 @@
 endpoint with the log's ticks; the page polls it and redraws: the constrained outputs
 against their limits, the set-points, the step residual and alpha, and the fault counters.
 It reads the log directory, so it shows a run live while a :class:`~feedbackopt.online.Runner`
-writes it (in this process or another) or afterwards.
+writes it (in this process or another) or afterwards; each poll reads only the record
+batches appended since the last (:class:`~feedbackopt.online.log.LogTail`).
 """
 
 from __future__ import annotations
@@ -21,7 +22,7 @@ from typing import Any
 from urllib.parse import parse_qs, urlparse
 
 from ...errors import InvalidArgumentError
-from ..log import log_segments, read_log
+from ..log import LogTail
 from ..result import FAULTS
 
 __all__ = ["Dashboard", "LOOPBACK_HOSTS", "log_payload"]
@@ -42,7 +43,8 @@ def _clean(value: Any) -> Any:
     return value
 
 
-def log_payload(log: str | os.PathLike[str], since: int = 0) -> dict[str, Any]:
+def log_payload(log: str | os.PathLike[str], since: int = 0, *,
+                tail: LogTail | None = None) -> dict[str, Any]:
     """What the page reads: the log's run description and its rows from row ``since`` on.
 
     Parameters
@@ -51,6 +53,9 @@ def log_payload(log: str | os.PathLike[str], since: int = 0) -> dict[str, Any]:
         The log directory.
     since : int
         Rows the page has already (>= 0).
+    tail : LogTail, optional
+        A reader kept between calls (the dashboard keeps one): only what was appended since
+        its last poll is read from disk. Without it the whole log is read.
 
     Returns
     -------
@@ -60,22 +65,18 @@ def log_payload(log: str | os.PathLike[str], since: int = 0) -> dict[str, Any]:
         fault over the whole log), ``status`` (of the last end row, or "running"),
         ``truncated`` (segments not closed).
     """
-    if not Path(log).exists() or not log_segments(log):
+    if tail is None:
+        tail = LogTail(log)
+    tail.poll()
+    if tail.n_segments == 0:
         return {"meta": None, "n_rows": 0, "columns": [], "rows": {}, "since": since,
                 "faults": dict.fromkeys(FAULTS, 0), "status": "waiting", "truncated": []}
-    df = read_log(log)
-    metas = [m for m in df.attrs["meta"] if m]
-    part = df.iloc[since:]
-    rows = {c: [_clean(v) for v in part[c].tolist()] for c in df.columns}
-    faults = {name: int(df[f"fault:{name}"].sum()) if len(df) else 0 for name in FAULTS}
-    ends = df[df["event"] == "end"] if len(df) else df
-    last_segment = int(df["segment"].max()) if len(df) else 0
-    status = "running"
-    if len(ends) and int(ends.iloc[-1]["segment"]) == last_segment:
-        status = str(ends.iloc[-1]["status"])
-    return {"meta": metas[-1] if metas else None, "n_rows": len(df), "columns": list(df.columns),
-            "rows": rows, "since": since, "faults": faults, "status": status,
-            "truncated": list(df.attrs["truncated"])}
+    part = tail.frame(since)
+    rows = {c: [_clean(v) for v in part[c].tolist()] for c in part.columns}
+    metas = [m for m in tail.metas if m]
+    return {"meta": metas[-1] if metas else None, "n_rows": tail.n_rows,
+            "columns": list(part.columns), "rows": rows, "since": since,
+            "faults": tail.faults, "status": tail.status, "truncated": tail.truncated}
 
 
 class _Handler(BaseHTTPRequestHandler):
@@ -97,7 +98,8 @@ class _Handler(BaseHTTPRequestHandler):
                 self._send(HTTPStatus.BAD_REQUEST, "text/plain", b"since must be an integer")
                 return
             try:
-                payload = log_payload(self.server.log, since)
+                with self.server.lock:  # one reader, polled by every request in turn
+                    payload = log_payload(self.server.log, since, tail=self.server.tail)
             except Exception as exc:  # noqa: BLE001 - shown on the page, the server goes on
                 payload = {"error": f"{type(exc).__name__}: {exc}"}
             self._send(HTTPStatus.OK, "application/json", json.dumps(payload).encode())
@@ -116,6 +118,8 @@ class _Handler(BaseHTTPRequestHandler):
 class _Server(ThreadingHTTPServer):
     daemon_threads = True
     log: Path
+    tail: LogTail
+    lock: threading.Lock
 
 
 class Dashboard:
@@ -170,6 +174,8 @@ class Dashboard:
             else _Server
         server = cls((self.host, self._port), _Handler)
         server.log = self.log
+        server.tail = LogTail(self.log)
+        server.lock = threading.Lock()
         self._server = server
         self._thread = threading.Thread(target=server.serve_forever, name="feedbackopt-dashboard",
                                         daemon=True)
