@@ -121,3 +121,18 @@ def test_a_pandapower_networks_net_keeps_its_branch_names_past_its_open_lines():
     labels = output_labels(plant)
     assert labels[plant.n_buses + 8] == f"loading[line 8 {net.line.name.iloc[9]!r}]"
     _check_branch_names(net, network, labels, plant.n_buses)
+
+
+def test_the_grid_s_own_sensitivity_gets_no_hint_to_check_it_a_user_callable_does():
+    plant = grid.GridPlant(grid.example_network("simple_example"))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        problem = grid.grid_problem(plant, v_max=0.99, facets=16)
+    ours = fo.ProjectedGradient(problem, step_size=0.5, sensitivity=grid.PowerFlowSensitivity(plant))
+    res = fo.simulate(plant, ours, plant.initial_input(), 3)
+    assert res.status == "infeasible" and "row 0 v[bus 0]" in res.message
+    assert "check_sensitivity" not in res.message  # the library's own power-flow model
+    model = grid.PowerFlowSensitivity(plant)
+    mine = fo.ProjectedGradient(problem, step_size=0.5, sensitivity=lambda u: model(u))
+    res = fo.simulate(plant, mine, plant.initial_input(), 3)
+    assert res.status == "infeasible" and "check_sensitivity(plant, sensitivity, u)" in res.message

@@ -293,8 +293,10 @@ def sensitivity_suggestion(controller: Any) -> str:
     str
         ``" If the sensitivity may be wrong, check it: ..."`` or ``""``.
     """
+    from .simulate import _sensitivity_is_plant
+
     user_callable = (getattr(controller, "_jacobian", None) is not None
-                     and not getattr(controller, "_uses_plant_jacobian", True))
+                     and not _sensitivity_is_plant(controller))
     if not user_callable:
         return ""
     return (" The sensitivity is a callable of your own: if it may be wrong, compare it with "
