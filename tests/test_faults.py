@@ -869,5 +869,5 @@ def test_grid_plant_apply_checks_the_shape_and_a_path_gets_a_hint() -> None:
                               "'file.json': load it with grid.load_network('file.json')")
     one = grid.GridPlant(grid.example_network("simple_example"))
     assert one.describe().splitlines()[0] == (
-        "power-grid-model engine: 1 unit (2 inputs in kW and kvar), 3 outputs: 2 bus "
-        "voltages, 1 line and 0 transformer loadings")
+        "power-grid-model engine: 1 unit (2 inputs in kW and kvar), 5 outputs: 2 bus "
+        "voltages, 1 line and 0 transformer loadings, line loadings at both ends")

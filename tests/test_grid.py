@@ -106,7 +106,9 @@ def test_transformer_network_sensitivity_small() -> None:
     y = plant.apply(u)
     p_src, q_src = y[plant.source_power_slice]
     assert p_src == pytest.approx(10.0 - 30.0 + y[plant.losses_index], rel=1e-9)
-    assert plant.output_names()[-2:] == ["source_p", "source_q"]
+    names = plant.output_names()
+    assert names[plant.source_power_slice] == ["source_p", "source_q"]
+    assert names[-1].startswith("line_loading[") and names[-1].endswith(" to]")  # the ends last
     # raising reactive power raises the voltage at the generator bus (bus 2)
     assert plant.output_jacobian(u)[2, 1] > 0
 

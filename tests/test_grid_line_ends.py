@@ -48,7 +48,8 @@ def test_end_loadings_are_the_engines_and_an_independent_power_flows(engine: str
     import pandapower as pp
 
     plant = _plant("kerber_dorfnetz+pv", engine, line_ends=True)
-    plain = _plant("kerber_dorfnetz+pv", engine)
+    plain = _plant("kerber_dorfnetz+pv", engine, line_ends=False)
+    assert _plant("kerber_dorfnetz+pv", engine).with_line_ends  # the default
     u = 0.7 * plant.initial_input()
     u[plant.n_units:] = 0.2 * u[:plant.n_units]  # reactive power too
     y, y0 = plant.apply(u), plain.apply(u)

@@ -181,7 +181,8 @@ def test_voltage_dependent_loads_are_in_the_sensitivity() -> None:
 
     from feedbackopt.grid.linearization import output_jacobian
 
-    wrong = output_jacobian(replace(lin, load_dvm=None, unit_gain=None), input_scale=1e3)
+    wrong = output_jacobian(replace(lin, load_dvm=None, unit_gain=None), input_scale=1e3,
+                            line_ends=plant.with_line_ends)
     assert np.abs(wrong - plant.output_jacobian(u)).max() > 1e-3 * np.abs(wrong).max()
 
 

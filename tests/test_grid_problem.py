@@ -83,8 +83,10 @@ def test_output_box_takes_the_files_limits_or_overrides(lv97_plant: grid.GridPla
     y_set = grid.voltage_loading_set(p)
     assert y_set.lower[0] == 0.9 and y_set.upper[0] == 1.1  # the MV bus of the file
     assert y_set.lower[1] == 0.95 and y_set.upper[1] == 1.05
-    assert np.all(y_set.upper[p.line_slice] == 1.0) and np.all(
-        np.isneginf(y_set.lower[p.line_slice]))
+    # the limit of a line is on its two ends (smooth rows); max(from, to) is left free
+    assert np.all(y_set.upper[p.line_end_slice] == 1.0) and np.all(
+        np.isneginf(y_set.lower[p.line_end_slice]))
+    assert np.all(np.isposinf(y_set.upper[p.line_slice]))
     y2 = grid.voltage_loading_set(p, v_min=0.97, v_max=1.03, max_loading=0.8)
     assert np.all(y2.upper[p.voltage_slice] == 1.03)
     assert np.all(y2.upper[p.transformer_slice] == 0.8)
@@ -101,7 +103,7 @@ def test_cost_is_the_peers_cost(small_plant: grid.GridPlant) -> None:
     y = plant.apply(u)
     p_w, q_w = 40e3, 7e3
     peer = 0.3 * p_w + 1.0 * (p_w - 60e3) ** 2 - 0.2 * q_w + 0.1 * q_w**2
-    expected = peer / 1e6 + 2.0 * float(np.sum((y[:2] - 1.0) ** 2)) + 0.5 * y[-1]
+    expected = peer / 1e6 + 2.0 * float(np.sum((y[:2] - 1.0) ** 2)) + 0.5 * y[plant.losses_index]
     assert cost.fun(u, y) == pytest.approx(expected, rel=1e-12)
     # gradients against finite differences
     h = 1e-6

@@ -32,7 +32,8 @@ def test_factorized_rows_and_products_equal_the_dense_jacobian(engine: str) -> N
     u = _operating_point(plant)
     dense = plant.output_jacobian(u)
     fl = plant.factorized_linearization(u)
-    assert (fl.n_outputs, fl.n_inputs) == dense.shape == (97 + 95 + 1, 108)
+    # voltages, lines, the transformer, then each line at its two ends (the default)
+    assert (fl.n_outputs, fl.n_inputs) == dense.shape == (97 + 95 + 1 + 2 * 95, 108)
     rows = fl.rows(np.arange(plant.n_outputs))
     scale = np.abs(dense).max(axis=1, keepdims=True) + 1e-300
     # voltages, line loadings (current) and the transformer loading (power on pgm)

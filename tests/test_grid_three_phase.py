@@ -231,7 +231,7 @@ def test_grid_plant_picks_the_model():
         auto = grid.GridPlant(net)
         balanced = grid.GridPlant(net, phases=1, units=[("sgen", 0)])
     assert isinstance(auto, ThreePhaseGridPlant) and auto.n_outputs == 4 * 8 + 3 * (6 + 1)
-    assert not isinstance(balanced, ThreePhaseGridPlant) and balanced.n_outputs == 8 + 6 + 1
+    assert not isinstance(balanced, ThreePhaseGridPlant) and balanced.n_outputs == 8 + 6 + 1 + 2 * 6
     assert auto.describe().startswith("three-phase (unbalanced) model")
     assert "- model: balanced" in balanced.describe()
     problem = grid.grid_problem(auto, v_max=1.05)

@@ -57,7 +57,11 @@ class GridPlant:
         ``line_loading[3 from]``, ``line_loading[3 to]``), last. The line loading
         ``max(from, to)`` has a kink where the worse end changes; each end's loading is
         smooth, and :func:`~feedbackopt.grid.grid_problem` then limits the two ends instead
-        of their maximum (the same feasible set, two smooth rows per line).
+        of their maximum (the same feasible set, two smooth rows per line). On by default
+        (issue 17: the kink can hold a violation the projected gradient never removes);
+        ``False`` gives the layout without them. A saddle-point scheme's duals act on
+        both rows of a line where both ends are violated, so ``feedbackopt grid`` turns
+        them off for the other algorithms.
     phases : {None, 1, 3}
         The model: 1 balanced (one voltage per bus), 3 unbalanced phase by phase (the
         constructor then returns a :class:`~feedbackopt.grid.three_phase.ThreePhaseGridPlant`,
@@ -102,7 +106,7 @@ class GridPlant:
 
     def __init__(self, network: Any, *, engine: str = DEFAULT_ENGINE,
                  power_unit: Literal["kW", "W", "MW"] = "kW", losses: bool = False,
-                 source_power: bool = False, line_ends: bool = False,
+                 source_power: bool = False, line_ends: bool = True,
                  phases: int | None = None, **engine_options: Any) -> None:
         scales = {"W": 1.0, "kW": 1e3, "MW": 1e6}
         if power_unit not in scales:
