@@ -76,6 +76,23 @@ TABLES: dict[str, list[Column]] = {
     "bench_online:per_tick": [("loop", "loop", None), ("us_per_tick", "µs per tick", ".1f"),
                               ("ratio_to_simulate", "ratio to simulate", ".2f")],
 }
+# the peer at MV scale and the problem that cannot be solved (docs/grid.md)
+for _code in ("1-MV-rural--0-sw", "1-MV-rural--2-sw"):
+    TABLES[f"bench_grid_peer:{_code}"] = TABLES["bench_grid_peer:lv_97bus"]
+TABLES["bench_grid_peer:impossible"] = [("implementation", "implementation", None),
+                                        ("status", "status reported", None),
+                                        ("iterations", "iterations", "d"),
+                                        ("message", "message", None)]
+# days of operation (benchmarks/bench_grid_day.py, docs/grid.md)
+for _case in ("lv_97bus", "mv_rural_2_simbench", "mv_oberrhein"):
+    TABLES[f"bench_grid_day:{_case}"] = [
+        ("strategy", "strategy", None), ("voltage_violation_h", "voltage violation (h)", ".2f"),
+        ("loading_violation_h", "loading violation (h)", ".2f"),
+        ("max_violation", "max violation", ".3g"), ("curtailed_kwh", "curtailed (kWh)", ".1f"),
+        ("reactive_kvarh", "reactive (kvarh)", ".1f"), ("pv_kwh", "PV available (kWh)", ".0f"),
+        ("failed_intervals", "failed intervals", "d"), ("failures", "failures", None)]
+TABLES["study_claims:claims"] = [("claim", "claim", None), ("source", "where", None),
+                                 ("measured", "measured", None), ("verdict", "verdict", None)]
 # feeder speed (docs/feeder_speed.md): the mean over a whole run first, the median of steady
 # steps beside it (issue 17 item 6)
 _RUN_COLUMNS: list[Column] = [
@@ -148,7 +165,8 @@ def _cell(value: Any, spec: str | None) -> str:
         if spec == "d" and isinstance(value, float):
             spec = ".0f" if value.is_integer() else ".4g"
         return format(value, spec)
-    return " ".join(str(value).split()).replace("|", "/")
+    # one line, no cell separator, no markdown link ("Π[...](u)" in a formula)
+    return " ".join(str(value).split()).replace("|", "/").replace("](", "]\\(")
 
 
 def _provenance(name: str, data: dict[str, Any]) -> str:
