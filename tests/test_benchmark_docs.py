@@ -95,18 +95,78 @@ def test_the_numbers_in_each_block_are_the_files() -> None:
     assert checked > 0 or not any(_blocks(p.read_text(encoding="utf-8")) for p in PAGES)
 
 
-MEASURED = re.compile(r"^[-+]?\d+\.\d+\s*(x|%|ms|µs|us|s|MB)?$")
+MEASURED = re.compile(r"^[-+]?\d+(\.\d+)?(e[-+]?\d+)?\s*(x|%|ms|µs|us|s|MB|GB|kB)?$")
 
 
 @pytest.mark.parametrize("page", PAGES, ids=_page_id)
-def test_a_page_with_rendered_blocks_has_no_typed_measurements_in_its_tables(page: Path) -> None:
-    text = page.read_text(encoding="utf-8")
-    if not _blocks(text):
-        pytest.skip("no rendered block on this page")
-    outside = render.BLOCK.sub("", text)
-    typed = [ln for ln in outside.splitlines() if ln.startswith("|")
-             and any(MEASURED.match(c.strip()) for c in ln.strip("|").split("|"))]
+def test_no_page_types_measurements_into_its_tables(page: Path) -> None:
+    """A table cell outside the rendered blocks holds no decimal or unit-bearing number."""
+    outside = render.BLOCK.sub("", page.read_text(encoding="utf-8"))
+    typed = [ln for ln in outside.splitlines() if ln.lstrip().startswith("|")
+             and any(MEASURED.match(c.strip()) and not c.strip().isdigit()
+                     for c in ln.strip().strip("|").split("|"))]
     assert not typed, f"{_page_id(page)} types measured numbers outside its blocks: {typed[:3]}"
+
+
+#: a number with a unit of time, memory, share or speed-up, in prose
+MEASURED_PROSE = re.compile(
+    r"(?<![\w.])[-+]?\d[\d,]*(\.\d+)?(e[-+]?\d+)?\s*"
+    r"(ms|µs|us|s|sec|seconds|minutes|min|h|MB|GB|kB|MiB|GiB|%|x|×|times)(?![\w])")
+#: the numbers with such a unit that are not measured: limits, parameters, standards, targets
+#: (matched on the prose, where inline code reads `code`)
+NOT_MEASURED = [re.compile(p) for p in (
+    r"\b100 %",                              # the loading limit
+    r"±44 % of rating",                       # IEEE 1547's Volt/VAr curve
+    r"\b15 minutes",                         # a day's interval
+    r"1\.5 times the load",                  # the walk's added PV
+    r"more than 0\.1 % of itself",           # the FD check's rule
+    r"4 × 1\.5 MW PV at 30 % load",          # a test's case
+    r"3x its PV",                             # a test's case
+    r"under\s+100 ms and 2 GB",              # the feeder-scale target
+    r"at most 1\.5x|at most 1\.5 from",     # the busy-machine / step-ratio targets
+    r"after 300 s",                           # the convergence table's timeout
+    r"60 s steps",                            # a call's argument
+    r"every 50 ms",                           # SunSpec 704's revert timer
+    r"0\.01 % of `code`",                    # a register's resolution
+    r"10 to 100 times `code`",               # tuning guidance
+    r"About 5 % of the outputs",              # the scale problems' construction
+    r"15 times up to p = 300 and 3 times",    # the scale benchmark's repeats
+    r"0\.7 times the scale",                 # the step-size rule's cap
+    r"no 5 % decrease",                       # the watch's rule
+    r"at most 2 %|VUF above 2 %",             # EN 50160's unbalance limit
+    r"\b3 x 3\b",                            # phase blocks
+)]
+
+
+def _prose(text: str) -> str:
+    """``text`` without its rendered blocks, fenced code, inline code and image links."""
+    text = render.BLOCK.sub("", text)
+    text = re.sub(r"^(```|~~~).*?^\1", "", text, flags=re.S | re.M)
+    text = re.sub(r"`[^`\n]*`", "`code`", text)
+    return re.sub(r"!\[[^\]]*\]\([^)]*\)", "", text)
+
+
+@pytest.mark.parametrize("page", PAGES, ids=_page_id)
+def test_no_page_types_measured_numbers_into_its_prose(page: Path) -> None:
+    """A number with a unit outside the rendered blocks is a limit, a parameter or a target
+    (NOT_MEASURED), never a measurement typed by hand."""
+    raw = page.read_text(encoding="utf-8")
+    typed = []
+    for line in _prose(raw).splitlines():
+        spans = [(m.start(), m.end()) for pat in NOT_MEASURED for m in pat.finditer(line)]
+        typed += [m.group(0) + " in: " + line.strip()[:100] for m in MEASURED_PROSE.finditer(line)
+                  if not any(a <= m.start() and m.end() <= b for a, b in spans)]
+    assert not typed, (f"{_page_id(page)} types measured numbers outside its rendered blocks "
+                       f"(render them from benchmarks/results, or add a constant to "
+                       f"NOT_MEASURED): {typed[:4]}")
+
+
+def test_the_prose_check_catches_a_typed_measurement() -> None:
+    text = ("A step takes 3.5 ms here, 12x the peer's, at 487 MB.\n"
+            "<!-- BEGIN a:b -->\n| x | 1.5 ms |\n<!-- END a:b -->\n"
+            "```\npython run.py  # 8 s\n```\nThe loading limit is 100 %; `--timeout 300s`.\n")
+    found = [m.group(0) for ln in _prose(text).splitlines() for m in MEASURED_PROSE.finditer(ln)]
+    assert found == ["3.5 ms", "12x", "487 MB", "100 %"]
 
 
 CLOCK = re.compile(r"\bUTC\b|\b20\d\d-\d\d-\d\d\b|\b\d\d:\d\d\b|\bsession\b|fresh clone[^.]*\d+(\.\d+)? ?s\b",
