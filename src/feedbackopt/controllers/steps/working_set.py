@@ -53,8 +53,14 @@ __all__ = ["WorkingSetQP", "WorkingSetStep"]
 KEEP_STEPS = 5
 #: the first working set adds at most this many rows beyond those recently active
 NEAR_EXTRA = 32
-#: a round adds at most max(ADD_MIN, rows in the working set) violated output rows, the worst
+#: a round adds at most max(ADD_MIN, output rows active in the last round's answer) violated
+#: output rows, the worst first (a few hundred active rows among thousands violated: adding
+#: as many as the working set holds doubled it every round, to 16 times the active set on
+#: 1-MVLV-urban-all-0-sw with PV x 8, and DAQP's time grows with the rows it is given)
 ADD_MIN = 64
+#: a round adds at most this many violated facets per unit (the most violated first: a point
+#: outside a polygon violates several facets, and holding the worst usually holds the rest)
+ADD_FACETS_PER_UNIT = 1
 #: most generation rounds in one step (each adds at least one row; never reached in practice)
 MAX_ROUNDS = 200
 #: solve the QP in the reduced space of separable 2-D input rows (feedbackopt._qp.structured)
@@ -112,6 +118,10 @@ class WorkingSetQP:
         self._lb_row, self._ub_row, self._lb_coef, self._ub_coef = lb_row, ub_row, lb_coef, ub_coef
         self._gen_index = general
         self._gen = sp.csr_matrix(a)
+        self._gen.sort_indices()
+        # each general row's unit, named by its first variable (capability facets: P's)
+        self._gen_unit = (self._gen.indices[self._gen.indptr[:-1]].astype(np.intp)
+                          if general.size else np.zeros(0, np.intp))
         self._gen_lo = inp.lower_rows[general] if general.size else np.zeros(0)
         self._gen_hi = inp.upper_rows[general] if general.size else np.zeros(0)
         norms = (np.asarray(abs(self._gen).max(axis=1).toarray()).ravel() if general.size
@@ -215,6 +225,8 @@ class WorkingSetQP:
         cache: dict[int, FloatArray] = {}
         relax = False
         rounds = 0
+        # the warm start of each round: the last step's active sides, then the last round's
+        signs = (self._sign_bounds, self._sign_in, self._sign_out)
         while True:
             rounds += 1
             if rounds > MAX_ROUNDS:  # pragma: no cover - each round adds a row
@@ -226,15 +238,19 @@ class WorkingSetQP:
                     cache[i] = r
             out_rows = (np.array([cache[i] for i in w_out.tolist()])
                         if w_out.size else np.zeros((0, self.n_inputs)))
-            sol = self._solve_qp(u, my, gen_u, f, metric, out_rows, w_out, w_in, relax, alpha)
+            sol = self._solve_qp(u, my, gen_u, f, metric, out_rows, w_out, w_in, relax, alpha,
+                                 signs)
             if sol is None:  # the QP on the working set is infeasible: so is the full one
                 relax = True
-                sol = self._solve_qp(u, my, gen_u, f, metric, out_rows, w_out, w_in, relax, alpha)
+                sol = self._solve_qp(u, my, gen_u, f, metric, out_rows, w_out, w_in, relax, alpha,
+                                     signs)
                 if sol is None:
                     raise SolverError("the relaxed step QP failed: the input constraints "
                                       f"alone are infeasible ({where()})")
             w = sol["w"]
             w_in = sol.get("w_in", w_in)  # (the structured QP holds every input row)
+            if not relax:
+                signs = (np.sign(sol["bounds"]), _signs(w_in, sol["in"]), _signs(w_out, sol["out"]))
             pred = my + alpha * self._predict(op, w, where)
             tol = 1e-9 * (1.0 + np.abs(my))
             bad_out = (pred > self._ohi + tol) | (pred < self._olo - tol)
@@ -246,26 +262,44 @@ class WorkingSetQP:
                     (self._gen_lo - nxt) * self._gen_scale > tol_in)
                 bad_in[w_in] = False
             else:
-                bad_in = np.zeros(0, bool)
+                nxt, bad_in = None, np.zeros(0, bool)
             if not bad_out.any() and not bad_in.any():
                 break
             add = np.flatnonzero(bad_out)
-            most = max(ADD_MIN, w_out.size)  # the worst first: the others often follow them
+            # the worst first: the others often follow them
+            most = max(ADD_MIN, len(signs[2]) if not relax else w_out.size)
             if add.size > most:
                 excess = np.maximum(pred[add] - self._ohi[add], self._olo[add] - pred[add])
                 add = add[np.argsort(-excess / (1.0 + np.abs(my[add])))[:most]]
             w_out = np.union1d(w_out, add).astype(np.intp)
-            w_in = np.union1d(w_in, np.flatnonzero(bad_in)).astype(np.intp)
+            w_in = np.union1d(w_in, self._worst_facets(bad_in, nxt)
+                              ).astype(np.intp)
         self.last_rounds = rounds
         self._last_relaxed = relax
         self._last_change = np.abs(pred - my)
         self._last_u = u.copy()
         return self._record(sol, w_out, w_in, rounds, alpha)
 
+    def _worst_facets(self, bad: NDArray[np.bool_], nxt: FloatArray | None) -> IntArray:
+        """Of the violated general input rows ``bad``, the :data:`ADD_FACETS_PER_UNIT` most
+        violated (scaled) of each unit (the rows sharing their first variable)."""
+        idx = np.flatnonzero(bad)
+        if nxt is None or idx.size <= 1:
+            return idx
+        excess = np.maximum(nxt[idx] - self._gen_hi[idx], self._gen_lo[idx] - nxt[idx])
+        excess = excess * self._gen_scale[idx]
+        order = np.lexsort((-excess, self._gen_unit[idx]))
+        unit = self._gen_unit[idx[order]]
+        rank = np.arange(unit.size) - np.searchsorted(unit, unit)  # place within its unit
+        return np.sort(idx[order[rank < ADD_FACETS_PER_UNIT]])
+
     def _solve_qp(self, u: FloatArray, my: FloatArray, gen_u: FloatArray, f: FloatArray,
                   metric: FloatArray, out_rows: FloatArray, w_out: IntArray, w_in: IntArray,
-                  relax: bool, alpha: float) -> dict[str, Any] | None:
-        """The QP on the working sets (with slacks on its output rows if ``relax``)."""
+                  relax: bool, alpha: float,
+                  signs: tuple[FloatArray, dict[int, float], dict[int, float]]
+                  ) -> dict[str, Any] | None:
+        """The QP on the working sets (with slacks on its output rows if ``relax``), DAQP
+        warm-started from ``signs`` (active sides of the bounds, input and output rows)."""
         p = self.n_inputs
         norms = np.max(np.abs(out_rows), axis=1, initial=0.0)
         s_out = np.where(norms > 0, 1.0 / np.where(norms > 0, norms, 1.0), 1.0)
@@ -280,7 +314,7 @@ class WorkingSetQP:
         k = w_out.size
         if not relax:
             fast = self._structured_qp(u, gen_u, f, metric, r_out, lo_out, hi_out, w_out, w_in,
-                                       alpha, vlo, vhi)
+                                       alpha, vlo, vhi, signs[2])
             if fast is not None:
                 fast["out"] = fast["out"] * s_out
                 return fast
@@ -288,9 +322,9 @@ class WorkingSetQP:
             lower = np.concatenate((vlo, lo_in, lo_out))
             upper = np.concatenate((vhi, hi_in, hi_out))
             start = np.concatenate((
-                self._sign_bounds,
-                [self._sign_in.get(i, 0.0) for i in w_in.tolist()],
-                [self._sign_out.get(i, 0.0) for i in w_out.tolist()]))
+                signs[0],
+                [signs[1].get(i, 0.0) for i in w_in.tolist()],
+                [signs[2].get(i, 0.0) for i in w_out.tolist()]))
             sol = solve_dense_warm(metric, f, rows, lower, upper, p, dual_start=start)
             if sol.status == "infeasible":
                 return None
@@ -327,7 +361,7 @@ class WorkingSetQP:
     def _structured_qp(self, u: FloatArray, gen_u: FloatArray, f: FloatArray, metric: FloatArray,
                        r_out: FloatArray, lo_out: FloatArray, hi_out: FloatArray,
                        w_out: IntArray, w_in: IntArray, alpha: float, vlo: FloatArray,
-                       vhi: FloatArray) -> dict[str, Any] | None:
+                       vhi: FloatArray, sign_out: dict[int, float]) -> dict[str, Any] | None:
         """The working-set QP by :class:`feedbackopt._qp.structured.SeparableQP` (all input
         rows, the output rows of the working set), or None where it does not apply (a
         metric other than the identity, input rows that are not 2-D polygons) or gives no
@@ -340,8 +374,8 @@ class WorkingSetQP:
             self._metric_is_eye = bool(np.array_equal(metric, np.eye(self.n_inputs)))
         if not self._metric_is_eye:
             return None
-        if self._step <= 1:  # cold: DAQP (a good guess of the faces is what this one lacks)
-            return None
+        if self._structured is None and self._pending_warm is None:
+            return None  # cold: DAQP first (a good guess of the faces is what this one lacks)
         if self._last_relaxed:  # the last step's QP was infeasible: this one likely too, and
             return None  # the structured solver proves that no faster than DAQP
         if self._structured is None:
@@ -360,7 +394,7 @@ class WorkingSetQP:
         s_g = self._gen_scale
         lo_g = (self._gen_lo - gen_u) * (s_g / alpha)
         hi_g = (self._gen_hi - gen_u) * (s_g / alpha)
-        start = np.array([self._sign_out.get(i, 0.0) for i in w_out.tolist()])
+        start = np.array([sign_out.get(i, 0.0) for i in w_out.tolist()])
         try:
             sol = sq.solve(f, vlo, vhi, lo_g, hi_g, r_out, lo_out, hi_out, rows_start=start)
         except (ArithmeticError, ValueError, IndexError, np.linalg.LinAlgError) as exc:
@@ -432,6 +466,12 @@ class WorkingSetQP:
         self._seen_in = {i: s for i, s in self._seen_in.items() if s >= recent}
         return {"w": sol["w"], "in_signed": in_signed, "out_signed": out_signed,
                 "slack": slack, "kept": w_out, "rounds": rounds}
+
+
+def _signs(index: IntArray, lam: FloatArray) -> dict[int, float]:
+    """Row -> active side (+1 upper, -1 lower) of the rows ``index`` with a nonzero multiplier."""
+    act = np.flatnonzero(lam)
+    return dict(zip(index[act].tolist(), np.sign(lam[act]).tolist(), strict=True))
 
 
 def _nearest(value: FloatArray, reach: Any, lower: FloatArray, upper: FloatArray,
