@@ -374,8 +374,8 @@ class WorkingSetQP:
             self._metric_is_eye = bool(np.array_equal(metric, np.eye(self.n_inputs)))
         if not self._metric_is_eye:
             return None
-        if self._structured is None and self._pending_warm is None:
-            return None  # cold: DAQP first (a good guess of the faces is what this one lacks)
+        if self._step <= 1:  # cold: DAQP (a good guess of the faces is what this one lacks)
+            return None
         if self._last_relaxed:  # the last step's QP was infeasible: this one likely too, and
             return None  # the structured solver proves that no faster than DAQP
         if self._structured is None:
