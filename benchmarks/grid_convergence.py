@@ -10,7 +10,8 @@ every distribution net of ``pandapower.networks`` that the coverage walk has
 ``sgen.scaling`` folded into ``p_mw`` first. ``--quick``: the 30 runs of issue 17 (the
 SimBench LV and MV codes, scenarios 0-2, PV x 3).
 
-Each row builds ``GridPlant(net, engine=...)`` with the engine's defaults, the problem
+Each row builds ``GridPlant(net, engine=...)`` with the engine's defaults (each line limited
+at both ends; ``--no-line-ends`` limits max(from, to) instead), the problem
 ``grid_problem(plant, v_min=0.95, v_max=1.05, max_loading=1.0)`` and the controller
 ``ProjectedGradient(problem)`` with its defaults (``--step-size`` passes a constant step
 instead), and runs :func:`feedbackopt.simulate` from ``plant.initial_input()`` for at most
@@ -123,14 +124,15 @@ def build(spec: RowSpec) -> Any:
     return scale_pv(net, spec.pv)
 
 
-def _reference(plant: Any, problem: Any, u_final: Any) -> dict[str, Any]:
+def _reference(plant: Any, problem: Any, u_final: Any, first: str = "initial") -> dict[str, Any]:
     """The OPF reference: SLSQP from the initial set-points, then (if that fails) from the
-    run's final ones; the feasible result of lower cost."""
+    run's final ones (``first="final"``: the other way round); the feasible result of lower
+    cost."""
     from feedbackopt.grid.opf import reference_optimum
 
     best: dict[str, Any] | None = None
     t0 = time.perf_counter()
-    for start in ("initial", "final"):
+    for start in (("initial", "final") if first == "initial" else ("final", "initial")):
         u0 = plant.initial_input() if start == "initial" else u_final
         try:
             ref = reference_optimum(plant, problem, u0)
@@ -174,7 +176,7 @@ def run_row(spec: RowSpec, engine: str, options: dict[str, Any],
         t0 = time.perf_counter()
         try:
             plant = grid.GridPlant(net, engine=engine,
-                                   **({"line_ends": True} if options.get("line_ends") else {}))
+                                   **({} if options.get("line_ends", True) else {"line_ends": False}))
         except FeedbackOptError as exc:
             return {**row, "status": "refused", "message": str(exc)[:300]}, None
         problem = grid.grid_problem(plant, **LIMITS)
@@ -229,7 +231,7 @@ def load() -> dict[str, Any]:
 def with_gap(row: dict[str, Any], refs: dict[str, dict[str, Any]]) -> dict[str, Any]:
     """The row with its cost gap to the reference (None without a feasible reference) and a
     note: the message of a run that did not converge, or where the reference started."""
-    ref = refs.get(_key(row))
+    ref = reference_of(refs, RowSpec(row["net"], row["scenario"], row["pv"]).key, row["engine"])
     gap = None
     if ref and ref.get("ref_ok") and row.get("cost") is not None:
         gap = (row["cost"] - ref["ref_cost"]) / max(abs(ref["ref_cost"]), 1e-300)
@@ -238,8 +240,9 @@ def with_gap(row: dict[str, Any], refs: dict[str, dict[str, Any]]) -> dict[str, 
     if len(note) > 160:
         note = note[:159] + "…"
     if gap is not None and start == "final":
-        note = ("reference: SLSQP failed from the start, ran from the final set-points; "
-                + note).rstrip("; ")
+        note = ("reference: SLSQP from the run's final set-points; " + note).rstrip("; ")
+    if gap is not None and ref and ref.get("ref_engine"):
+        note = (f"reference on {ref['ref_engine']}; " + note).rstrip("; ")
     return {**row, "cost_gap": gap, "ref_start": start, "note": note,
             "scenario_label": "–" if row["scenario"] is None else str(row["scenario"]),
             "pv_label": f"x{row['pv']}"}
@@ -307,7 +310,8 @@ def _child(send: Any, spec: RowSpec, engine: str, options: dict[str, Any],
     if context is not None:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
-            send.send({"key": spec.key, "engine": engine, **_reference(*context)})
+            ref = _reference(*context, first=options.get("reference_from", "initial"))
+            send.send({"key": spec.key, "engine": engine, **ref})
 
 
 def run_pool(jobs: list[tuple[RowSpec, str]], options: dict[str, Any], workers: int,
@@ -324,7 +328,7 @@ def run_pool(jobs: list[tuple[RowSpec, str]], options: dict[str, Any], workers: 
         while pending and len(running) < workers:
             spec, engine = pending.pop(0)
             recv, send = ctx.Pipe(duplex=False)
-            ref = refs.get(spec.key + "@" + engine)
+            ref = reference_of(refs, spec.key, engine)
             proc = ctx.Process(target=_child, args=(send, spec, engine, options, ref))
             proc.start()
             send.close()
@@ -371,9 +375,23 @@ def run_pool(jobs: list[tuple[RowSpec, str]], options: dict[str, Any], workers: 
             on_row(row)
 
 
+def reference_of(refs: dict[str, dict[str, Any]], key: str, engine: str) -> dict[str, Any] | None:
+    """The reference of a row on ``engine``, else the other engine's feasible one (the same
+    AC OPF; the engines agree far below the table's precision), marked ``ref_engine``."""
+    own = refs.get(key + "@" + engine)
+    if own is not None:
+        return own
+    for other in ENGINES:
+        ref = refs.get(key + "@" + other)
+        if other != engine and ref is not None and ref.get("ref_ok"):
+            return {**ref, "ref_engine": other}
+    return None
+
+
 def ref_missing(refs: dict[str, dict[str, Any]], row: dict[str, Any]) -> bool:
     """Whether the row's reference is still to be computed."""
-    return _key(row) not in refs
+    return reference_of(refs, RowSpec(row["net"], row["scenario"], row["pv"]).key,
+                        row["engine"]) is None
 
 
 def warm_up(engines: list[str]) -> None:
@@ -406,9 +424,13 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--timeout", type=float, default=300.0, help="seconds per row")
     parser.add_argument("--workers", type=int, default=2, choices=(1, 2))
     parser.add_argument("--reference-max-inputs", type=int, default=400)
-    parser.add_argument("--line-ends", action="store_true",
-                        help="GridPlant(line_ends=True): limits on both ends of each line "
-                             "(table <name>_line_ends)")
+    parser.add_argument("--no-line-ends", action="store_true",
+                        help="GridPlant(line_ends=False): the limit on max(from, to) of each "
+                             "line instead of on both ends (table <name>_no_line_ends)")
+    parser.add_argument("--reference-from", choices=("initial", "final"), default="initial",
+                        help="where SLSQP starts first: the initial set-points (default) or "
+                             "the run's final ones (cheaper; a gap then shows only a descent "
+                             "SLSQP finds from the loop's point)")
     parser.add_argument("--redo", action="store_true", help="rerun rows the table already has")
     parser.add_argument("--table", default=None,
                         help="the table's name (default: defaults or step_size_<value>)")
@@ -427,7 +449,7 @@ def main(argv: list[str] | None = None) -> int:
     engines = list(args.engine or ENGINES)
     import feedbackopt
 
-    table = args.table or table_name(args.step_size) + ("_line_ends" if args.line_ends else "")
+    table = args.table or table_name(args.step_size) + ("_no_line_ends" if args.no_line_ends else "")
     data = load()
     tables = data.setdefault("tables", {})
     tables.setdefault("runs", []).append({
@@ -445,7 +467,7 @@ def main(argv: list[str] | None = None) -> int:
             if args.redo or s.key + "@" + e not in done]
     options = {"step_size": args.step_size, "tol": args.tol, "max_steps": args.max_steps,
                "reference_max_inputs": args.reference_max_inputs, "timeout": args.timeout,
-               "line_ends": args.line_ends}
+               "line_ends": not args.no_line_ends, "reference_from": args.reference_from}
     command = "python benchmarks/grid_convergence.py " + " ".join(argv if argv is not None
                                                                    else sys.argv[1:])
     print(f"{table}: {len(jobs)} runs ({len(done)} already in the table)", flush=True)

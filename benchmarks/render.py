@@ -131,7 +131,7 @@ _CONVERGENCE_COUNTS: list[Column] = [
     ("engine", "engine", None), ("rows", "rows", None), ("n", "runs", "d"),
     *[(k, k, "d") for k in ("converged", "max_steps", "stalled", "oscillating", "infeasible",
                             "timeout", "refused", "error", "other")]]
-for _table in ("defaults", "before_step_size_0.5", "step_size_0.5", "defaults_line_ends"):
+for _table in ("defaults", "before_step_size_0.5", "step_size_0.5", "defaults_no_line_ends"):
     TABLES[f"grid_convergence:{_table}"] = _CONVERGENCE_ROWS
     TABLES[f"grid_convergence:counts_{_table}"] = _CONVERGENCE_COUNTS
 
