@@ -308,7 +308,8 @@ def test_source_and_sink_from_the_online_commands_tables(world, server):
         ({**conn, "unit_ids": [1, 2]}, "source", "source.unit_ids: 2 inverters give 2 voltages"),
         ({**conn, "max_rate": "fast"}, "sink", "sink.max_rate must be a number"),
         ({**conn, "stale_after": 5.0}, "sink", "sink.stale_after needs a .source."),
-        ({**conn, "type": "modbus"}, "sink", "sink.type must be"),
+        ({**conn, "type": "modbus"}, "sink", "sink.unit_ids is not a key of sink.type = .modbus."),
+        ({**conn, "type": "dnp3"}, "sink", "sink.type must be .plant., .sunspec. or .modbus."),
     ]:
         with pytest.raises(InvalidArgumentError, match=match):
             from_config(table, role=role, problem=problem, shared={})

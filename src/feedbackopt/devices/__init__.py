@@ -11,6 +11,9 @@
 * :class:`~feedbackopt.devices.aio.AsyncSunSpecSource`,
   :class:`~feedbackopt.devices.aio.AsyncSunSpecSink`: the same over pymodbus' asyncio client
   (:class:`~feedbackopt.devices.fleet.AsyncSunSpecFleet`), awaited in the runner's event loop;
+* :class:`~feedbackopt.devices.modbus.ModbusSource`, :class:`~feedbackopt.devices.modbus.
+  ModbusSink` (and their asyncio twins): plain Modbus devices, holding registers by address
+  with a scale, the sink guarded as the SunSpec one;
 * :class:`~feedbackopt.devices.server.InverterFleetServer`: a simulated fleet (a pymodbus server
   on 127.0.0.1 with a SunSpec map per unit id) with a grid power flow behind it.
 
@@ -29,6 +32,9 @@ _NAMES = {
     "DeviceError": "sunspec", "read_ratings": "sunspec", "SetpointGuard": "safety",
     "InverterFleetServer": "server", "demo_plant": "demo", "from_config": "config",
     "AsyncSunSpecFleet": "fleet", "AsyncSunSpecSource": "aio", "AsyncSunSpecSink": "aio",
+    "ModbusTcp": "modbus", "AsyncModbusTcp": "modbus", "ModbusSource": "modbus",
+    "ModbusSink": "modbus", "AsyncModbusSource": "modbus", "AsyncModbusSink": "modbus",
+    "Register": "modbus",
 }
 
 __all__ = sorted(_NAMES)

@@ -27,6 +27,31 @@
     revert_after = 60              # the inverters' own revert timers (model 704), seconds
     on_exit = "safe"               # when the run ends: the safe set-point, or "hold" the last
 
+A plain Modbus device (no SunSpec map) names its holding registers instead::
+
+    [source]
+    type = "modbus"
+    host = "127.0.0.1"
+    port = 1502
+    unit_id = 1                    # or one per entry
+    addresses = [100, 101]         # one register (or two, for 32-bit types) per output
+    data_type = "uint16"           # int16, uint16, int32, uint32, float32; or one per entry
+    scale = 0.0001                 # value = raw * scale + offset; or one per entry
+    offset = 0.0
+
+    [sink]
+    type = "modbus"
+    host = "127.0.0.1"
+    port = 1502
+    unit_id = 1
+    addresses = [200, 202]
+    data_type = "int32"
+    scale = 0.001
+    lower = [-5.0, -5.0]           # hard limits, required
+    upper = [5.0, 5.0]
+    max_rate = 1.0
+    init = [[1, 199, 1]]           # [unit, address, value] written once before the first set-point
+
 An error names the key (``sink.max_rate must be a number > 0 or a list of numbers``).
 """
 
@@ -38,11 +63,17 @@ from typing import Any
 
 from ..errors import InvalidArgumentError
 
-__all__ = ["from_config", "SOURCE_KEYS", "SINK_KEYS"]
+__all__ = ["from_config", "SOURCE_KEYS", "SINK_KEYS", "MODBUS_SOURCE_KEYS", "MODBUS_SINK_KEYS"]
 
 _CONNECTION = {"type", "host", "port", "unit_ids", "timeout", "retries", "asyncio"}
 #: the keys of a ``[source]`` table of type "sunspec"
 SOURCE_KEYS = _CONNECTION | {"v_nominal", "phases"}
+#: the keys of a ``[source]`` table of type "modbus"
+MODBUS_SOURCE_KEYS = {"type", "host", "port", "timeout", "retries", "asyncio", "unit_id",
+                      "addresses", "data_type", "scale", "offset", "labels"}
+#: the keys of a ``[sink]`` table of type "modbus"
+MODBUS_SINK_KEYS = MODBUS_SOURCE_KEYS | {"lower", "upper", "max_rate", "safe_setpoint",
+                                         "stale_after", "init", "read_back", "on_exit"}
 #: the keys of a ``[sink]`` table of type "sunspec"
 SINK_KEYS = _CONNECTION | {"unit_scale", "p_min", "p_max", "q_min", "q_max", "max_rate",
                            "safe_setpoint", "stale_after", "read_back", "watchdog",
@@ -74,7 +105,8 @@ def _numbers(table: Mapping[str, Any], role: str, key: str, size: int) -> Any:
     return value
 
 
-def _connection(table: Mapping[str, Any], role: str) -> tuple[str, int, list[int], float, int]:
+def _connection(table: Mapping[str, Any], role: str,
+                ids: list[int] | None = None) -> tuple[str, int, list[int], float, int]:
     host = table.get("host", "127.0.0.1")
     if not isinstance(host, str) or not host:
         raise InvalidArgumentError(f"{role}.host must be a host name or address, got {host!r}")
@@ -83,7 +115,7 @@ def _connection(table: Mapping[str, Any], role: str) -> tuple[str, int, list[int
     port = table["port"]
     if isinstance(port, bool) or not isinstance(port, int) or not 0 < port <= 65535:
         raise InvalidArgumentError(f"{role}.port must be an int in 1..65535, got {port!r}")
-    ids = table.get("unit_ids")
+    ids = table.get("unit_ids") if ids is None else ids
     if not (isinstance(ids, list) and ids and all(isinstance(u, int) and not isinstance(u, bool)
                                                   and 1 <= u <= 247 for u in ids)
             and len(set(ids)) == len(ids)):
@@ -126,8 +158,10 @@ def from_config(table: Mapping[str, Any], *, role: str, problem: Any,
     if role not in ("source", "sink"):
         raise InvalidArgumentError(f"role must be 'source' or 'sink', got {role!r}")
     kind = table.get("type")
+    if kind == "modbus":
+        return _modbus(table, role, problem, shared)
     if kind != "sunspec":
-        raise InvalidArgumentError(f"{role}.type must be 'plant' or 'sunspec', got {kind!r}")
+        raise InvalidArgumentError(f"{role}.type must be 'plant', 'sunspec' or 'modbus', got {kind!r}")
     keys = SOURCE_KEYS if role == "source" else SINK_KEYS
     extra = sorted(set(table) - keys)
     if extra:
@@ -208,7 +242,8 @@ def from_config(table: Mapping[str, Any], *, role: str, problem: Any,
     return sink
 
 
-def _async_fleet(host: str, port: int, ids: list[int], timeout: float, retries: int) -> Any:
+def _async_fleet(host: str, port: int, ids: list[int], timeout: float, retries: int, *,
+                 cls: Any = None) -> Any:
     """An :class:`~feedbackopt.devices.fleet.AsyncSunSpecFleet`, checked now: connected and
     scanned in a loop of its own (outside a running loop) and closed again; the runner's
     loop connects it for the run."""
@@ -216,7 +251,7 @@ def _async_fleet(host: str, port: int, ids: list[int], timeout: float, retries: 
 
     from .fleet import AsyncSunSpecFleet
 
-    fleet = AsyncSunSpecFleet(host, port, ids, timeout=timeout, retries=retries)
+    fleet = (cls or AsyncSunSpecFleet)(host, port, ids, timeout=timeout, retries=retries)
     try:
         asyncio.get_running_loop()
     except RuntimeError:
@@ -228,3 +263,78 @@ def _async_fleet(host: str, port: int, ids: list[int], timeout: float, retries: 
 
         asyncio.run(probe())
     return fleet
+
+
+def _modbus(table: Mapping[str, Any], role: str, problem: Any, shared: dict[str, Any]) -> Any:
+    """A :class:`~feedbackopt.devices.modbus.ModbusSource` or ``ModbusSink`` (or asyncio)."""
+    from . import modbus as mb
+
+    keys = MODBUS_SOURCE_KEYS if role == "source" else MODBUS_SINK_KEYS
+    extra = sorted(set(table) - keys)
+    if extra:
+        raise InvalidArgumentError(f"{role}.{extra[0]} is not a key of {role}.type = 'modbus' "
+                                   f"(keys: {', '.join(sorted(keys - {'type'}))})")
+    size = problem.n_outputs if role == "source" else problem.n_inputs
+    what = "outputs" if role == "source" else "inputs"
+    addresses = table.get("addresses")
+    if not isinstance(addresses, list) or len(addresses) != size:
+        raise InvalidArgumentError(f"{role}.addresses must list one register per {what[:-1]}: the "
+                                   f"problem has {size} {what}, got {addresses!r}")
+    if "unit_id" not in table:
+        raise InvalidArgumentError(f"{role}.unit_id is required (a Modbus unit id, or one per entry)")
+    points = mb.registers(size, unit=table["unit_id"], addresses=addresses,
+                          data_type=table.get("data_type", "int16"), scale=table.get("scale", 1.0),
+                          offset=table.get("offset", 0.0), name=role)
+    labels = table.get("labels")
+    if labels is not None and not (isinstance(labels, list) and len(labels) == size
+                                   and all(isinstance(v, str) for v in labels)):
+        raise InvalidArgumentError(f"{role}.labels must be a list of {size} names, got {labels!r}")
+    ids = sorted({q.unit for q in points})
+    host, port, ids, timeout, retries = _connection(table, role, ids)
+    use_async = table.get("asyncio", False)
+    if not isinstance(use_async, bool):
+        raise InvalidArgumentError(f"{role}.asyncio must be true or false, got {use_async!r}")
+    key = f"modbus{'+asyncio' if use_async else ''}://{host}:{port}"
+    fleet: Any = shared.get(key)
+    if fleet is None:
+        if use_async:
+            fleet = _async_fleet(host, port, ids, timeout, retries, cls=mb.AsyncModbusTcp)
+        else:
+            fleet = mb.ModbusTcp(host, port, ids, timeout=timeout, retries=retries).connect()
+        shared[key] = fleet
+    clock = shared.get("clock")
+    if role == "source":
+        cls: Any = mb.AsyncModbusSource if use_async else mb.ModbusSource
+        made = cls(fleet, points, labels=labels, clock=clock)
+        shared[key + "#source"] = made
+        return made
+    for k in ("lower", "upper"):
+        if k not in table:
+            raise InvalidArgumentError(f"sink.{k} is required: the hard limits of the set-points")
+    limits = {k: _numbers(table, role, k, size) for k in ("lower", "upper", "max_rate")}
+    safe = _numbers(table, role, "safe_setpoint", size)
+    stale_after = _number(table, role, "stale_after")
+    source = shared.get(key + "#source")
+    if stale_after is not None and source is None:
+        raise InvalidArgumentError("sink.stale_after needs a [source] of type 'modbus' on the same "
+                                   "host and port (and the same asyncio)")
+    init = table.get("init", [])
+    if not (isinstance(init, list) and all(
+            isinstance(w, list) and len(w) == 3 and all(isinstance(v, int) and not isinstance(v, bool)
+                                                        for v in w) for w in init)):
+        raise InvalidArgumentError(f"sink.init must be a list of [unit, address, value], got {init!r}")
+    read_back = table.get("read_back", True)
+    on_exit = table.get("on_exit", "safe")
+    if not isinstance(read_back, bool) or on_exit not in ("safe", "hold"):
+        raise InvalidArgumentError("sink.read_back must be true or false and sink.on_exit 'safe' or "
+                                   f"'hold', got {read_back!r} and {on_exit!r}")
+    cls = mb.AsyncModbusSink if use_async else mb.ModbusSink
+    try:
+        sink = cls(fleet, points, safe_setpoint=safe, stale_after=stale_after,
+                   source=source if stale_after is not None else None,
+                   init=[tuple(w) for w in init], read_back=read_back, labels=labels,
+                   clock=clock, **limits)
+    except InvalidArgumentError as exc:
+        raise InvalidArgumentError(f"[sink]: {exc}") from exc
+    sink.fallback_on_close = on_exit == "safe"
+    return sink

@@ -26,7 +26,7 @@ from ..errors import InvalidArgumentError, MissingDependencyError, PlantError
 from ._map import BASE_ADDRESS, END_MODEL, SUNS, ModelLayout, decode, encode, layout, scaled
 
 __all__ = ["AsyncSunSpecFleet", "DeviceError", "ReadPoints", "ReadRegisters", "SunSpecFleet",
-           "WritePoint", "drive", "drive_async", "ratings_plan", "read_ratings"]
+           "WritePoint", "WriteRegisters", "drive", "drive_async", "ratings_plan", "read_ratings"]
 
 T = TypeVar("T")
 
@@ -42,6 +42,15 @@ class ReadRegisters:
     unit: int
     address: int
     count: int
+
+
+@dataclass(frozen=True)
+class WriteRegisters:
+    """Write raw holding registers of ``unit`` from ``address``; answer: None."""
+
+    unit: int
+    address: int
+    values: tuple[int, ...]
 
 
 @dataclass(frozen=True)
@@ -63,7 +72,7 @@ class WritePoint:
     raw: int
 
 
-Request = ReadRegisters | ReadPoints | WritePoint
+Request = ReadRegisters | WriteRegisters | ReadPoints | WritePoint
 #: a plan: yields requests, receives their answers, returns its result
 Plan = Generator[Request, Any, T]
 
@@ -165,6 +174,9 @@ def read_ratings(fleet: SunSpecFleet, unit: int) -> dict[str, float]:
 
 class _Fleet:
     """What both fleets share: arguments, the scanned maps, the points' addresses."""
+
+    #: whether :meth:`connect` scans each unit's SunSpec map (a plain Modbus device has none)
+    scans = True
 
     def __init__(self, host: str, port: int, unit_ids: Sequence[int], *, timeout: float = 1.0,
                  retries: int = 1, base_address: int = BASE_ADDRESS) -> None:
@@ -281,7 +293,7 @@ class SunSpecFleet(_Fleet):
                                        retries=self.retries)
         if not self._client.connect():
             raise DeviceError(f"cannot connect to {self.host}:{self.port}")
-        for uid in self.unit_ids:
+        for uid in self.unit_ids if self.scans else ():
             self.models[uid] = self.scan(uid)
             self._check_models(uid)
         return self
@@ -328,6 +340,8 @@ class SunSpecFleet(_Fleet):
         """Carry out one request of a plan (see :func:`drive`)."""
         if isinstance(request, ReadRegisters):
             return self.read_registers(request.unit, request.address, request.count)
+        if isinstance(request, WriteRegisters):
+            return self.write_registers(request.unit, request.address, request.values)
         if isinstance(request, ReadPoints):
             address, count, decoded = self._span(request)
             return decoded(self.read_registers(request.unit, address, count))
@@ -381,7 +395,7 @@ class AsyncSunSpecFleet(_Fleet):
             client.close()
             raise DeviceError(f"cannot connect to {self.host}:{self.port}")
         self._client, self._loop, self._alock = client, asyncio.get_running_loop(), asyncio.Lock()
-        for uid in self.unit_ids:
+        for uid in self.unit_ids if self.scans else ():
             self.models[uid] = await self._drive_connected(scan_plan(uid, self.base_address))
             self._check_models(uid)
         return self
@@ -455,6 +469,8 @@ class AsyncSunSpecFleet(_Fleet):
         """Carry out one request of a plan (see :func:`drive_async`)."""
         if isinstance(request, ReadRegisters):
             return await self.read_registers(request.unit, request.address, request.count)
+        if isinstance(request, WriteRegisters):
+            return await self.write_registers(request.unit, request.address, request.values)
         if isinstance(request, ReadPoints):
             address, count, decoded = self._span(request)
             return decoded(await self.read_registers(request.unit, address, count))
