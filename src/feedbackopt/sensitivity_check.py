@@ -275,6 +275,26 @@ def _sensitivity_at(plant: Any, sensitivity: Any, u: FloatArray) -> FloatArray:
     return mat
 
 
+def library_sensitivity(controller: Any) -> bool:
+    """Whether the controller's sensitivity is not the user's own: the plant's jacobian, or an
+    instance of a sensitivity model class of feedbackopt (``grid.PowerFlowSensitivity``).
+
+    Parameters
+    ----------
+    controller : Controller
+        The run's controller.
+
+    Returns
+    -------
+    bool
+        False for a function or an object of the user's, and for a constant matrix.
+    """
+    if getattr(controller, "_uses_plant_jacobian", False):
+        return True
+    jacobian = getattr(controller, "_jacobian", None)
+    return jacobian is not None and type(jacobian).__module__.startswith("feedbackopt.")
+
+
 def sensitivity_suggestion(controller: Any) -> str:
     """The hint a run's message gives when its sensitivity is the user's own callable.
 
@@ -293,10 +313,8 @@ def sensitivity_suggestion(controller: Any) -> str:
     str
         ``" If the sensitivity may be wrong, check it: ..."`` or ``""``.
     """
-    from .simulate import _sensitivity_is_plant
-
     user_callable = (getattr(controller, "_jacobian", None) is not None
-                     and not _sensitivity_is_plant(controller))
+                     and not library_sensitivity(controller))
     if not user_callable:
         return ""
     return (" The sensitivity is a callable of your own: if it may be wrong, compare it with "

@@ -35,6 +35,7 @@ from .errors import (
     SolverError,
 )
 from .result import FAILURE_STATUSES, Result, Status
+from .sensitivity_check import library_sensitivity
 
 FloatArray = NDArray[np.float64]
 Callback = Callable[[int, FloatArray, FloatArray, StepInfo], Any]
@@ -434,17 +435,8 @@ class _Loop:
 
 
 def _sensitivity_is_plant(controller: Any) -> bool:
-    """Whether the controller uses the plant's own jacobian or a sensitivity model of this
-    library (e.g. the grid's ``PowerFlowSensitivity``): no user callable to suspect."""
-    if getattr(controller, "_uses_plant_jacobian", False):
-        return True
-    return _library_model(getattr(controller, "_jacobian", None))
-
-
-def _library_model(jacobian: Any) -> bool:
-    """Whether ``jacobian`` is an instance of a sensitivity model class of feedbackopt (such as
-    ``grid.PowerFlowSensitivity``), not a function or an object of the user's."""
-    return jacobian is not None and type(jacobian).__module__.startswith("feedbackopt.")
+    """Whether no user callable is to suspect (see ``sensitivity_check.library_sensitivity``)."""
+    return library_sensitivity(controller)
 
 
 def _costs(problem: Any, u: FloatArray, y: FloatArray) -> tuple[FloatArray, str]:
