@@ -37,7 +37,17 @@ class DeviceError(PlantError):
 
 @dataclass(frozen=True)
 class ReadRegisters:
-    """Read ``count`` holding registers of ``unit`` from ``address``; answer: list of int."""
+    """Read ``count`` holding registers of ``unit`` from ``address``; answer: list of int.
+
+    Attributes
+    ----------
+    unit : int
+        Modbus unit id.
+    address : int
+        The first register.
+    count : int
+        How many registers.
+    """
 
     unit: int
     address: int
@@ -46,7 +56,17 @@ class ReadRegisters:
 
 @dataclass(frozen=True)
 class WriteRegisters:
-    """Write raw holding registers of ``unit`` from ``address``; answer: None."""
+    """Write raw holding registers of ``unit`` from ``address``; answer: None.
+
+    Attributes
+    ----------
+    unit : int
+        Modbus unit id.
+    address : int
+        The first register.
+    values : tuple of int
+        The registers' new contents.
+    """
 
     unit: int
     address: int
@@ -55,7 +75,17 @@ class WriteRegisters:
 
 @dataclass(frozen=True)
 class ReadPoints:
-    """Read points of a model in one request spanning them; answer: ``{name: raw value}``."""
+    """Read points of a model in one request spanning them; answer: ``{name: raw value}``.
+
+    Attributes
+    ----------
+    unit : int
+        Modbus unit id.
+    model : int
+        SunSpec model id (scanned on the unit).
+    names : tuple of str
+        The points' names.
+    """
 
     unit: int
     model: int
@@ -64,7 +94,19 @@ class ReadPoints:
 
 @dataclass(frozen=True)
 class WritePoint:
-    """Write one point's raw value; answer: None."""
+    """Write one point's raw value; answer: None.
+
+    Attributes
+    ----------
+    unit : int
+        Modbus unit id.
+    model : int
+        SunSpec model id.
+    name : str
+        The point (read-write).
+    raw : int
+        Its raw (unscaled) value.
+    """
 
     unit: int
     model: int
@@ -145,7 +187,18 @@ _RATINGS = ("WMaxRtg", "VAMaxRtg", "VarMaxInjRtg", "VarMaxAbsRtg", "VNomRtg", "W
 
 
 def ratings_plan(unit: int) -> Plan[dict[str, float]]:
-    """Model 702 (DER capacity) of a unit, scaled (the plan of :func:`read_ratings`)."""
+    """Model 702 (DER capacity) of a unit, scaled (the plan of :func:`read_ratings`).
+
+    Parameters
+    ----------
+    unit : int
+        The unit id.
+
+    Returns
+    -------
+    generator
+        A plan returning what :func:`read_ratings` returns.
+    """
     raw = yield ReadPoints(unit, 702, _RATINGS)
     sf = {"W": raw["W_SF"], "VA": raw["VA_SF"], "Var": raw["Var_SF"], "V": raw["V_SF"]}
     kind = {"WMaxRtg": "W", "WMax": "W", "VAMaxRtg": "VA", "VarMaxInjRtg": "Var",
@@ -365,7 +418,14 @@ class SunSpecFleet(_Fleet):
 class AsyncSunSpecFleet(_Fleet):
     """:class:`SunSpecFleet` over pymodbus' ``AsyncModbusTcpClient``: every request awaited.
 
-    The parameters are :class:`SunSpecFleet`'s. The connection belongs to the event loop
+    Parameters
+    ----------
+    host, port, unit_ids, timeout, retries, base_address
+        As :class:`SunSpecFleet`.
+
+    Notes
+    -----
+    The connection belongs to the event loop
     that opened it: :meth:`ensure_connected` (awaited by :func:`drive_async` before each
     plan) connects and scans in the running loop if the fleet is not connected there yet,
     so a fleet made outside any loop (by ``feedbackopt online``) connects inside the

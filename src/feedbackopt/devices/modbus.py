@@ -52,15 +52,24 @@ _log = logging.getLogger(__name__)
 class ModbusTcp(SunSpecFleet):
     """A Modbus TCP connection to plain devices (no SunSpec map is scanned).
 
-    The parameters are :class:`~feedbackopt.devices.fleet.SunSpecFleet`'s; ``unit_ids`` are
-    the unit ids the registers use.
+    Parameters
+    ----------
+    host, port, unit_ids, timeout, retries, base_address
+        As :class:`~feedbackopt.devices.fleet.SunSpecFleet` (``unit_ids``: the unit ids the
+        registers use; ``base_address`` is not used).
     """
 
     scans = False
 
 
 class AsyncModbusTcp(AsyncSunSpecFleet):
-    """:class:`ModbusTcp` over pymodbus' asyncio client (connected in the running loop)."""
+    """:class:`ModbusTcp` over pymodbus' asyncio client (connected in the running loop).
+
+    Parameters
+    ----------
+    host, port, unit_ids, timeout, retries, base_address
+        As :class:`ModbusTcp`.
+    """
 
     scans = False
 
@@ -217,7 +226,15 @@ class ModbusSource(_SourceCore):
 
 
 class AsyncModbusSource(_SourceCore):
-    """:class:`ModbusSource` over an :class:`AsyncModbusTcp`: ``await read() -> y``."""
+    """:class:`ModbusSource` over an :class:`AsyncModbusTcp`: ``await read() -> y``.
+
+    Parameters
+    ----------
+    fleet : AsyncModbusTcp
+        Connected or not (it connects in the loop of the first read).
+    points, labels, clock
+        As :class:`ModbusSource`.
+    """
 
     async def read(self) -> FloatArray:
         """The outputs, NaN where a register did not answer."""
@@ -358,7 +375,16 @@ class ModbusSink(_SinkCore):
 
 
 class AsyncModbusSink(_SinkCore):
-    """:class:`ModbusSink` over an :class:`AsyncModbusTcp`: ``await write(u) -> applied u``."""
+    """:class:`ModbusSink` over an :class:`AsyncModbusTcp`: ``await write(u) -> applied u``.
+
+    Parameters
+    ----------
+    fleet : AsyncModbusTcp
+        Connected or not (it connects in the loop of the first write).
+    points, lower, upper, max_rate, safe_setpoint, stale_after, source, init, read_back, \
+labels, clock
+        As :class:`ModbusSink`.
+    """
 
     async def write(self, u: Any) -> FloatArray:
         """Send ``u`` through the guard; return what the device applied."""
