@@ -182,7 +182,7 @@ def measure(path: Path, steps: int) -> dict[str, Any]:
 
 
 def measure_factorized(path: Path, steps: int, tol: float = 1e-6, facets: int = 32,
-                       structured: bool = True) -> dict[str, Any]:
+                       structured: bool = True, defaults: bool = False) -> dict[str, Any]:
     """The closed loop on the factorized path from the start state, in its own process.
 
     The issue's problem (``grid_problem(plant, v_min=0.95, v_max=1.05, max_loading=1.0,
@@ -192,6 +192,9 @@ def measure_factorized(path: Path, steps: int, tol: float = 1e-6, facets: int = 
     (``time.process_time``: what a loaded machine inflates least). ``structured``: the
     working-set QP in the reduced space of the capability polygons
     (:mod:`feedbackopt._qp.structured`), or DAQP on the working set as it is.
+    ``defaults``: ``ProjectedGradient(problem)`` as a user writes it (the step-size
+    safeguard, the plant's own factorized sensitivity, an infeasible step an error)
+    instead of alpha 0.5 with ``on_infeasible="relax"``.
 
     ``ProjectedGradient`` with ``PowerFlowSensitivity(plant, factorized=True)``: per step
     one power flow, one sparse LU (the sensitivity), the adjoint rows of the working set,
@@ -242,8 +245,12 @@ def measure_factorized(path: Path, steps: int, tol: float = 1e-6, facets: int = 
     factorize = timed("factorize", sens)
     plant_apply = plant.apply
     plant.apply = timed("power_flow", plant_apply)  # type: ignore[method-assign]
-    ctrl = fo.ProjectedGradient(problem, 0.5, sensitivity=lambda u: TimedOperator(factorize(u)),
-                                on_infeasible="relax")
+    if defaults:  # (the plant's own sensitivity is this factorized one, timed here)
+        ctrl = fo.ProjectedGradient(problem, sensitivity=lambda u: TimedOperator(factorize(u)))
+    else:
+        ctrl = fo.ProjectedGradient(problem, 0.5,
+                                    sensitivity=lambda u: TimedOperator(factorize(u)),
+                                    on_infeasible="relax")
     ctrl.step = timed("step", ctrl.step)  # type: ignore[method-assign]
     u_start = problem.input_set.project(plant.initial_input())
     marks: list[tuple[float, ...]] = []
@@ -264,7 +271,8 @@ def measure_factorized(path: Path, steps: int, tol: float = 1e-6, facets: int = 
     out: dict[str, Any] = {
         "buses": plant.n_buses, "inputs": plant.n_inputs, "outputs": plant.n_outputs,
         "input_rows": problem.input_set.n_rows, "ms_problem": ms_problem,
-        "structured": structured, "steps": res.n_steps, "status": res.status,
+        "structured": structured, "defaults": defaults, "steps": res.n_steps,
+        "status": res.status,
         "ms_step_mean": float(mean[0]), "ms_step_median_steady": float(steady[0]),
         "cpu_ms_step_mean": float(mean[1]), "cpu_ms_step_median_steady": float(steady[1]),
         "ms_first_step": float(d[0, 0]) if len(d) else float("nan"),
@@ -365,7 +373,8 @@ def _fact_line(net: str, f: dict[str, Any], label: str) -> str:
 def _tables(rows: list[dict[str, Any]], args: argparse.Namespace) -> None:
     print(f"SimBench nets, PV x {args.pv_scale:g}, power-grid-model, BLAS threads 1, "
           f"grid_problem(v 0.95-1.05, loading 1.0, {args.facets}-facet capability polygons), "
-          f"ProjectedGradient(alpha 0.5) from the start state until tol {args.tol:g} (at most "
+          f"ProjectedGradient({'its defaults' if args.defaults else 'alpha 0.5'}) from the "
+          f"start state until tol {args.tol:g} (at most "
           f"{args.steps} steps), sensitivity updated every step\n")
     print("**Factorized** (`PowerFlowSensitivity(plant, factorized=True)`): the mean per step "
           "over the whole run (first step included) is the headline; beside it the median of "
@@ -421,6 +430,9 @@ def main() -> int:
     parser.add_argument("--facets", type=int, default=32, help="capability polygon facets")
     parser.add_argument("--qp", choices=("both", "structured", "daqp"), default="both",
                         help="the working-set QP: structured, DAQP as it is, or both side by side")
+    parser.add_argument("--defaults", action="store_true",
+                        help="ProjectedGradient(problem) with its defaults (step-size safeguard, "
+                             "infeasible steps raise) instead of alpha 0.5 and relax")
     parser.add_argument("--dense-steps", type=int, default=10, help="steps of the dense path")
     parser.add_argument("--timeout", type=float, default=3600.0, help="seconds per net and path")
     parser.add_argument("--dense-max-buses", type=int, default=10**9,
@@ -442,10 +454,12 @@ def main() -> int:
         return 0
     if args._factorized:
         print(json.dumps(measure_factorized(Path(args._factorized), args.steps, args.tol,
-                                            args.facets, bool(args._structured))))
+                                            args.facets, bool(args._structured),
+                                            args.defaults)))
         return 0
     rows: list[dict[str, Any]] = []
-    opts = ["--steps", str(args.steps), "--tol", str(args.tol), "--facets", str(args.facets)]
+    opts = ["--steps", str(args.steps), "--tol", str(args.tol), "--facets", str(args.facets),
+            *(["--defaults"] if args.defaults else [])]
     with tempfile.TemporaryDirectory() as tmp:
         for code in args.nets:
             path = Path(tmp) / f"{code}.pkl"
@@ -482,7 +496,10 @@ def main() -> int:
                           "factorized_daqp": [{"net": r["net"], **r.get("factorized_daqp", {})}
                                               for r in rows],
                           "dense": [{"net": r["net"], **r.get("dense", {})} for r in rows]},
-                  notes=f"PV x {args.pv_scale:g}, power-grid-model, BLAS threads 1, from the "
+                  notes=f"PV x {args.pv_scale:g}, power-grid-model, BLAS threads 1, "
+                        f"ProjectedGradient("
+                        f"{'problem) with its defaults' if args.defaults else 'alpha 0.5, relax)'}"
+                        ", from the "
                         f"start state until tol {args.tol:g} (at most {args.steps} steps); ms "
                         "per step: the mean over the whole run (ms_step_mean, the headline), "
                         "the median of steady steps beside it (ms_step_median_steady)")

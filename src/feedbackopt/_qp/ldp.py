@@ -25,8 +25,11 @@ __all__ = ["LDP_MAX_ITER", "ldp_active_set", "solve_ldp"]
 
 def solve_ldp(c: FloatArray, amat: FloatArray, lower: FloatArray, upper: FloatArray,
                   n_z: int, start_bounds: FloatArray | None, start_rows: FloatArray | None,
-                  n_sel: int) -> tuple[FloatArray, FloatArray] | None:
-    """The LDP ``min 1/2 |z|^2 + c'z`` on bounds and rows: :func:`ldp_active_set`, else DAQP."""
+                  n_sel: int, stats: dict[str, int] | None = None
+                  ) -> tuple[FloatArray, FloatArray] | None:
+    """The LDP ``min 1/2 |z|^2 + c'z`` on bounds and rows: :func:`ldp_active_set`, else DAQP.
+
+    ``stats``, if given, counts the solves that went to DAQP (key ``"daqp"``)."""
     m = amat.shape[0]
     sb = np.zeros(n_z) if start_bounds is None else np.sign(start_bounds)
     sr = np.zeros(m)
@@ -35,6 +38,8 @@ def solve_ldp(c: FloatArray, amat: FloatArray, lower: FloatArray, upper: FloatAr
     got = ldp_active_set(c, lower[:n_z], upper[:n_z], amat, lower[n_z:], upper[n_z:], sb, sr)
     if got is not None:
         return got[0], np.concatenate((got[1], got[2]))
+    if stats is not None:
+        stats["daqp"] = stats.get("daqp", 0) + 1
     daqp = _import_daqp()
     sense = np.zeros(lower.size, dtype=np.intc)
     kwargs: dict[str, Any] = dict(_DAQP_SETTINGS)

@@ -104,6 +104,8 @@ class SeparableQP:
         # faces: up to two constraint handles per unit (-1: none); a handle h < 2n is the
         # bound of variable h // 2 (h % 2: 1 upper, 0 lower); h >= 2n the row (h - 2n) // 2
         self.face = np.full((n_units, 2), -1, np.intp)
+        #: how the last solve went: inner LDP solves (``"ldp"``), those DAQP took (``"daqp"``)
+        self.last_stats: dict[str, int] = {"ldp": 0, "daqp": 0}
         self._sb_var = np.zeros(n)  # last active side of each variable's bound when free
         self._st_unit = np.zeros(n_units)  # and of each 1-dof unit's interval
 
@@ -157,6 +159,7 @@ class SeparableQP:
         :data:`MAX_ROUNDS` rounds: the caller then solves the full QP its own way.
         """
         n = self.n
+        self.last_stats = {"ldp": 0, "daqp": 0}
         cons = self._all_constraints(lb, ub, lo_g, hi_g)
         scale = 1.0 + float(np.max(np.abs(cons[4]), initial=0.0))
         if self.face.max(initial=-1) < 0:
@@ -168,8 +171,9 @@ class SeparableQP:
             free_units = red.free_unit
             sel = np.flatnonzero(selected & free_units[np.maximum(self.row_unit, 0)]
                                  & (self.row_unit >= 0))
+            self.last_stats["ldp"] += 1
             sol = _solve_reduced(red, f, self.gen, sel, lo_g, hi_g, rows, lo_r, hi_r,
-                                 self._bound_start(red), start_rows)
+                                 self._bound_start(red), start_rows, self.last_stats)
             if sol is None:  # infeasible with the faces held (or DAQP failed)
                 held = self.face[self.face >= 0]
                 if not held.size:
@@ -460,7 +464,8 @@ def _add_handle(lam_b: FloatArray, lam_g: FloatArray, n: int, h: IntArray, nu: F
 
 def _solve_reduced(red: _Reduced, f: FloatArray, gen: Any, sel: IntArray, lo_g: FloatArray,
                    hi_g: FloatArray, rows: FloatArray, lo_r: FloatArray, hi_r: FloatArray,
-                   start_bounds: FloatArray | None, start_rows: FloatArray | None
+                   start_bounds: FloatArray | None, start_rows: FloatArray | None,
+                   stats: dict[str, int] | None = None
                    ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray] | None:
     """DAQP on the reduced QP; (x, z-bound, selected-facet and dense-row multipliers)."""
     zm = red.z
@@ -486,7 +491,7 @@ def _solve_reduced(red: _Reduced, f: FloatArray, gen: Any, sel: IntArray, lo_g: 
     amat = np.vstack((gz, rz))
     lower = np.concatenate((red.zlo, glo, lo_r - r0))
     upper = np.concatenate((red.zhi, ghi, hi_r - r0))
-    z_lam = solve_ldp(fz, amat, lower, upper, n_z, start_bounds, start_rows, sel.size)
+    z_lam = solve_ldp(fz, amat, lower, upper, n_z, start_bounds, start_rows, sel.size, stats)
     if z_lam is None:
         return None
     z, lam = z_lam

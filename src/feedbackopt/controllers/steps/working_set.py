@@ -68,6 +68,13 @@ MAX_ROUNDS = 200
 STRUCTURED = True
 #: ... from this many inputs on (below, DAQP on the working set costs less than the reduction)
 STRUCTURED_MIN_INPUTS = 500
+#: ... on a step after one whose constraint generation took at most this many rounds (while
+#: the working set still moves, its faces and rows change from round to round and its
+#: reduced QPs grow to thousands of rows: on 1-MVLV-urban-all-0-sw with PV x 8 it cost 1.4-2x
+#: DAQP's time on the early steps, a third of it in steady state)
+STRUCTURED_MAX_ROUNDS = 2
+#: after attempts that gave no answer the structured QP waits 1, 2, 4, ... steps, at most this
+STRUCTURED_BACKOFF_MAX = 32
 
 
 class WorkingSetQP:
@@ -157,6 +164,8 @@ class WorkingSetQP:
         self._last_relaxed = False
         self._metric_checked: Any = None
         self._metric_is_eye = False
+        self._struct_next = 0  # the structured QP is tried again from this step on
+        self._struct_backoff = 1
 
     def clip_to_bounds(self, u: FloatArray) -> FloatArray:
         """``u`` clipped to the simple bounds (the single-variable rows of U), in place."""
@@ -378,6 +387,8 @@ class WorkingSetQP:
             return None
         if self._last_relaxed:  # the last step's QP was infeasible: this one likely too, and
             return None  # the structured solver proves that no faster than DAQP
+        if self._step < self._struct_next or self.last_rounds > STRUCTURED_MAX_ROUNDS:
+            return None  # backing off after failed attempts (see below); or not settled
         if self._structured is None:
             from ..._qp.structured import SeparableQP
 
@@ -403,8 +414,14 @@ class WorkingSetQP:
                            "from now on", type(exc).__name__, exc)
             self._structured = False
             return None
+        # an attempt that gave no answer costs DAQP's work on top of its own: leave the rest
+        # of this step and the next 1, 2, 4, ... (at most STRUCTURED_BACKOFF_MAX) steps to
+        # DAQP; an answer resets that
         if sol is None:
+            self._struct_next = self._step + self._struct_backoff
+            self._struct_backoff = min(2 * self._struct_backoff, STRUCTURED_BACKOFF_MAX)
             return None
+        self._struct_backoff = 1
         act = np.union1d(w_in, np.flatnonzero(sol.lam_gen)).astype(np.intp)
         return {"w": sol.x, "bounds": sol.lam_bounds, "in": sol.lam_gen[act] * s_g[act],
                 "out": sol.lam_rows, "slack": None, "w_in": act}
