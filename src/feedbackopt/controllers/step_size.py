@@ -23,13 +23,14 @@ predicted with what the plant then showed:
   met does not (nor does a violated row corrected by more than predicted).
 
 A disagreeing step shrinks the scale ``s`` of the step by ``shrink``; ``patience``
-agreeing steps in a row grow it by ``grow``, up to 1. The scale multiplies both parts of the
-step: ``alpha = s alpha_0`` for the gradient part, and ``beta = s`` for the correction of a
-violated row. The latter matters: the QP's row ``C(y + alpha J w) <= d`` asks a violated row to
-be corrected *in one step whatever alpha is*, so a smaller alpha alone cannot damp a violation
-that the linearization over-corrects (the cycles of a transformer loading seen on SimBench
-nets); the damped row ``C(y + alpha J w) <= d + (1 - beta) max(0, C y - d)`` corrects the
-fraction ``beta`` per step. With ``beta > 0`` a fixed point (``w = 0``) still needs ``C y <= d``,
+agreeing steps in a row grow it by ``grow``, up to 1 (past it for a cost without curvature,
+see below). The scale multiplies both parts of the step: ``alpha = s alpha_0`` for the
+gradient part, and ``beta = s`` for the correction of a violated row. The latter matters:
+the QP's row ``C(y + alpha J w) <= d`` asks a violated row to be corrected *in one step
+whatever alpha is*, so a smaller alpha alone cannot damp a violation that the linearization
+over-corrects (the cycles of a transformer loading seen on SimBench nets); the damped row
+``C(y + alpha J w) <= d + (1 - beta) max(0, C y - d)`` corrects the fraction ``beta`` per
+step. With ``beta > 0`` a fixed point (``w = 0``) still needs ``C y <= d``,
 so fixed points stay the KKT points of Theorem 3.
 
 A step QP that is infeasible (no input in U meets a violated row's linearization) is solved
@@ -45,7 +46,12 @@ The first step size ``alpha_0`` comes from the model, before the plant is touche
 curvature ``L^`` of ``u -> Phi(u, y + J (u - u_0))`` along the first gradient direction
 (two gradient evaluations), ``alpha_0 = 1 / L^`` (the classic safe step of an ``L``-smooth
 cost, half of Lemma 5's bound without output terms); for a cost with no curvature along that
-direction, the step that moves a tenth of the input set's diameter.
+direction, the step that moves a tenth of the input set's diameter. That step is a guess, not a
+bound, so for such a cost the scale may grow past 1 while steps agree (up to ``1e3``): on a
+linear cost (a curtailment price) the projected gradient slides along a face of nearly equal
+marginal costs at a speed proportional to alpha, and a capped alpha crawls there for thousands
+of steps (a SimBench MV net at a linear curtailment cost against pandapower's AC OPF:
+``benchmarks/bench_opf_reference.py``, docs/opf_reference.md).
 """
 
 from __future__ import annotations
@@ -63,6 +69,9 @@ from ..errors import InfeasibleStepError, InvalidArgumentError, InvalidTypeError
 FloatArray = NDArray[np.float64]
 
 __all__ = ["AdaptiveStepSize", "as_step_size"]
+
+#: How far past alpha_0 the scale may grow when alpha_0 is the input set's guess (no curvature)
+FLAT_COST_SCALE_LIMIT = 1e3
 
 
 def _number(value: Any, name: str, *, low: float, high: float, low_open: bool = True,
@@ -130,6 +139,7 @@ class AdaptiveStepSize:
     scale: float = field(default=1.0, init=False)
     beta_scale: float = field(default=1.0, init=False)
     _scale_cap: float = field(default=1.0, init=False, repr=False)
+    _scale_limit: float = field(default=1.0, init=False, repr=False)
     _beta_scale_cap: float = field(default=1.0, init=False, repr=False)
     _scale_held: int = field(default=0, init=False, repr=False)
     _beta_scale_held: int = field(default=0, init=False, repr=False)
@@ -167,6 +177,7 @@ class AdaptiveStepSize:
         """Forget the run: scale 1, alpha_0 re-estimated at the next first step."""
         self.scale = self.beta_scale = 1.0
         self._scale_cap = self._beta_scale_cap = 1.0
+        self._scale_limit = 1.0  # FLAT_COST_SCALE_LIMIT when alpha_0 is the set's guess
         self._scale_held = self._beta_scale_held = 0
         self.alpha0 = self.initial
         self.at_floor = 0
@@ -220,6 +231,7 @@ class AdaptiveStepSize:
                 alpha0 = 1.0 / curv
             elif math.isfinite(diameter) and diameter > 0:
                 alpha0 = 0.1 * diameter / norm
+                self._scale_limit = FLAT_COST_SCALE_LIMIT  # a guess, not a bound: may grow
         if not (math.isfinite(alpha0) and alpha0 > 0):
             alpha0 = 1.0
         self.alpha0 = alpha0
@@ -312,7 +324,8 @@ class AdaptiveStepSize:
             setattr(self, held, getattr(self, held) + 1)
             if getattr(self, held) >= 4:
                 setattr(self, held, 0)
-                setattr(self, cap, min(1.0, ceiling * self.grow))
+                limit = self._scale_limit if name == "scale" else 1.0  # beta is a fraction
+                setattr(self, cap, min(limit, ceiling * self.grow))
 
 
 def as_step_size(step_size: Any) -> float | AdaptiveStepSize:
