@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import json
+import re
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -195,3 +197,21 @@ def test_grid_problem_names_its_own_arguments_not_the_box_inside() -> None:
         assert "lower" not in str(exc.value) and "upper" not in str(exc.value)
     problem = grid.grid_problem(plant, v_max=1.04)
     assert problem.output_set.upper[0] == pytest.approx(1.04)
+
+
+@pytest.mark.parametrize(("kwargs", "names"), [
+    ({"step_size": 1e-300}, "step_size = 1e-300 is outside [1e-12, 1e12]"),
+    ({"step_size": 1e200}, "step_size = 1e+200 is outside [1e-12, 1e12]"),
+    ({"step_size": 0.1, "metric": 1e300 * np.eye(2)},
+     "the metric's diagonal = 1e+300 is outside [1e-12, 1e12]"),
+])
+def test_an_extreme_step_size_or_metric_is_said_at_construction(kwargs: dict, names: str) -> None:
+    # from the feasible start such a step does not move u (or clips it into a corner), and the
+    # run reads as converged: the construction says why it cannot be trusted
+    ex = haberle2021.make()
+    with pytest.warns(UserWarning, match=re.escape(names)):
+        fo.ProjectedGradient(ex.problem, sensitivity=haberle2021.jacobian, **kwargs)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        fo.ProjectedGradient(ex.problem, 1e-12, sensitivity=haberle2021.jacobian,
+                             metric=1e12 * np.eye(2))  # the edges are fine

@@ -156,6 +156,19 @@ def take_deprecated_positional(
     return out
 
 
+def warn_extreme_scale(name: str, small: float, big: float) -> None:
+    """Warn when a step size (or a metric's diagonal, ``small`` to ``big``) lies outside
+    [1e-12, 1e12]: the step ``alpha G^-1 ...`` may then vanish in u's floating point, so
+    that a run reads as converged where u only did not move, or leave the QP no digits."""
+    if 1e-12 <= small and big <= 1e12:
+        return
+    warnings.warn(
+        f"{name} = {small:.3g}{'' if small == big else f' .. {big:.3g}'} is outside "
+        "[1e-12, 1e12]: the step may vanish in u's floating-point resolution (a run then "
+        "reads as converged where u only did not move) or leave the step QP no digits; "
+        f"rescale {name} or the problem", UserWarning, stacklevel=3)
+
+
 class Controller(ABC):
     """Base class: a controller maps (current input, measured output) to the next input.
 
@@ -209,6 +222,7 @@ class Controller(ABC):
             )
         self.problem = problem
         self.step_size = check_positive(step_size, "step_size")
+        warn_extreme_scale("step_size", self.step_size, self.step_size)
         p, n = problem.n_inputs, problem.n_outputs
         self._constant_jacobian: FloatArray | None = None
         self._jacobian: Callable[[FloatArray], ArrayLike] | None = None

@@ -31,6 +31,7 @@ from .base import (
     StepInfo,
     make_step_info,
     take_deprecated_positional,
+    warn_extreme_scale,
 )
 from .registry import register_controller
 from .step_size import AdaptiveStepSize, as_step_size, guarded_step
@@ -182,6 +183,8 @@ class ProjectedGradient(Controller):
             self._metric = None
         else:
             self._metric = check_spd(as_matrix(metric, "metric", shape=(p, p)), "metric")
+            diag = np.abs(np.asarray(self._metric.diagonal(), dtype=float))
+            warn_extreme_scale("the metric's diagonal", float(diag.min()), float(diag.max()))
         inp = problem.input_set
         self._input_is_box = inp.is_box
         self._n_in_rows = 0 if self._input_is_box else inp.n_rows
