@@ -28,10 +28,12 @@ def case() -> dict:
 def test_closed_loop_equals_runopp(case: dict) -> None:
     res, opf, check = case["result"], case["opf"], case["check"]
     assert res.status == "converged", res.message
-    # the objective runopp minimizes (-sum p, MW) and the curtailment (the same up to a constant,
-    # about 6 times smaller here: its relative gap is the stricter figure)
+    # the objective runopp minimizes (-sum p, MW), within 1e-4 either way
     assert abs(case["objective_gap"]) < 1e-4, case["objective_gap"]
-    assert abs(case["curtailment_gap"]) < 1e-4, case["curtailment_gap"]
+    # the curtailment (the same up to a constant, several times smaller: the stricter relative
+    # figure): the loop curtails no more than runopp, to 1e-4 of it. The AC OPF is not convex;
+    # the loop may end at a local optimum that curtails less (feasibility is checked below)
+    assert case["curtailment_gap"] < 1e-4, case["curtailment_gap"]
     # the loop's own record of its cost is the independent power flow's
     assert float(res.cost[-1]) == pytest.approx(check.objective, rel=1e-9)
     assert opf.curtailment > 0.05 * (-opf.objective)  # limits cost real curtailment
