@@ -199,6 +199,9 @@ def test_grid_plot_of_an_infeasible_start_shows_the_start():
     (vmax,) = [ln for ln in fig.axes[1].get_lines() if ln.get_label() == "max |V|"]
     assert vmax.get_marker() == "o" and np.isfinite(vmax.get_ydata()).all()
     assert np.asarray(vmax.get_ydata())[0] == pytest.approx(np.max(res.y[0, plant.voltage_slice]))
+    # simple_example has lines only; their limits sit on the line-end rows (line_ends=True)
+    (limit,) = [ln for ln in fig.axes[2].get_lines() if ln.get_linestyle() == "--"]
+    assert limit.get_ydata()[0] == pytest.approx(1.0) and limit.get_label() == "limit (100 %)"
 
 
 def test_grid_cli_plot_draws_the_flags_limits(tmp_path, capsys, monkeypatch):

@@ -93,7 +93,10 @@ def plot_grid_run(result: Result, plant: GridPlant, *, problem: Problem | None =
     if limits is not None:
         lo = _tightest(limits["lower"][plant.voltage_slice], low=True)
         hi = _tightest(limits["upper"][plant.voltage_slice], low=False)
-        load = _tightest(limits["upper"][branch], low=False)
+        upper = limits["upper"][branch]
+        if plant.line_end_slice is not None:  # lines limited at their two ends (line_ends)
+            upper = np.concatenate([upper, limits["upper"][plant.line_end_slice]])
+        load = _tightest(upper, low=False)
     else:
         lo = float(np.max(plant.v_min) if v_min is None else np.max(v_min))
         hi = float(np.min(plant.v_max) if v_max is None else np.min(v_max))
