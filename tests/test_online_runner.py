@@ -54,6 +54,8 @@ class Faulty:
             y = np.full_like(y, f.get("wild_value", 50.0))
         if k in f.get("raise", ()):
             raise OSError("connection reset")
+        if k in f.get("timeout", ()):
+            raise TimeoutError("the device's own timeout")
         if k in f.get("short", ()):
             return y[:0]
         return y
@@ -155,6 +157,15 @@ def test_late_measurement_holds_the_set_point(example):
     np.testing.assert_allclose(res.u_requested, replay_steps(example, res), atol=1e-12)
     assert [e[0] for e in res.events] == [3, 4]
     assert "read_timeout = 0.5" in res.events[0][3]
+
+
+def test_a_source_timing_out_by_itself_is_late_without_read_timeout(example):
+    clock = online.SimulatedClock()
+    dev = Faulty(example.plant, clock, timeout=(2,))
+    res = run(example, dev, n_steps=6)  # no read_timeout: the source's TimeoutError counts
+    assert res.status == "max_steps" and res.faults["late"] == 1 and res.n_faults == 1
+    assert res.events[0][0] == 2 and "the device's own timeout" in res.events[0][3]
+    assert res.n_steps == 5
 
 
 def test_async_read_is_cut_off_at_the_timeout_on_a_wall_clock(example):

@@ -66,10 +66,10 @@ def configured(tmp_path, port, **replace):
 def test_the_example_config_runs_to_converged_against_the_fleet(tmp_path, server, truth, model,
                                                                 capsys, use_async):
     replace = {}
-    if use_async:  # the asyncio client, awaited in the runner's loop (no watchdog thread),
-        # and the last set-point kept at the end
+    if use_async:  # the asyncio client, awaited in the runner's loop (the watchdog a task of
+        # it), and the last set-point kept at the end
         replace = {"retries = 0\n\n[sink]": "retries = 0\nasyncio = true\n\n[sink]",
-                   "watchdog = 10.0": 'asyncio = true\non_exit = "hold"\n# watchdog = 10.0'}
+                   "watchdog = 10.0": 'asyncio = true\non_exit = "hold"\nwatchdog = 10.0'}
     assert main(["online", configured(tmp_path, server.port, **replace)]) == 0
     out = capsys.readouterr()
     line = out.out.strip()
@@ -113,7 +113,7 @@ def test_the_example_config_runs_to_converged_against_the_fleet(tmp_path, server
     ({'example = "sunspec-demo"': 'example = "sunspec-demo"\nfacets = 8'},
      "problem.facets does not apply to problem.example = 'sunspec-demo'"),
     ({"revert_after = 30": 'revert_after = 30\non_exit = "off"'}, "sink.on_exit must be"),
-    ({"watchdog = 10.0": "asyncio = true\nwatchdog = 10.0"}, "sink.watchdog needs sink.asyncio"),
+    ({"watchdog = 10.0": "watchdog = -1.0"}, "sink.watchdog must be a number > 0"),
     ({"retries = 0\n\n[sink]": "retries = 0\nasyncio = 1\n\n[sink]"},
      "source.asyncio must be true or false"),
 ])
@@ -182,3 +182,52 @@ def test_asyncio_read_past_read_timeout_is_cancelled_and_the_loop_goes_on(server
     # the cancelled request left the connection usable: every later tick stepped
     assert result.n_steps == result.n_ticks - 2
     assert result.faults["read_error"] == 0
+
+
+@pytest.mark.parametrize("use_async", [False, True], ids=["sync", "asyncio"])
+def test_the_watchdog_writes_the_safe_set_point_when_measurements_stay_stale_between_writes(
+        server, model, use_async):
+    from feedbackopt.devices import aio
+    from feedbackopt.devices.sunspec import SunSpecFleet, SunSpecSink, SunSpecSource
+
+    if use_async:
+        fleet = aio.AsyncSunSpecFleet("127.0.0.1", server.port, [1, 2, 3, 4], timeout=0.5)
+        source: object = aio.AsyncSunSpecSource(fleet)
+    else:
+        fleet = SunSpecFleet("127.0.0.1", server.port, [1, 2, 3, 4], timeout=0.5).connect()
+        source = SunSpecSource(fleet)
+    safe = np.concatenate([model["u0"][:4] * 0.5, np.zeros(4)])
+    sink = (aio.AsyncSunSpecSink if use_async else SunSpecSink)(
+        fleet, source=source, stale_after=0.4, safe_setpoint=safe)
+    sink.start_watchdog(30.0)  # only the staleness can fire it here
+    seen = {}
+
+    class Gap:  # ticks 5-14: no measurement (the runner holds and writes nothing)
+        calls = 0
+
+        def _gap(self):
+            Gap.calls += 1
+            if 5 <= Gap.calls <= 15:
+                if Gap.calls == 15:
+                    seen["during"] = server.injections()
+                raise TimeoutError("no reply")
+            return False
+
+        if use_async:
+            async def read(self):
+                return self._gap() or await source.read()
+        else:
+            def read(self):
+                return self._gap() or source.read()
+
+    ctrl = fo.ProjectedGradient(model["problem"], 0.5, sensitivity=model["view"].jacobian)
+    result = online.Runner(ctrl, Gap(), sink, period=0.1, u0=model["u0"], handle_signals=False,
+                           clip_tol=1e-3).run(22)
+    sink.stop_watchdog()
+    fleet.close()
+    assert result.faults["late"] == 11, result.faults
+    assert sink.n_fallbacks == 1  # once for the stale episode, not once per look
+    np.testing.assert_allclose(seen["during"], safe, rtol=0, atol=0.005)
+    # measurements back: the controller's set-points go through again
+    assert not np.allclose(server.injections(), safe, atol=0.005)
+    np.testing.assert_allclose(server.injections(), result.u[-1], rtol=0, atol=1e-3)

@@ -15,6 +15,9 @@ construction (the ratings of model 702, what model 704 holds) is read at the fir
 
 from __future__ import annotations
 
+import asyncio
+import logging
+import time
 from collections.abc import Callable
 from typing import Any
 
@@ -28,6 +31,8 @@ from .sunspec import SinkCore, SourceCore
 FloatArray = NDArray[np.float64]
 
 __all__ = ["AsyncSunSpecFleet", "AsyncSunSpecSink", "AsyncSunSpecSource"]
+
+_log = logging.getLogger(__name__)
 
 
 class AsyncSunSpecSource(SourceCore):
@@ -99,25 +104,74 @@ revert_after, read_back, clock
                          stale_after=stale_after, source=source, revert_after=revert_after,
                          read_back=read_back, clock=clock)
 
+        self._busy: asyncio.Lock | None = None
+        self._busy_loop: asyncio.AbstractEventLoop | None = None
+        self._watch_timeout: float | None = None
+        self._watch_task: asyncio.Task[None] | None = None
+
+    def _lock(self) -> asyncio.Lock:
+        loop = asyncio.get_running_loop()
+        if self._busy is None or self._busy_loop is not loop:
+            self._busy, self._busy_loop = asyncio.Lock(), loop
+        return self._busy
+
+    def start_watchdog(self, timeout: float) -> None:
+        """Write the safe set-point when no :meth:`write` came for ``timeout`` seconds, or
+        when the measurements turn stale between writes: a task started with the next write,
+        in its event loop (where a stalled loop stalls it too)."""
+        self._watch_timeout = self._check_timeout(timeout)
+        self._last_write_wall = time.monotonic()
+
+    def stop_watchdog(self) -> None:
+        """Stop the watchdog task."""
+        self._watch_timeout = None
+        if self._watch_task is not None:
+            self._watch_task.cancel()
+            self._watch_task = None
+
+    def _arm(self) -> None:
+        task = self._watch_task
+        if self._watch_timeout is None or (task is not None and not task.done()
+                                           and task.get_loop() is asyncio.get_running_loop()):
+            return
+        self._watch_task = asyncio.get_running_loop().create_task(self._watch())
+
+    async def _watch(self) -> None:
+        state: dict[str, Any] = {}
+        while self._watch_timeout is not None:
+            await asyncio.sleep(self._watch_interval(self._watch_timeout))
+            why = self._watch_due(self._watch_timeout, state)
+            if why is None:
+                continue
+            _log.warning("watchdog: %s; safe set-point written", why)
+            try:
+                await self.fallback()
+            except Exception as exc:  # noqa: BLE001 - keep watching
+                _log.error("watchdog could not write the safe set-point: %s", exc)
+
     async def setup(self) -> None:
         """Read the ratings and what the inverters hold (done by the first write if not)."""
         await drive_async(self.fleet, self._setup_plan())
 
     async def write(self, u: Any) -> FloatArray:
         """Send ``u`` through the guard; return what the inverters applied."""
-        if self.guard is None:
-            await self.setup()
-        return await drive_async(self.fleet, self._write_plan(u))
+        async with self._lock():
+            if self.guard is None:
+                await self.setup()
+            self._arm()
+            return await drive_async(self.fleet, self._write_plan(u))
 
     async def fallback(self) -> FloatArray:
         """Write the safe set-point now (not rate-limited); return what was applied."""
-        if self.guard is None:
-            await self.setup()
-        return await drive_async(self.fleet, self._fallback_plan())
+        async with self._lock():
+            if self.guard is None:
+                await self.setup()
+            return await drive_async(self.fleet, self._fallback_plan())
 
     async def aclose(self, *, fallback: bool | None = None) -> None:
         """Leave the inverters at the safe set-point (``fallback``; None:
         :attr:`fallback_on_close`, True unless changed), then close the fleet."""
+        self.stop_watchdog()
         try:
             if self.fallback_on_close if fallback is None else fallback:
                 await self.fallback()

@@ -23,7 +23,8 @@
     max_rate = 1.0                 # input units per second
     stale_after = 30.0             # seconds; the safe set-point when measurements are older
     safe_setpoint = [20.9, 41.29, 9.57, 12.02, 0.0, 0.0, 0.0, 0.0]
-    watchdog = 10.0                # seconds without a write: the safe set-point (not with asyncio)
+    watchdog = 10.0                # seconds without a write (or stale between writes): the safe
+                                   # set-point (with asyncio: a task in the runner's loop)
     revert_after = 60              # the inverters' own revert timers (model 704), seconds
     on_exit = "safe"               # when the run ends: the safe set-point, or "hold" the last
 
@@ -184,10 +185,6 @@ def from_config(table: Mapping[str, Any], *, role: str, problem: Any,
     use_async = table.get("asyncio", False)
     if not isinstance(use_async, bool):
         raise InvalidArgumentError(f"{role}.asyncio must be true or false, got {use_async!r}")
-    if use_async and "watchdog" in table:
-        raise InvalidArgumentError("sink.watchdog needs sink.asyncio = false (a watchdog in the "
-                                   "controller's own event loop cannot see it stall; "
-                                   "sink.revert_after can)")
     key = f"sunspec{'+asyncio' if use_async else ''}://{host}:{port}/{','.join(map(str, ids))}"
     fleet: Any = shared.get(key)
     if fleet is None:

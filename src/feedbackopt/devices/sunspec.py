@@ -196,6 +196,7 @@ class SinkCore:
         #: whether :meth:`close` writes the safe set-point by default
         self.fallback_on_close = True
         self.guard: SetpointGuard | None = None
+        self._last_write_wall = time.monotonic()
         self.allowed: set[tuple[int, int, int]] = set()
         self.applied = np.zeros(2 * len(ids))
         self.w_max = np.zeros(len(ids))
@@ -358,6 +359,37 @@ class SinkCore:
             raise SetpointRejected(f"no inverter accepted the set-point ({failed} writes failed)")
         return applied.copy()
 
+    def _stale(self) -> bool:
+        """True if the source's measurements are older than ``stale_after``."""
+        if self.source is None or self.guard is None or self.guard.stale_after is None:
+            return False
+        return min(self.source.age(), self.clock() - self._created) > self.guard.stale_after
+
+    def _watch_due(self, timeout: float, state: dict[str, Any]) -> str | None:
+        """Why the watchdog writes the safe set-point now, once per episode (None: no)."""
+        last = self._last_write_wall
+        if time.monotonic() - last > timeout and state.get("fired_for") != last:
+            state["fired_for"] = last
+            return f"no set-point for {timeout:g} s"
+        stale = self._stale()
+        if stale and not state.get("stale"):
+            state["stale"] = True
+            return f"measurements older than {self.guard.stale_after if self.guard else 0:g} s"
+        if not stale:
+            state["stale"] = False
+        return None
+
+    def _watch_interval(self, timeout: float) -> float:
+        """How often the watchdog looks: a quarter of its timeout or of ``stale_after``."""
+        stale = self.guard.stale_after if self.guard is not None else None
+        return min(timeout / 4, 0.5, math.inf if stale is None else stale / 4)
+
+    @staticmethod
+    def _check_timeout(timeout: float) -> float:
+        if not (math.isfinite(timeout) and timeout > 0):
+            raise InvalidArgumentError(f"timeout must be > 0 seconds, got {timeout!r}")
+        return float(timeout)
+
     def _fallback_plan(self) -> Plan[FloatArray]:
         """Write the safe set-point now (not rate-limited); returns what was applied."""
         guard = self._guard()
@@ -427,38 +459,42 @@ class SunSpecSink(SinkCore):
                          stale_after=stale_after, source=source, revert_after=revert_after,
                          read_back=read_back, clock=clock)
         drive(fleet, self._setup_plan())
+        self._busy = threading.RLock()  # a write and the watchdog's fallback, one at a time
         self._watchdog: threading.Thread | None = None
         self._watchdog_stop = threading.Event()
-        self._last_write_wall = time.monotonic()
 
     def write(self, u: Any) -> FloatArray:
         """Send ``u`` through the guard; return what the inverters applied."""
-        return drive(self.fleet, self._write_plan(u))
+        with self._busy:
+            return drive(self.fleet, self._write_plan(u))
 
     def fallback(self) -> FloatArray:
         """Write the safe set-point now (not rate-limited); return what was applied."""
-        return drive(self.fleet, self._fallback_plan())
+        with self._busy:
+            return drive(self.fleet, self._fallback_plan())
 
     def start_watchdog(self, timeout: float) -> None:
-        """Write the safe set-point when no :meth:`write` came for ``timeout`` wall seconds
-        (a stopped or hung controller); again after each later silence."""
-        if not (math.isfinite(timeout) and timeout > 0):
-            raise InvalidArgumentError(f"timeout must be > 0 seconds, got {timeout!r}")
+        """Write the safe set-point from a thread of its own when no :meth:`write` came for
+        ``timeout`` wall seconds (a stopped or hung controller), again after each later
+        silence, and when the source's measurements turn stale (``stale_after``) between
+        writes (a runner holding its set-point through late measurements does not write)."""
+        timeout = self._check_timeout(timeout)
         if self._watchdog is not None:
             raise InvalidArgumentError("the watchdog is already running")
         self._watchdog_stop.clear()
         self._last_write_wall = time.monotonic()
 
         def watch() -> None:
-            fired_for = None
-            while not self._watchdog_stop.wait(min(timeout / 4, 0.5)):
-                last = self._last_write_wall
-                if time.monotonic() - last > timeout and fired_for != last:
-                    fired_for = last
-                    try:
-                        self.fallback()
-                    except Exception as exc:  # noqa: BLE001 - keep watching
-                        _log.error("watchdog could not write the safe set-point: %s", exc)
+            state: dict[str, Any] = {}
+            while not self._watchdog_stop.wait(self._watch_interval(timeout)):
+                why = self._watch_due(timeout, state)
+                if why is None:
+                    continue
+                _log.warning("watchdog: %s; safe set-point written", why)
+                try:
+                    self.fallback()
+                except Exception as exc:  # noqa: BLE001 - keep watching
+                    _log.error("watchdog could not write the safe set-point: %s", exc)
 
         self._watchdog = threading.Thread(target=watch, name="sunspec-watchdog", daemon=True)
         self._watchdog.start()

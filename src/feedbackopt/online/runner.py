@@ -488,7 +488,9 @@ class _RunState:
                 raw = await _call(r.source.read, timeout=timeout)
         except StillRunning:
             return None, "late", "the previous read has not returned yet (no new read started)"
-        except TimeoutError:
+        except TimeoutError as exc:
+            if r.read_timeout is None:  # the source's own timeout (no read_timeout given)
+                return None, "late", f"source.read() timed out: {exc or 'TimeoutError'}"
             return None, "late", f"no measurement within read_timeout = {r.read_timeout:g} s"
         except Exception as exc:  # noqa: BLE001 - a failed read is a fault, the loop goes on
             return None, "read_error", f"source.read() raised {type(exc).__name__}: {exc}"
