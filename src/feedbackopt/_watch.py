@@ -177,7 +177,9 @@ def advice(status: str, *, adaptive: bool, user_sensitivity: bool) -> str:
 def output_row_names(plant: Any, controller: Any, n_rows: int) -> list[str]:
     """Labels of the rows ``C y <= d`` (``"v[bus 3] <= 1.05"``) from the plant's output names."""
     out = controller.problem.output_set
-    names = getattr(plant, "output_names", None)
+    names = getattr(controller.problem, "output_names", None)  # grid_problem's labels
+    if not names:
+        names = getattr(plant, "output_names", None)
     if callable(names):
         try:
             names = names()
