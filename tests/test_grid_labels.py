@@ -136,3 +136,16 @@ def test_the_grid_s_own_sensitivity_gets_no_hint_to_check_it_a_user_callable_doe
     mine = fo.ProjectedGradient(problem, step_size=0.5, sensitivity=lambda u: model(u))
     res = fo.simulate(plant, mine, plant.initial_input(), 3)
     assert res.status == "infeasible" and "check_sensitivity(plant, sensitivity, u)" in res.message
+
+
+def test_a_stalled_run_names_its_rows_by_the_problem_s_labels():
+    pytest.importorskip("pandapower")
+    import grid_nets
+
+    plant = grid.GridPlant(grid_nets.build_net("cigre_lv+pv"))
+    with pytest.warns(UserWarning, match=r"v\[bus 0 'Bus 0'\] is the slack"):
+        problem = grid.grid_problem(plant, v_max=0.98, facets=16)
+    res = fo.simulate(plant, fo.ProjectedGradient(problem, on_infeasible="relax"),
+                      plant.initial_input(), 200)
+    assert res.status == "stalled" and res.n_steps < 200
+    assert "rows: v[bus 0 'Bus 0'] <= 0.98 at +0.02" in res.message  # not the plant's vm[0]
