@@ -121,6 +121,20 @@ TABLES["bench_safeguard:safeguard"] = [
     ("gap_to_long_run", "cost gap to a long run (relative)", ".1e"),
     ("min_alpha", "smallest alpha", ".3g")]
 
+# the closed loop against pandapower.runopp (benchmarks/bench_opf_reference.py, docs/opf_reference.md)
+TABLES["bench_opf_reference:comparison"] = [
+    ("solution", "solution", None), ("objective", "objective -sum p (MW)", ".6f"),
+    ("curtailment_mw", "curtailment (MW)", ".6f"), ("active_rows", "limits active", "d"),
+    ("max_vm_pu", "max abs(V) (pu)", ".6f"), ("max_line_loading", "max line loading", ".6f"),
+    ("max_trafo_loading", "max transformer loading", ".6f")]
+TABLES["bench_opf_reference:runs"] = [
+    ("variant", "step size", None), ("engine", "engine", None), ("status", "status", None),
+    ("steps", "steps", "d"), ("objective_gap", "objective gap", ".2e"),
+    ("curtailment_gap", "curtailment gap", ".2e"),
+    ("runpp_violation", "limit violation in runpp", ".1e"),
+    ("largest_alpha", "largest alpha", ".3g"), ("active_rows", "limits active", "d"),
+    ("ms_per_step", "mean ms / step (whole run)", ".0f")]
+
 # the convergence table of issue 17 (benchmarks/grid_convergence.py, docs/convergence.md)
 _CONVERGENCE_ROWS: list[Column] = [
     ("net", "net", None), ("scenario_label", "scenario", None), ("pv_label", "PV", None),
