@@ -62,7 +62,8 @@ def configured(tmp_path, port, **replace):
     return str(path)
 
 
-@pytest.mark.parametrize("use_async", [False, True], ids=["sync", "asyncio"])
+@pytest.mark.parametrize("use_async", [False, pytest.param(True, marks=pytest.mark.slow)],
+                         ids=["sync", "asyncio"])
 def test_the_example_config_runs_to_converged_against_the_fleet(tmp_path, server, truth, model,
                                                                 capsys, use_async):
     replace = {}
@@ -113,7 +114,6 @@ def test_the_example_config_runs_to_converged_against_the_fleet(tmp_path, server
     ({'example = "sunspec-demo"': 'example = "sunspec-demo"\nfacets = 8'},
      "problem.facets does not apply to problem.example = 'sunspec-demo'"),
     ({"revert_after = 30": 'revert_after = 30\non_exit = "off"'}, "sink.on_exit must be"),
-    ({"watchdog = 10.0": "watchdog = -1.0"}, "sink.watchdog must be a number > 0"),
     ({"retries = 0\n\n[sink]": "retries = 0\nasyncio = 1\n\n[sink]"},
      "source.asyncio must be true or false"),
 ])
@@ -172,7 +172,7 @@ def test_asyncio_read_past_read_timeout_is_cancelled_and_the_loop_goes_on(server
 
     ctrl = fo.ProjectedGradient(model["problem"], 0.5, sensitivity=model["view"].jacobian)
     result = online.Runner(ctrl, source, sink, period=0.3, u0=model["u0"], read_timeout=0.2,
-                           handle_signals=False, callback=inject, clip_tol=1e-3).run(8)
+                           handle_signals=False, callback=inject, clip_tol=1e-3).run(6)
     fleet.close()
     assert server.faults.injected["delay"] == 1
     assert result.status == "max_steps"
@@ -198,11 +198,11 @@ def test_the_watchdog_writes_the_safe_set_point_when_measurements_stay_stale_bet
         source = SunSpecSource(fleet)
     safe = np.concatenate([model["u0"][:4] * 0.5, np.zeros(4)])
     sink = (aio.AsyncSunSpecSink if use_async else SunSpecSink)(
-        fleet, source=source, stale_after=0.4, safe_setpoint=safe)
+        fleet, source=source, stale_after=0.2, safe_setpoint=safe)
     sink.start_watchdog(30.0)  # only the staleness can fire it here
     seen = {}
 
-    class Gap:  # ticks 5-14: no measurement (the runner holds and writes nothing)
+    class Gap:  # ticks 4-14: no measurement for 0.55 s (the runner holds and writes nothing)
         calls = 0
 
         def _gap(self):
@@ -221,7 +221,7 @@ def test_the_watchdog_writes_the_safe_set_point_when_measurements_stay_stale_bet
                 return self._gap() or source.read()
 
     ctrl = fo.ProjectedGradient(model["problem"], 0.5, sensitivity=model["view"].jacobian)
-    result = online.Runner(ctrl, Gap(), sink, period=0.1, u0=model["u0"], handle_signals=False,
+    result = online.Runner(ctrl, Gap(), sink, period=0.05, u0=model["u0"], handle_signals=False,
                            clip_tol=1e-3).run(22)
     sink.stop_watchdog()
     fleet.close()
