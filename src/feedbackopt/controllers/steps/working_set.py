@@ -33,10 +33,11 @@ import numpy as np
 import scipy.sparse as sp
 from numpy.typing import NDArray
 
-from ..._qp import PRIMAL_TOL, solve_dense_warm
-from ...errors import InfeasibleStepError, ModelError, SolverError
+from ..._qp import DUAL_TOL, PRIMAL_TOL, solve_dense_warm, verify_solution
+from ...errors import InfeasibleStepError, SolverError
 from ...problem import Problem
 from ..base import StepInfo, _is_sparse
+from ._working_set_parts import _call, _nearest, _signs, relaxed_qp
 from .relaxed import brief, infeasible_message
 
 if TYPE_CHECKING:
@@ -58,6 +59,9 @@ NEAR_EXTRA = 32
 #: as many as the working set holds doubled it every round, to 16 times the active set on
 #: 1-MVLV-urban-all-0-sw with PV x 8, and DAQP's time grows with the rows it is given)
 ADD_MIN = 64
+#: ... chosen among this many times as many of the worst, spread over the inputs they move
+#: most (see WorkingSetQP._spread; 1: the worst alone)
+ADD_SPREAD = 4
 #: a round adds at most this many violated facets per unit (the most violated first: a point
 #: outside a polygon violates several facets, and holding the worst usually holds the rest)
 ADD_FACETS_PER_UNIT = 1
@@ -75,6 +79,11 @@ STRUCTURED_MIN_INPUTS = 500
 STRUCTURED_MAX_ROUNDS = 2
 #: after attempts that gave no answer the structured QP waits 1, 2, 4, ... steps, at most this
 STRUCTURED_BACKOFF_MAX = 32
+#: where the structured QP is not used: try the working-set QP by the warm active-set LDP
+#: (identity metric, from this many inputs on) before DAQP, with at most LDP_MAX_ITER iterations
+LDP = True
+LDP_MIN_INPUTS = 500
+LDP_MAX_ITER = 6
 
 
 class WorkingSetQP:
@@ -166,6 +175,8 @@ class WorkingSetQP:
         self._metric_is_eye = False
         self._struct_next = 0  # the structured QP is tried again from this step on
         self._struct_backoff = 1
+        self._ldp_next = 0  # and the active-set LDP on the working set
+        self._ldp_backoff = 1
 
     def clip_to_bounds(self, u: FloatArray) -> FloatArray:
         """``u`` clipped to the simple bounds (the single-variable rows of U), in place."""
@@ -279,15 +290,39 @@ class WorkingSetQP:
             most = max(ADD_MIN, len(signs[2]) if not relax else w_out.size)
             if add.size > most:
                 excess = np.maximum(pred[add] - self._ohi[add], self._olo[add] - pred[add])
-                add = add[np.argsort(-excess / (1.0 + np.abs(my[add])))[:most]]
+                add = add[np.argsort(-excess / (1.0 + np.abs(my[add])))]
+                add = self._spread(op, add, most, cache, where)
+            add_in = self._worst_facets(bad_in, nxt)
+            logger.debug("round %d: %d output rows (%d left out violated, %d added), %d input "
+                         "rows (%d violated, %d added)", rounds, w_out.size, int(bad_out.sum()),
+                         add.size, w_in.size, int(bad_in.sum()), add_in.size)
             w_out = np.union1d(w_out, add).astype(np.intp)
-            w_in = np.union1d(w_in, self._worst_facets(bad_in, nxt)
-                              ).astype(np.intp)
+            w_in = np.union1d(w_in, add_in).astype(np.intp)
         self.last_rounds = rounds
         self._last_relaxed = relax
         self._last_change = np.abs(pred - my)
         self._last_u = u.copy()
         return self._record(sol, w_out, w_in, rounds, alpha)
+
+    def _spread(self, op: Any, add: IntArray, most: int, cache: dict[int, FloatArray],
+                where: Callable[[], str]) -> IntArray:
+        """Of the violated rows ``add`` (the worst first), at most ``most`` to add: of the
+        ``ADD_SPREAD * most`` worst, the worst of each group of rows whose largest
+        sensitivity is to the same input (rows of one feeder move together: thousands of
+        them violated, a few of each bind), then the next worst to fill ``most``. Their
+        rows are computed here and cached (a row left out now often comes in later)."""
+        if ADD_SPREAD <= 1:
+            return add[:most]
+        cand = add[:ADD_SPREAD * most]
+        new = np.array([i for i in cand.tolist() if i not in cache], dtype=np.intp)
+        if new.size:
+            for i, r in zip(new.tolist(), self._output_rows(op, new, where), strict=True):
+                cache[i] = r
+        lead = np.array([int(np.argmax(np.abs(cache[i]))) for i in cand.tolist()])
+        _, first = np.unique(lead, return_index=True)
+        first = np.sort(first)[:most]
+        rest = np.setdiff1d(np.arange(cand.size), first)[:most - first.size]
+        return cand[np.concatenate((first, rest)).astype(np.intp)]
 
     def _worst_facets(self, bad: NDArray[np.bool_], nxt: FloatArray | None) -> IntArray:
         """Of the violated general input rows ``bad``, the :data:`ADD_FACETS_PER_UNIT` most
@@ -320,7 +355,6 @@ class WorkingSetQP:
         lo_in = (self._gen_lo[w_in] - gen_u[w_in]) * (s_in / alpha)
         hi_in = (self._gen_hi[w_in] - gen_u[w_in]) * (s_in / alpha)
         vlo, vhi = (self._lb - u) / alpha, (self._ub - u) / alpha
-        k = w_out.size
         if not relax:
             fast = self._structured_qp(u, gen_u, f, metric, r_out, lo_out, hi_out, w_out, w_in,
                                        alpha, vlo, vhi, signs[2])
@@ -334,38 +368,55 @@ class WorkingSetQP:
                 signs[0],
                 [signs[1].get(i, 0.0) for i in w_in.tolist()],
                 [signs[2].get(i, 0.0) for i in w_out.tolist()]))
-            sol = solve_dense_warm(metric, f, rows, lower, upper, p, dual_start=start)
-            if sol.status == "infeasible":
-                return None
-            if sol.x is None:
-                raise SolverError("the step QP solver 'daqp' failed on the working set")
-            lam = sol.multipliers
+            got = self._ldp_qp(f, metric, rows, lower, upper, start)
+            if got is not None:
+                x, lam = got
+            else:
+                sol = solve_dense_warm(metric, f, rows, lower, upper, p, dual_start=start)
+                if sol.status == "infeasible":
+                    return None
+                if sol.x is None:
+                    raise SolverError("the step QP solver 'daqp' failed on the working set")
+                x, lam = sol.x, sol.multipliers
             self._warm_structured(u, gen_u, alpha, vlo, vhi, lam[:p], lam[p:p + w_in.size], w_in)
-            return {"w": sol.x, "bounds": lam[:p], "in": lam[p:p + w_in.size] * s_in,
+            return {"w": x, "bounds": lam[:p], "in": lam[p:p + w_in.size] * s_in,
                     "out": lam[p + w_in.size:] * s_out, "slack": None}
-        # relaxed: variables [w; s], rows lo - s <= r w, r w - s <= hi (s >= 0, one per row)
-        hess = np.zeros((p + k, p + k))
-        hess[:p, :p] = metric
-        hess[p:, p:] = np.eye(k)
-        lin = np.concatenate((f, np.full(k, self.weight)))
-        eye_k = np.diag(s_out)
-        up = np.hstack((r_out, -eye_k))
-        dn = np.hstack((r_out, eye_k))
-        r_in_x = np.hstack((r_in, np.zeros((w_in.size, k))))
-        rows = np.vstack((r_in_x, up, dn))
-        inf = np.full(k, np.inf)
-        lower = np.concatenate((vlo, np.zeros(k), lo_in, -inf, lo_out))
-        upper = np.concatenate((vhi, inf, hi_in, hi_out, inf))
-        sol = solve_dense_warm(hess, lin, rows, lower, upper, p + k)
-        if sol.x is None:
+        return relaxed_qp(metric, f, self.weight, r_out, s_out, lo_out, hi_out, r_in, s_in,
+                          lo_in, hi_in, vlo, vhi)
+
+    def _identity(self, metric: FloatArray) -> bool:
+        """Whether the metric is the identity (checked once per metric object)."""
+        if metric is not self._metric_checked:
+            self._metric_checked = metric
+            self._metric_is_eye = bool(np.array_equal(metric, np.eye(self.n_inputs)))
+        return self._metric_is_eye
+
+    def _ldp_qp(self, f: FloatArray, metric: FloatArray, rows: FloatArray, lower: FloatArray,
+                upper: FloatArray, start: FloatArray) -> tuple[FloatArray, FloatArray] | None:
+        """The working-set QP (identity metric) by the warm primal-dual active-set LDP
+        (:func:`feedbackopt._qp.ldp.ldp_active_set`: one Cholesky factorization of the active
+        rows' Gram matrix per iteration, where DAQP's warm start alone factorizes the active
+        set row by row), verified on the QP; ``(x, signed multipliers)`` or None (then DAQP).
+        An attempt with no answer leaves the rest of the step and the next 1, 2, 4, ... steps
+        to DAQP."""
+        p = self.n_inputs
+        if (not LDP or p < LDP_MIN_INPUTS or self._step < self._ldp_next or not np.any(start)
+                or not self._identity(metric)):
             return None
-        lam = sol.multipliers
-        ni = w_in.size
-        mu = lam[p + k + ni:p + k + ni + k] + lam[p + k + ni + k:]
-        slack = np.maximum(sol.x[p:], 0.0)
-        return {"w": sol.x[:p], "bounds": lam[:p], "in": lam[p + k:p + k + ni] * s_in,
-                "out": mu * s_out, "slack": slack,
-                "slack_side": np.where(lam[p + k + ni + k:] < 0, -1.0, 1.0)}
+        from ..._qp.ldp import ldp_active_set
+
+        sb, sr = start[:p].copy(), start[p:].copy()
+        got = ldp_active_set(f, lower[:p], upper[:p], rows, lower[p:], upper[p:], sb, sr,
+                             max_iter=LDP_MAX_ITER)
+        if got is not None:
+            lam = np.concatenate((got[1], got[2]))
+            res = verify_solution(metric, f, rows, lower, upper, got[0], lam, p)
+            if res[0] <= PRIMAL_TOL and res[1] <= DUAL_TOL and res[2] <= DUAL_TOL:
+                self._ldp_backoff = 1
+                return got[0], lam
+        self._ldp_next = self._step + self._ldp_backoff
+        self._ldp_backoff = min(2 * self._ldp_backoff, STRUCTURED_BACKOFF_MAX)
+        return None
 
     def _structured_qp(self, u: FloatArray, gen_u: FloatArray, f: FloatArray, metric: FloatArray,
                        r_out: FloatArray, lo_out: FloatArray, hi_out: FloatArray,
@@ -378,10 +429,7 @@ class WorkingSetQP:
         if (not (STRUCTURED and self._gen_index.size) or self._structured is False
                 or self.n_inputs < STRUCTURED_MIN_INPUTS):
             return None
-        if metric is not self._metric_checked:
-            self._metric_checked = metric
-            self._metric_is_eye = bool(np.array_equal(metric, np.eye(self.n_inputs)))
-        if not self._metric_is_eye:
+        if not self._identity(metric):
             return None
         if self._step <= 1:  # cold: DAQP (a good guess of the faces is what this one lacks)
             return None
@@ -483,39 +531,6 @@ class WorkingSetQP:
         self._seen_in = {i: s for i, s in self._seen_in.items() if s >= recent}
         return {"w": sol["w"], "in_signed": in_signed, "out_signed": out_signed,
                 "slack": slack, "kept": w_out, "rounds": rounds}
-
-
-def _signs(index: IntArray, lam: FloatArray) -> dict[int, float]:
-    """Row -> active side (+1 upper, -1 lower) of the rows ``index`` with a nonzero multiplier."""
-    act = np.flatnonzero(lam)
-    return dict(zip(index[act].tolist(), np.sign(lam[act]).tolist(), strict=True))
-
-
-def _nearest(value: FloatArray, reach: Any, lower: FloatArray, upper: FloatArray,
-             most: int) -> IntArray:
-    """Up to ``most`` rows that ``reach`` may take past a bound, closest (relative) first."""
-    gap = np.minimum(upper - value, value - lower) - reach
-    cand = np.flatnonzero(gap < 0.0)
-    if cand.size > most:
-        cand = cand[np.argsort(gap[cand] / (np.abs(value[cand]) + 1e-12))[:most]]
-    return cand
-
-
-def _call(fun: Any, arg: Any, shape: tuple[int, ...], name: str, where: Callable[[], str]
-          ) -> FloatArray:
-    """Call a sensitivity operator's method; ModelError(culprit="sensitivity") on failure."""
-    try:
-        out = np.asarray(fun(arg), dtype=np.float64)
-    except Exception as exc:  # noqa: BLE001 - every failure of the model is the model's
-        raise ModelError(f"sensitivity(u).{name} raised {type(exc).__name__}: {exc} ({where()})",
-                         culprit="sensitivity") from exc
-    if out.shape != shape:
-        raise ModelError(f"sensitivity(u).{name} must return shape {shape}, got {out.shape} "
-                         f"({where()})", culprit="sensitivity")
-    if not np.isfinite(out).all():
-        raise ModelError(f"sensitivity(u).{name} returned non-finite entries ({where()})",
-                         culprit="sensitivity")
-    return out
 
 
 class WorkingSetStep:
