@@ -38,7 +38,6 @@ class Verdict:
 
     status: str
     message: str
-    rows: list[int]
 
 
 class ProgressWatch:
@@ -88,13 +87,13 @@ class ProgressWatch:
             if self._stationary_relaxed >= 3:
                 return Verdict("infeasible", "the relaxed step is stationary (residual "
                                f"{residual:.3g}) while an output violation of {violation:.3g} "
-                               "remains: these rows cannot be met from here", [])
+                               "remains: these rows cannot be met from here")
         else:
             self._stationary_relaxed = 0
         if at_floor >= 10 and violated:
             return Verdict("stalled", f"the step-size safeguard sat at its floor for {at_floor} "
                            f"steps while the plant disagreed with the model and a violation of "
-                           f"{violation:.3g} remains", [])
+                           f"{violation:.3g} remains")
         if residual < 0.5 * self._best:
             self._best, self._since_best = residual, 0
             return None
@@ -104,7 +103,7 @@ class ProgressWatch:
         period = self._period()
         if period is not None:
             return Verdict("oscillating", f"the input repeats every {period} steps (a limit "
-                           "cycle)", [])
+                           "cycle)")
         held = _HELD_AFTER if not self.adaptive else 2 * _HELD_AFTER
         if (self.enforces_rows and self._violated_run >= held
                 and len(self._viol) == self._viol.maxlen):
@@ -115,7 +114,7 @@ class ProgressWatch:
             if (recent.max() >= 0.95 * before.max() and recent.min() >= 0.95 * before.min()):
                 return Verdict("stalled", f"an output violation has been held for "
                                f"{self._violated_run} steps (now {violation:.3g}, no 5 % "
-                               f"decrease over {_HELD_SPAN} steps)", [])
+                               f"decrease over {_HELD_SPAN} steps)")
         return None
 
     def _period(self) -> int | None:

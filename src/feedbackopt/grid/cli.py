@@ -124,8 +124,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     run.add_argument("--max-iter", type=positive_int, default=None, metavar="N",
                      help="largest number of controller steps (default 1000)")
     run.add_argument("--tol", type=positive_float, default=None, metavar="T",
-                     help="stop when ||u+ - u|| / alpha (kW) and the violation are below it "
-                          "(default 1e-6)")
+                     help="stop when the step residual ||u+ - u|| / alpha and the output "
+                          "violation are below T times the problem's scale (relative; "
+                          "default 1e-6)")
     run.add_argument("--sensitivity-update", type=_sensitivity_update, default=None,
                      metavar="WHEN",
                      help="when the power-flow sensitivity is recomputed: every-step (default), "
