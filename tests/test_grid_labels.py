@@ -57,7 +57,7 @@ def test_labels_of_a_pandapower_net_give_position_index_and_name():
                           + plant.n_transformers]])
 
 
-def test_a_simbench_net_keeps_its_bus_names_through_the_conversion():
+def test_a_simbench_net_keeps_its_element_names_through_the_conversion():
     pytest.importorskip("simbench")
     from feedbackopt.grid import day
 
@@ -70,6 +70,9 @@ def test_a_simbench_net_keeps_its_bus_names_through_the_conversion():
     named = [lab for lab in labels[:plant.n_buses] if "'" in lab]
     assert len(named) == plant.n_buses  # every bus of the GridNetwork has its SimBench name
     assert all(lab.split("'")[1] in set(net.bus["name"]) for lab in named)
+    # and its lines and transformers theirs
+    assert plant.n_lines > 50 and plant.n_transformers >= 1
+    _check_branch_names(net, plant.network, labels, plant.n_buses)
 
 
 def _check_branch_names(net, network, labels, n_buses: int) -> None:
@@ -92,19 +95,6 @@ def _check_branch_names(net, network, labels, n_buses: int) -> None:
         assert len(ours) and ours["name"].notna().all()
         assert labels[offset:offset + len(ours)] == [
             f"loading[{kind} {k} {name!r}]" for k, name in enumerate(ours["name"])]
-
-
-def test_a_simbench_net_keeps_its_line_and_transformer_names_through_the_conversion():
-    pytest.importorskip("simbench")
-    from feedbackopt.grid import day
-
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        net = day.load_simbench("1-MV-rural--2-sw")
-        plant = day.simbench_plant(net)
-        problem = grid.grid_problem(plant, facets=8)
-    assert plant.n_lines > 50 and plant.n_transformers >= 1
-    _check_branch_names(net, plant.network, problem.output_names, plant.n_buses)
 
 
 def test_a_pandapower_networks_net_keeps_its_branch_names_past_its_open_lines():
