@@ -149,3 +149,23 @@ def test_bad_step_size_strings_are_named() -> None:
     res = fo.simulate(ex.plant, ctrl, [0.5, -0.5], 500)
     assert res.converged and res.step_sizes[0] == pytest.approx(0.05)
     assert res.step_sizes.min() >= 0.05 * 0.5 - 1e-15  # never below its floor
+
+
+def test_a_u_dependent_sensitivity_is_called_once_per_step_on_every_path() -> None:
+    # the safeguard evaluates the sensitivity for its prediction; the compiled (hot and lean)
+    # steps take that one instead of calling it again
+    ex = haberle2021.make()
+    calls = []
+
+    def sens(u: np.ndarray) -> np.ndarray:
+        calls.append(np.array(u, copy=True))
+        return np.asarray(ex.sensitivity(u))
+
+    ctrl = fo.ProjectedGradient(ex.problem, sensitivity=sens)
+    res = fo.simulate(ex.plant, ctrl, [0.5, -0.5], 500)
+    assert res.status == "converged"
+    np.testing.assert_allclose(res.u_final, OPT_U, atol=1e-7)
+    at = [tuple(c) for c in calls]
+    # at most one call at the same u per step (the first step's curvature probe reuses it)
+    assert len(at) - len(set(at)) <= 1, (len(at), len(set(at)))
+    assert len(calls) <= res.n_steps + 2

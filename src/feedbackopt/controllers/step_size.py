@@ -472,7 +472,7 @@ def guarded_step(ctrl: Any, u_in: Any, y_in: Any) -> Any:
     while True:
         try:
             if ctrl._compiled is not None:
-                info = ctrl._compiled.step(u, y, alpha)
+                info = ctrl._compiled.step(u, y, alpha, jac=jac)
             else:
                 ctrl._step_index += 1
                 info = ctrl._project(u, y, jac, f, alpha)

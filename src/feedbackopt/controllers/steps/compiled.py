@@ -151,15 +151,20 @@ class CompiledStep:
                                 box_lower=lo_u, box_upper=hi_u,
                                 gather=dense.mult_gather_c, mult_scale=dense.mult_scale)
 
-    def step(self, u: ArrayLike, y: ArrayLike, alpha: float) -> StepInfo:
-        """One step of eq. (6) with step size ``alpha``: lean or hot, or the reference path's."""
+    def step(self, u: ArrayLike, y: ArrayLike, alpha: float, *, jac: Any = None) -> StepInfo:
+        """One step of eq. (6) with step size ``alpha``: lean or hot, or the reference path's.
+
+        ``jac``: the sensitivity at ``u`` when the caller has it already (the safeguard
+        evaluates it for its prediction), so that a u-dependent one is not called twice.
+        """
         if self.lean:
-            return self._lean_step(u, y, alpha)
+            return self._lean_step(u, y, alpha, jac)
         u, y = self.c._step_inputs(u, y)
         self.c._step_index += 1
-        return self._hot_step(u, y, alpha)
+        return self._hot_step(u, y, alpha, jac)
 
-    def _hot_step(self, u: FloatArray, y: FloatArray, alpha: float) -> StepInfo:
+    def _hot_step(self, u: FloatArray, y: FloatArray, alpha: float,
+                  given: Any = None) -> StepInfo:
         """The step when the QP keeps its form (see :func:`compiled_step_applies`).
 
         The same QP, solver, verification and step end as the reference path, without
@@ -171,7 +176,7 @@ class CompiledStep:
         jac = c._constant_jacobian
         new_rows = None
         if jac is None:
-            jac, new_rows = self._rows_at(u)
+            jac, new_rows = self._rows_at(u, given)
             if new_rows is None:
                 return c._project(u, y, jac, c.cost_gradient(u, y, jac), alpha)
         f = c.cost_gradient(u, y, jac)
@@ -186,7 +191,8 @@ class CompiledStep:
             return self._failed(u, y, f, jac, sol.status, alpha)
         return box_step_end(c, dense, u, sol.x, sol.multipliers, c._n_ineq_out, alpha)
 
-    def _lean_step(self, u_in: ArrayLike, y_in: ArrayLike, alpha: float) -> StepInfo:
+    def _lean_step(self, u_in: ArrayLike, y_in: ArrayLike, alpha: float,
+                   given: Any = None) -> StepInfo:
         """The hot step in one compiled call (StepQP.lean_box_step): the same QP, DAQP,
         verification and step end, and the same errors for the same bad inputs."""
         c = self.c
@@ -199,7 +205,7 @@ class CompiledStep:
         c._step_index += 1
         new_rows = None
         if jac is None:
-            jac, new_rows = self._rows_at(u)
+            jac, new_rows = self._rows_at(u, given)
             if new_rows is None:
                 return c._project(u, y, jac, c.cost_gradient(u, y, jac), alpha)
             jac = np.ascontiguousarray(jac, dtype=np.float64)
@@ -232,12 +238,13 @@ class CompiledStep:
         raise ModelError("the total gradient grad_u + J^T grad_y overflowed "
                          f"({c._where(u)})", culprit="cost.grad_y")
 
-    def _rows_at(self, u: FloatArray) -> tuple[Any, FloatArray | None]:
-        """A sensitivity that depends on u, at u, and the QP's output rows from it (the same
-        scaling). The rows are None when it is no longer a dense array (sparse, an operator):
-        the step then leaves the compiled step, which is decided again after a reference step."""
+    def _rows_at(self, u: FloatArray, given: Any = None) -> tuple[Any, FloatArray | None]:
+        """A sensitivity that depends on u, at u (``given`` if the caller has it), and the QP's
+        output rows from it (the same scaling). The rows are None when it is no longer a dense
+        array (sparse, an operator): the step then leaves the compiled step, which is decided
+        again after a reference step."""
         c = self.c
-        jac = c.sensitivity(u)
+        jac = c.sensitivity(u) if given is None else given
         if not isinstance(jac, np.ndarray):
             c._leave_compiled_step()
             return jac, None
