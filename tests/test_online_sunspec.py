@@ -231,3 +231,15 @@ def test_the_watchdog_writes_the_safe_set_point_when_measurements_stay_stale_bet
     # measurements back: the controller's set-points go through again
     assert not np.allclose(server.injections(), safe, atol=0.005)
     np.testing.assert_allclose(server.injections(), result.u[-1], rtol=0, atol=1e-3)
+
+
+def test_a_safe_set_point_no_inverter_takes_is_an_error_not_silence(server):
+    from feedbackopt.devices.sunspec import DeviceError, SunSpecFleet, SunSpecSink
+
+    fleet = SunSpecFleet("127.0.0.1", server.port, [1, 2, 3, 4], timeout=0.2, retries=0).connect()
+    sink = SunSpecSink(fleet)
+    server.stop()  # the fleet is gone
+    with pytest.raises(DeviceError, match=r"no inverter took the safe set-point \(4 writes"):
+        sink.close()
+    assert sink.n_write_failures == 4
+    fleet.close()

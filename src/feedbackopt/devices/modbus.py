@@ -316,10 +316,12 @@ class _SinkCore:
         return applied.copy()
 
     def _fallback_plan(self) -> Plan[FloatArray]:
-        applied, _ = yield from self._send_plan(self.guard.safe_setpoint.copy())
+        applied, failed = yield from self._send_plan(self.guard.safe_setpoint.copy())
         self.n_fallbacks += 1
         self.applied = applied
         self.guard.commit(applied, self.clock())
+        if failed == len(self.points):
+            raise DeviceError(f"no register took the safe set-point ({failed} writes failed)")
         return applied.copy()
 
 

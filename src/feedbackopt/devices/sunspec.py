@@ -393,10 +393,12 @@ class SinkCore:
     def _fallback_plan(self) -> Plan[FloatArray]:
         """Write the safe set-point now (not rate-limited); returns what was applied."""
         guard = self._guard()
-        applied, _ = yield from self._send_plan(guard.safe_setpoint.copy())
+        applied, failed = yield from self._send_plan(guard.safe_setpoint.copy())
         self.n_fallbacks += 1
         self.applied = applied
         guard.commit(applied, self.clock())
+        if failed == len(self.fleet.unit_ids):
+            raise DeviceError(f"no inverter took the safe set-point ({failed} writes failed)")
         return applied.copy()
 
 
@@ -469,7 +471,8 @@ class SunSpecSink(SinkCore):
             return drive(self.fleet, self._write_plan(u))
 
     def fallback(self) -> FloatArray:
-        """Write the safe set-point now (not rate-limited); return what was applied."""
+        """Write the safe set-point now (not rate-limited); return what was applied
+        (:class:`~feedbackopt.devices.fleet.DeviceError` if no inverter took it)."""
         with self._busy:
             return drive(self.fleet, self._fallback_plan())
 

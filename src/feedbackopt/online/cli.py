@@ -129,7 +129,8 @@ def _close_endpoints(runner: Any) -> str:
             if fleet is not None and callable(getattr(fleet, "close", None)):
                 fleet.close()
         except Exception as exc:  # noqa: BLE001 - the run's line is printed all the same
-            failed.append(f"{type(obj).__name__}.close: {type(exc).__name__}: {exc}")
+            name = getattr(close, "__name__", "close")
+            failed.append(f"{type(obj).__name__}.{name}: {type(exc).__name__}: {exc}")
     return f"; not closed cleanly: {'; '.join(failed)}" if failed else ""
 
 
