@@ -215,7 +215,7 @@ def test_the_infeasible_message_says_the_flag(capsys: pytest.CaptureFixture[str]
     # relaxed: the run pulls bus 1 down to the relaxed limit 1.0 of bus 0, then stops as soon as
     # its input is stationary with the violation left: infeasible, the row named
     assert relaxed["status"] == "infeasible" and relaxed["iterations"] < 50
-    assert "vm[0] <= 0.99" in relaxed["message"] and "cannot be met" in relaxed["message"]
+    assert "v[bus 0] <= 0.99" in relaxed["message"] and "cannot be met" in relaxed["message"]
     assert relaxed["v_max"] == pytest.approx(1.0, abs=1e-4)
 
 
