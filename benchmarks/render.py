@@ -101,6 +101,7 @@ _RUN_COLUMNS: list[Column] = [
     ("ms_step_mean", "mean ms / step (whole run)", ".1f"),
     ("ms_step_median_steady", "median of steady steps (ms)", ".1f"),
     ("cpu_ms_step_mean", "mean CPU ms / step", ".1f"),
+    ("cpu_ms_step_median_steady", "CPU median of steady steps (ms)", ".1f"),
     ("ms_first_step", "first step (ms)", ".0f"), ("peak_mb", "peak MB", ".0f")]
 for _name in ("bench_grid_scale", "bench_grid_scale_urban_pv8"):
     TABLES[f"{_name}:factorized"] = _RUN_COLUMNS  # the structured step QP
