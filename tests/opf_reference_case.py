@@ -152,6 +152,12 @@ def active_rows(sol: Solution, tol: float = 1e-6) -> list[str]:
     return rows
 
 
+def limit_violation(sol: Solution) -> float:
+    """The largest violation of the voltage band or a loading limit (pu, fractions)."""
+    return float(max(0.0, (sol.vm - 1.05).max(), (0.95 - sol.vm).max(),
+                     (sol.line_loading - 1.0).max(), (sol.trafo_loading - 1.0).max()))
+
+
 def compare(code: str = CODE, pv: float = PV, n_steps: int = N_STEPS) -> dict[str, Any]:
     """Both solutions, the loop's result, and the independent power flow at its set-points."""
     net = reference_net(code, pv)
