@@ -207,6 +207,7 @@ def measure_factorized(path: Path, steps: int, tol: float = 1e-6, facets: int = 
     from feedbackopt.controllers.steps import working_set
 
     working_set.STRUCTURED = structured
+    working_set.LDP = structured  # DAQP on the working set as it is, or the accelerated QP
     load_before = os.getloadavg()[0]
     network = pickle.loads(path.read_bytes())
     plant = grid.GridPlant(network)

@@ -69,7 +69,14 @@ def run(code: str, pv_scale: float, steps: int) -> list[dict[str, Any]]:
     original = working_set.WorkingSetQP._structured_qp
 
     def both(self: Any, u: Any, gen_u: Any, f: Any, metric: Any, r_out: Any, lo_out: Any,
-             hi_out: Any, w_out: Any, w_in: Any, alpha: float, vlo: Any, vhi: Any) -> Any:
+             hi_out: Any, w_out: Any, w_in: Any, alpha: float, vlo: Any, vhi: Any,
+             sign_out: Any) -> Any:
+        if self._step > 1 and (self.last_rounds > working_set.STRUCTURED_MAX_ROUNDS
+                               or self._step < self._struct_next or self._last_relaxed):
+            # not handed to the structured solver (the working set has not settled, or it
+            # backs off): the loop's DAQP solves it
+            return original(self, u, gen_u, f, metric, r_out, lo_out, hi_out, w_out, w_in,
+                            alpha, vlo, vhi, sign_out)
         # DAQP on this QP as the strategy solves it without the structured solver
         p = self.n_inputs
         s_in = self._gen_scale[w_in]
@@ -78,7 +85,7 @@ def run(code: str, pv_scale: float, steps: int) -> list[dict[str, Any]]:
         hi_in = (self._gen_hi[w_in] - gen_u[w_in]) * (s_in / alpha)
         start = np.concatenate((self._sign_bounds,
                                 [self._sign_in.get(i, 0.0) for i in w_in.tolist()],
-                                [self._sign_out.get(i, 0.0) for i in w_out.tolist()]))
+                                [sign_out.get(i, 0.0) for i in w_out.tolist()]))
         rows = np.vstack((r_in, r_out))
         ref, ms_d, cpu_d = _timed(lambda: solve_dense_warm(
             metric, f, rows, np.concatenate((vlo, lo_in, lo_out)),
@@ -98,7 +105,8 @@ def run(code: str, pv_scale: float, steps: int) -> list[dict[str, Any]]:
             out = None
         else:
             out, ms_s, cpu_s = _timed(lambda: original(self, u, gen_u, f, metric, r_out, lo_out,
-                                                       hi_out, w_out, w_in, alpha, vlo, vhi))
+                                                       hi_out, w_out, w_in, alpha, vlo, vhi,
+                                                       sign_out))
             got = None if out is None else out["w"]
             rec["structured"] = "warm (the loop's)" if out is not None else "fell back to DAQP"
         rec.update(ms_structured=ms_s, cpu_ms_structured=cpu_s)
