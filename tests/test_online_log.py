@@ -285,3 +285,22 @@ def test_the_incremental_reader_waits_for_a_batch_still_being_written(tmp_path):
         tail.poll()
         _same(tail, cut)
     assert tail.n_rows == 6 and tail.truncated == []
+
+
+def test_the_incremental_reader_starts_again_when_the_log_is_replaced(tmp_path):
+    import shutil
+
+    from feedbackopt.online.log import LogTail
+
+    example = ex.make()
+    path = tmp_path / "log"
+    for n_steps in (6, 3):  # a run, then another run in a fresh directory of the same name
+        shutil.rmtree(path, ignore_errors=True)
+        io = online.PlantIO(example.plant)
+        online.Runner(primal_dual(example), io, io, period=0.5, u0=U0,
+                      clock=online.SimulatedClock(), log=path).run(n_steps)
+        if n_steps == 6:
+            tail = LogTail(path)
+        tail.poll()
+        _same(tail, path)
+    assert tail.n_rows == 5

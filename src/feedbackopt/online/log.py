@@ -236,6 +236,15 @@ class _SegmentTail:
         self.closed = False
         self.faults = dict.fromkeys(FAULTS, 0)
         self.end_status: str | None = None
+        self.inode: int | None = None
+
+    def replaced(self) -> bool:
+        """True if the file is gone, shorter than what was read, or another file."""
+        try:
+            st = self.path.stat()
+        except OSError:
+            return True
+        return st.st_size < self.offset or (self.inode is not None and st.st_ino != self.inode)
 
     def poll(self, pa: Any) -> int:
         """Read the messages complete on disk after :attr:`offset`; returns the new rows."""
@@ -243,7 +252,8 @@ class _SegmentTail:
             return 0
         new = 0
         with open(self.path, "rb") as f:
-            size = os.fstat(f.fileno()).st_size
+            st = os.fstat(f.fileno())
+            size, self.inode = st.st_size, st.st_ino
             f.seek(self.offset)
             while self.offset < size:
                 if f.read(8) == _EOS:  # the writer closed the stream
@@ -289,7 +299,8 @@ class LogTail:
 
     Every segment is read from the byte after its last complete record batch; a batch still
     being written is read at a later poll, a new segment (a resume) is picked up when it
-    appears. :meth:`frame` returns what :func:`read_log` would return now.
+    appears, and a log replaced by another (a segment gone or shorter) is read afresh.
+    :meth:`frame` returns what :func:`read_log` would return now.
 
     Parameters
     ----------
@@ -305,8 +316,12 @@ class LogTail:
     def poll(self) -> int:
         """Read what was appended since the last poll; returns the number of new rows."""
         if not self.path.exists():
+            self._segments = []
             return 0
         paths = log_segments(self.path)
+        known = [seg.path for seg in self._segments]
+        if paths[:len(known)] != known or any(seg.replaced() for seg in self._segments):
+            self._segments = []  # a new log in its place: read it from the start
         for p in paths[len(self._segments):]:
             self._segments.append(_SegmentTail(p))
         return sum(seg.poll(self._pa) for seg in self._segments)
