@@ -206,8 +206,14 @@ def from_config(table: Mapping[str, Any], *, role: str, problem: Any,
         made = Source(fleet, v_nominal=v_nominal, phases=phases, clock=shared.get("clock"))
         shared[key + "#source"] = made
         return made
+    return _sunspec_sink(table, m, fleet, Sink, shared.get(key + "#source"), shared.get("clock"))
+
+
+def _sunspec_sink(table: Mapping[str, Any], m: int, fleet: Any, sink_cls: Any, source: Any,
+                  clock: Any) -> Any:
+    """The SunSpec sink of a ``[sink]`` table (its keys checked, named)."""
+    role = "sink"
     stale_after = _number(table, role, "stale_after")
-    source = shared.get(key + "#source")
     if stale_after is not None and source is None:
         raise InvalidArgumentError("sink.stale_after needs a [source] of type 'sunspec' on the same "
                                    "host, port and unit_ids (and the same asyncio)")
@@ -222,11 +228,11 @@ def from_config(table: Mapping[str, Any], *, role: str, problem: Any,
         if not isinstance(safe, list):
             raise InvalidArgumentError(f"sink.safe_setpoint must be a list of {2 * m} numbers")
     try:
-        sink = Sink(fleet, unit_scale=_number(table, role, "unit_scale", default=1e3) or 1e3,
-                           max_rate=max_rate, safe_setpoint=safe, stale_after=stale_after,
-                           source=source if stale_after is not None else None,
-                           revert_after=_number(table, role, "revert_after"),
-                           read_back=read_back, clock=shared.get("clock"), **limits)
+        sink = sink_cls(fleet, unit_scale=_number(table, role, "unit_scale", default=1e3) or 1e3,
+                        max_rate=max_rate, safe_setpoint=safe, stale_after=stale_after,
+                        source=source if stale_after is not None else None,
+                        revert_after=_number(table, role, "revert_after"),
+                        read_back=read_back, clock=clock, **limits)
     except InvalidArgumentError as exc:
         raise InvalidArgumentError(f"[sink]: {exc}") from exc
     on_exit = table.get("on_exit", "safe")
