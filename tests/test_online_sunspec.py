@@ -157,6 +157,8 @@ def test_asyncio_source_and_sink_ride_through_dropped_delayed_replies_and_a_fail
     assert vm.max() <= V_MAX + 1e-4
     # the rate limit held on the runner's clock (20 kW per simulated second, 1 s a tick)
     assert np.abs(np.diff(result.u, axis=0)).max() <= 20.0 + 1e-3
+    # only the configured points of model 704 were written, as by the plain sink
+    assert {(u, a, c) for u, a, c in server.writes} <= sink.allowed and sink.allowed
 
 
 def test_asyncio_read_past_read_timeout_is_cancelled_and_the_loop_goes_on(server, model):
