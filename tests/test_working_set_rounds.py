@@ -17,8 +17,8 @@ import numpy as np
 import pytest
 
 
-@pytest.mark.parametrize("structured", [False, True])
-def test_grid_rounds_one_row_at_a_time_give_the_full_qp_step(structured: bool) -> None:
+@pytest.mark.parametrize(("structured", "ldp"), [(False, False), (True, False), (False, True)])
+def test_grid_rounds_one_row_at_a_time_give_the_full_qp_step(structured: bool, ldp: bool) -> None:
     pytest.importorskip("power_grid_model")
     import feedbackopt as fo
     from feedbackopt import grid
@@ -31,11 +31,19 @@ def test_grid_rounds_one_row_at_a_time_give_the_full_qp_step(structured: bool) -
                                     voltage_weight=10.0)
     u0 = problem.input_set.project(plant.initial_input())
     rounds: list[int] = []
+    ldp_answers: list[bool] = []
     solve = working_set.WorkingSetQP.solve
+    ldp_qp = working_set.WorkingSetQP._ldp_qp
 
     def counting(self, *args, **kwargs):  # noqa: ANN001, ANN202
         out = solve(self, *args, **kwargs)
         rounds.append(out["rounds"])
+        return out
+
+    def counting_ldp(self, *args, **kwargs):  # noqa: ANN001, ANN202
+        self._ldp_next = 0  # no back-off: every QP tried by the LDP first
+        out = ldp_qp(self, *args, **kwargs)
+        ldp_answers.append(out is not None)
         return out
 
     with pytest.MonkeyPatch.context() as mp:
@@ -44,6 +52,9 @@ def test_grid_rounds_one_row_at_a_time_give_the_full_qp_step(structured: bool) -
         mp.setattr(working_set, "STRUCTURED", structured)
         mp.setattr(working_set, "STRUCTURED_MIN_INPUTS", 0)  # (108 inputs here)
         mp.setattr(working_set.WorkingSetQP, "solve", counting)
+        mp.setattr(working_set, "LDP", ldp)
+        mp.setattr(working_set, "LDP_MIN_INPUTS", 0)
+        mp.setattr(working_set.WorkingSetQP, "_ldp_qp", counting_ldp)
         fast = fo.ProjectedGradient(problem, 0.5,
                                     sensitivity=grid.PowerFlowSensitivity(plant, factorized=True),
                                     on_infeasible="relax")
@@ -61,3 +72,45 @@ def test_grid_rounds_one_row_at_a_time_give_the_full_qp_step(structured: bool) -
                                            b.output_multipliers).max())))
             u = b.u_next
     assert max(rounds) >= 3  # the one-row rounds were exercised
+    if ldp:  # the LDP answered QPs (the others went to DAQP)
+        assert sum(ldp_answers) >= 3
+
+
+def test_structured_qp_waits_for_a_settled_working_set_and_backs_off() -> None:
+    """The gate of the structured QP: not on a step after one of more than
+    STRUCTURED_MAX_ROUNDS rounds; after an attempt with no answer, 1, 2, 4, ... steps off."""
+    import feedbackopt as fo
+    from feedbackopt.controllers.steps import working_set
+
+    p = 4
+    cost = fo.Cost(lambda u, y: 0.5 * float(u @ u), lambda u, y: u, lambda u, y: np.zeros(p))
+    problem = fo.Problem(cost, fo.Box(-np.ones(p), np.ones(p)), fo.Box(-np.ones(1), np.ones(1)))
+    qp = working_set.WorkingSetQP(problem, relaxation_weight=1e6)
+
+    class Refusing:  # a structured solver that never answers
+        last_stats = {"ldp": 0, "daqp": 0}
+        calls = 0
+
+        def solve(self, *args, **kwargs):  # noqa: ANN002, ANN003, ANN202
+            Refusing.calls += 1
+            return None
+
+    qp._structured = Refusing()
+    qp._gen_index = np.array([0])  # (pretend U has general rows)
+    qp._gen_scale = np.ones(1)
+    qp._gen_lo, qp._gen_hi = np.zeros(1), np.ones(1)
+    eye = np.eye(p)
+    z = np.zeros(p)
+    tried = []
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(working_set, "STRUCTURED_MIN_INPUTS", 0)
+        for step in range(2, 20):
+            qp._step = step
+            qp.last_rounds = 5 if step == 2 else 1  # step 2 follows an unsettled step
+            before = Refusing.calls
+            qp._structured_qp(z, np.zeros(1), z, eye, np.zeros((0, p)), np.zeros(0),
+                              np.zeros(0), np.zeros(0, np.intp), np.zeros(0, np.intp), 1.0,
+                              -np.ones(p), np.ones(p), {})
+            if Refusing.calls > before:
+                tried.append(step)
+    assert tried == [3, 4, 6, 10, 18]  # after each refusal: 1, 2, 4, 8 steps off
