@@ -169,3 +169,17 @@ def test_a_u_dependent_sensitivity_is_called_once_per_step_on_every_path() -> No
     # at most one call at the same u per step (the first step's curvature probe reuses it)
     assert len(at) - len(set(at)) <= 1, (len(at), len(set(at)))
     assert len(calls) <= res.n_steps + 2
+
+
+@pytest.mark.parametrize("options", [{"step_size": 1e-300}, {"step_size": 1e200},
+                                     {"step_size": 0.1, "metric": 1e300 * np.eye(2)}])
+def test_a_step_beyond_floating_point_never_reads_as_converged(options: dict) -> None:
+    # from a feasible start the QP's step rounds to zero (alpha or G^-1 tiny) or is clipped to
+    # nothing (alpha huge): a zero residual there is no stationarity, and the message says why
+    ex = haberle2021.make()
+    with pytest.warns(UserWarning):
+        ctrl = fo.ProjectedGradient(ex.problem, sensitivity=ex.sensitivity, **options)
+    res = fo.simulate(ex.plant, ctrl, [-0.8, -0.7], 60)
+    assert res.status == "max_steps"
+    assert "beyond what floating point resolves" in res.message and "step_size" in res.message
+    assert np.abs(res.u_final - OPT_U).max() > 0.1  # indeed far from the optimum

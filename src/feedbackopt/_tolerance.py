@@ -73,6 +73,9 @@ class Tolerance:
         self.residual = self.value  # absolute thresholds, set by start()
         self.violation = self.value
         self.violation_scale = 1.0
+        self.input_scale = math.inf  # set by start()
+        self.unresolved = False
+        self.first_step = math.nan
 
     def start(self, controller: Any, u: FloatArray, y: FloatArray, first_residual: float
               ) -> None:
@@ -101,11 +104,63 @@ class Tolerance:
                 pass
         self.violation = self.value * vscale
         self.violation_scale = vscale
+        self.input_scale = _input_scale(controller, u)
+        # the first unconstrained step alpha ||G^-1 grad Phi~(u0)|| against U's size: outside
+        # 1e-13..1e13 of it, alpha w is below u's rounding or every step is clipped to U's
+        # faces, and a zero residual says nothing about stationarity
+        alpha = getattr(controller, "step_size", math.nan)
+        first = float(alpha) * scale if isinstance(alpha, (int, float)) else math.nan
+        self.first_step = first
+        self.unresolved = (math.isfinite(first) and scale > 0
+                           and not 1e-13 * self.input_scale <= first <= 1e13 * self.input_scale)
+
+    def unresolved_note(self) -> str:
+        """Why no residual counts (alpha or the metric outside floating point), or ''."""
+        if not self.unresolved:
+            return ""
+        return (f"; the first step alpha ||G^-1 grad Phi~|| = {self.first_step:.3g} is outside "
+                f"1e-13..1e13 times the input set's size {self.input_scale:.3g}: step_size (or the "
+                "metric) is beyond what floating point resolves, so no step can show "
+                "stationarity; give step_size near 1 / L, or 'auto'")
+
+    def residual_met(self, residual: float, direction: Any, u: FloatArray,
+                     u_next: FloatArray) -> bool:
+        """Whether a step meets the relative residual rule, honestly.
+
+        ``||u+ - u|| / alpha`` is the residual ``||w||`` only while ``alpha w`` moves ``u``
+        in floating point and ``alpha`` is of the problem's scale. Two steps are not
+        stationary although it is small: one that does not move ``u`` at all while its
+        direction ``w`` is not small (alpha below ``u``'s rounding, e.g. 1e-300), and one
+        that moves ``u`` across a large part of the input set (alpha so large, e.g. 1e200,
+        that eq. (6) clips every step to U and the input jumps between its faces).
+        """
+        if not residual <= self.residual or self.unresolved:
+            return False
+        moved = float(np.linalg.norm(np.asarray(u_next, dtype=np.float64) - u))
+        if moved == 0.0 and direction is not None:
+            w = np.asarray(direction, dtype=np.float64)
+            if w.size and float(np.max(np.abs(w))) > self.residual:
+                return False
+        return moved <= max(100.0 * self.value, 1e-12) * self.input_scale
 
     def describe(self) -> str:
         if self.unit is not None:
             return f"tol = {self.value:g} {self.unit} per step"
         return f"tol = {self.value:g}, relative to the problem's scale"
+
+
+def _input_scale(controller: Any, u: FloatArray) -> float:
+    """The input set's diameter (its bounding box), else ``max(1, ||u0||)``."""
+    try:
+        lo, hi = controller.problem.input_set.bounding_box()
+        span = np.asarray(hi, dtype=np.float64) - np.asarray(lo, dtype=np.float64)
+        if span.size and np.all(np.isfinite(span)):
+            d = float(np.linalg.norm(span))
+            if d > 0:
+                return d
+    except Exception:  # noqa: BLE001 - no box: the start's size
+        pass
+    return max(1.0, float(np.linalg.norm(u)))
 
 
 def _plant_accuracy(plant: Any) -> float | None:

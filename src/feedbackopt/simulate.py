@@ -356,7 +356,7 @@ class _Loop:
                                     f"{tol.unit} <= {tol.value:g} {tol.unit} and output violation "
                                     f"{viol:.3g} <= {tol.violation:.3g} ({tol.describe()})")
                     return True
-            elif info.residual <= tol.residual:
+            elif tol.residual_met(info.residual, info.direction, u, u_next):
                 self.status = "converged"
                 self.message = (f"converged after {plural(k, 'step')}: residual {info.residual:.3g} "
                                 f"<= {tol.residual:.3g} and output violation {viol:.3g} <= "
@@ -462,7 +462,7 @@ def _assemble(loop: _Loop, plant: Any) -> Result:
     u_rec, y_rec, rows = hist.u[: k + 1].copy(), hist.y[: k + 1].copy(), hist.rows[: k + 1].copy()
     cost, note = _costs(problem, u_rec, y_rec)
     violation = np.maximum(np.max(rows, axis=1), 0.0) if loop.l_rows else np.zeros(k + 1)
-    message = loop.message + note
+    message = loop.message + note + (loop.tol.unresolved_note() if loop.status == "max_steps" else "")
     res = hist.residual[:k]
     if (loop.status == "max_steps" and k and res[-1] <= loop.tol.residual
             and violation[-1] > loop.tol.violation):

@@ -302,7 +302,9 @@ class ProjectedGradient(Controller):
         if g is None or self._metric_fun is not None:
             return float(np.linalg.norm(f))
         g = g.toarray() if hasattr(g, "toarray") else np.asarray(g)
-        return float(np.linalg.norm(np.linalg.solve(g, f)))
+        d = np.linalg.solve(g, f)
+        top = float(np.max(np.abs(d), initial=0.0))  # a norm that does not underflow (1e-300)
+        return top * float(np.linalg.norm(d / top)) if top > 0 else 0.0
 
     # -- the step --------------------------------------------------------------------------------
     def _step_size_now(self) -> float:

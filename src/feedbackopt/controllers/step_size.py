@@ -113,7 +113,12 @@ class AdaptiveStepSize:
         Largest relative error of the predicted output change, > 0; default 0.5.
     dead_zone : float
         Output-row violations up to this size (output units) count as met in V and in the
-        violation test (a power flow's own accuracy is far below it); default 1e-6.
+        violation test; default 1e-5. The steps still correct them (the run converges only
+        below ``simulate``'s violation tolerance): the dead zone keeps the safeguard from
+        shrinking alpha over the second-order error of a step along a curved limit (a
+        transformer's loading circle), which holds a violation of about
+        ``|du|^2 / (2 R beta)`` however small alpha gets, while a smaller alpha only slows
+        the motion along the limit (SimBench rows stalled at 4e-6 with 1e-6).
     metric : {"curvature", "identity"}
         Without a ``metric`` given to the controller: ``"curvature"`` uses a diagonal
         metric from the model's curvature at the first step (see :func:`_curvature_metric`),
@@ -133,7 +138,7 @@ class AdaptiveStepSize:
     patience: int = 5
     eta: float = 0.1
     kappa: float = 0.5
-    dead_zone: float = 1e-6
+    dead_zone: float = 1e-5
     metric: str = "identity"
     # state
     scale: float = field(default=1.0, init=False)
