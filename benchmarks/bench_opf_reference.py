@@ -90,6 +90,9 @@ def main(argv: list[str] | None = None) -> int:
     opf_free = solve_runopp(free)
     main_row = rows[0]
     loop_rows = active_rows(main_row["_check"], 1e-5)
+    # runopp started at the loop's steady state: the AC OPF is not convex, its interior point
+    # ends where its start leads it
+    opf_warm = solve_runopp(net, start=main_row["_result"].u_final)
     comparison = [
         {"solution": "pandapower.runopp (interior point)", "objective": opf.objective,
          "curtailment_mw": opf.curtailment, "active_rows": len(opf_rows),
@@ -101,6 +104,11 @@ def main(argv: list[str] | None = None) -> int:
          "max_vm_pu": float(main_row["_check"].vm.max()),
          "max_line_loading": float(main_row["_check"].line_loading.max()),
          "max_trafo_loading": float(main_row["_check"].trafo_loading.max())},
+        {"solution": "runopp started at the loop's set-points", "objective": opf_warm.objective,
+         "curtailment_mw": opf_warm.curtailment, "active_rows": len(active_rows(opf_warm, 1e-5)),
+         "max_vm_pu": float(opf_warm.vm.max()),
+         "max_line_loading": float(opf_warm.line_loading.max()),
+         "max_trafo_loading": float(opf_warm.trafo_loading.max())},
         {"solution": "runopp with the slack voltage free (ext_grid.controllable)",
          "objective": opf_free.objective, "curtailment_mw": opf_free.curtailment,
          "active_rows": len(active_rows(opf_free, 1e-5)),
@@ -118,6 +126,7 @@ def main(argv: list[str] | None = None) -> int:
         "active_rows_shared": len(set(opf_rows) & set(loop_rows)),
         "slack_voltage_free_curtailment_gap": (opf_free.curtailment - opf.curtailment)
         / opf.curtailment,
+        "warm_runopp_curtailment_gap": (opf_warm.curtailment - opf.curtailment) / opf.curtailment,
         "runopp_s": opf_s, "loop_ms_per_step": main_row["ms_per_step"],
     }
     runs = [{k: v for k, v in r.items() if not k.startswith("_")} for r in rows]

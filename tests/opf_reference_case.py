@@ -91,11 +91,19 @@ def _solution(net: Any, u: np.ndarray) -> Solution:
                     trafo_loading=net.res_trafo["loading_percent"].to_numpy(float) / 100.0)
 
 
-def solve_runopp(net: Any) -> Solution:
-    """pandapower's AC OPF (PYPOWER's interior point) of the problem on a copy of ``net``."""
+def solve_runopp(net: Any, start: np.ndarray | None = None) -> Solution:
+    """pandapower's AC OPF (PYPOWER's interior point) of the problem on a copy of ``net``.
+
+    ``start``: set-points (kW, kvar) whose power flow starts the interior point (``init="pf"``
+    runs the power flow of the net's set-points first); default the net's own (the available
+    power at ``q = 0``).
+    """
     import pandapower as pp
 
     ref = copy.deepcopy(net)
+    if start is not None:
+        m = len(ref.sgen)
+        ref.sgen["p_mw"], ref.sgen["q_mvar"] = start[:m] / 1e3, start[m:] / 1e3
     for i in ref.sgen.index:
         pp.create_poly_cost(ref, i, "sgen", cp1_eur_per_mw=-1.0)
     with warnings.catch_warnings():
