@@ -14,11 +14,14 @@ engine, same loading definitions, same capability polygon; the only difference
 to the controller's steady state is how it is found (an offline NLP solver that
 evaluates ``h`` freely, against measurements along a closed loop).
 
-Why not pandapower's ``runopp``: its branch limits are on apparent power at
-rated voltage (not the current loading the engines report), it has no S circle
-for ``sgen``, and on these set-point costs (quadratic in W, coefficients up to
+Why not pandapower's ``runopp`` here: it has no S circle for ``sgen``, it needs
+``calculate_voltage_angles=False``, ``init="pf"`` and ``ext_grid.controllable`` set on
+SimBench nets, and on these set-point costs (quadratic in W, coefficients up to
 1e6 per MW^2) its interior-point solver stopped at non-optimal points or did not
-converge in our trials."""
+converge in our trials. (Its branch limits are on the current at both ends by default,
+``OPF_FLOW_LIM = 2``, as the engines' loadings.) On a problem both can pose, a P/Q box
+and a linear curtailment cost, it is the outside reference of docs/opf_reference.md
+(``tests/test_opf_reference.py``)."""
 
 from __future__ import annotations
 
