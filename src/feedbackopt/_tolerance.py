@@ -74,6 +74,7 @@ class Tolerance:
         self.violation = self.value
         self.violation_scale = 1.0
         self.input_scale = math.inf  # set by start()
+        self.residual_scale = 1.0
         self.unresolved = False
         self.first_step = math.nan
 
@@ -139,7 +140,9 @@ class Tolerance:
         moved = float(np.linalg.norm(np.asarray(u_next, dtype=np.float64) - u))
         if moved == 0.0 and direction is not None:
             w = np.asarray(direction, dtype=np.float64)
-            if w.size and float(np.max(np.abs(w))) > self.residual:
+            # above the QP's own rounding (a direction of 1e-15 of the gradient is none)
+            if w.size and float(np.max(np.abs(w))) > max(self.residual,
+                                                        1e-10 * self.residual_scale):
                 return False
         return moved <= max(100.0 * self.value, 1e-12) * self.input_scale
 

@@ -20,10 +20,12 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from .._qp import PRIMAL_TOL, StepQP, project_onto
-from .._validation import as_matrix, check_positive, check_spd
-from ..errors import InfeasibleStepError, InvalidArgumentError, ModelError, SolverError
+from .._validation import check_positive
+from ..errors import InfeasibleStepError, InvalidArgumentError, SolverError
 from ..problem import Problem
 from ..sensitivity import is_sensitivity_operator
+from ._layout import StepLayout, bind_layout
+from ._metric import bind_metric, first_step_scale, metric_at
 from .base import (
     Controller,
     OnInfeasible,
@@ -31,7 +33,6 @@ from .base import (
     StepInfo,
     make_step_info,
     take_deprecated_positional,
-    warn_extreme_scale,
 )
 from .registry import register_controller
 from .step_size import AdaptiveStepSize, as_step_size, guarded_step
@@ -58,7 +59,7 @@ _DEFAULTS: dict[str, Any] = {"sensitivity": None, "metric": None, "solver": "aut
 
 
 @register_controller("projected-gradient")
-class ProjectedGradient(Controller):
+class ProjectedGradient(Controller, StepLayout):
     """Projected gradient feedback controller of Häberle et al., eqs. (6)-(7).
 
     Each step solves the convex QP of eq. (11) (eq. (7) multiplied out)
@@ -174,45 +175,13 @@ class ProjectedGradient(Controller):
             raise InvalidArgumentError(f"damping must be in (0, 1], got {damping!r}")
         self._damping_user = self.damping
         self.relaxation_weight = check_positive(relaxation_weight, "relaxation_weight")
-        self._metric_fun: Callable[[FloatArray], ArrayLike] | None = None
-        self._metric_given = metric is not None
-        if metric is None:
-            self._metric: Any = None  # the identity, built for the chosen backend
-        elif callable(metric):
-            self._metric_fun = metric
-            self._metric = None
-        else:
-            self._metric = check_spd(as_matrix(metric, "metric", shape=(p, p)), "metric")
-            diag = np.abs(np.asarray(self._metric.diagonal(), dtype=float))
-            warn_extreme_scale("the metric's diagonal", float(diag.min()), float(diag.max()))
-        inp = problem.input_set
-        self._input_is_box = inp.is_box
-        self._n_in_rows = 0 if self._input_is_box else inp.n_rows
-        self._n_out_rows = self._out_lower.size
-        # rows of C y <= d (as_inequalities) that each two-sided output row stands for
-        self._out_sides = np.isfinite(self._out_lower).astype(np.intp) + np.isfinite(self._out_upper)
-        self._n_ineq_out = int(self._out_sides.sum())
-        self._n_var_bounds = p if self._input_is_box else 0
+        bind_metric(self, metric, p)
+        bind_layout(self, problem)
         if screening == "auto":
             self._screen = (self._n_out_rows >= SCREEN_MIN_ROWS
                             and self._n_out_rows * p >= SCREEN_MIN_ENTRIES)
         else:
             self._screen = bool(screening)
-        # signed QP multipliers (bounds or input rows, then output rows) -> [nu; mu]
-        rows_in, signs_in = inp.signed_row_map()
-        gathers, signs = [rows_in], [signs_in]
-        n_in_signed = p if self._input_is_box else self._n_in_rows
-        if problem.output_set is not None:
-            rows_out, signs_out = problem.output_set.signed_row_map()
-            gathers.append(n_in_signed + rows_out)
-            signs.append(signs_out)
-        self._mult_gather = np.concatenate(gathers)
-        self._mult_sign = np.concatenate(signs)
-        self._q = problem.n_input_constraints
-        self._zero_slack = np.zeros(problem.n_output_constraints)
-        self._zero_slack.flags.writeable = False
-        if self._input_is_box:
-            self._input_box_bounds = (inp.lower_rows, inp.upper_rows)
         self._dense = DenseStep(self)  # the reference path, and the QP's workspace
         self._reset_state()
 
@@ -268,43 +237,12 @@ class ProjectedGradient(Controller):
         ModelError
             With ``culprit="metric"`` if a callable metric raises or returns anything else.
         """
-        if self._metric_fun is None:
-            if self._metric is None:
-                return np.eye(self.problem.n_inputs)
-            return self._metric
-        p = self.problem.n_inputs
-        try:
-            g = np.asarray(self._metric_fun(u), dtype=np.float64)
-        except Exception as exc:  # noqa: BLE001 - every failure of the model is the model's
-            raise ModelError(f"metric(u) raised {type(exc).__name__}: {exc} ({self._where(u)})",
-                             culprit="metric") from exc
-        if g.shape != (p, p):
-            raise ModelError(f"metric(u) must return shape ({p}, {p}), got {g.shape} "
-                             f"({self._where(u)})", culprit="metric")
-        if not np.isfinite(g).all():
-            raise ModelError(f"metric(u) returned non-finite entries ({self._where(u)})",
-                             culprit="metric")
-        try:
-            return check_spd(g, "metric(u)")
-        except InvalidArgumentError as exc:
-            raise ModelError(f"{exc} ({self._where(u)})", culprit="metric") from exc
+        return metric_at(self, u)
 
     def residual_scale(self, u: FloatArray, y: FloatArray) -> float:
-        """``||G^-1 grad Phi~(u_0)||`` of the first step: the scale of ``simulate``'s relative tol.
-
-        The gradient kept from the first step (no model is called again); NaN before it. The
-        metric applies when it is a constant one (a callable metric: the plain norm).
-        """
-        f = getattr(self, "_first_gradient", None)
-        if f is None:
-            return math.nan
-        g = self._metric
-        if g is None or self._metric_fun is not None:
-            return float(np.linalg.norm(f))
-        g = g.toarray() if hasattr(g, "toarray") else np.asarray(g)
-        d = np.linalg.solve(g, f)
-        top = float(np.max(np.abs(d), initial=0.0))  # a norm that does not underflow (1e-300)
-        return top * float(np.linalg.norm(d / top)) if top > 0 else 0.0
+        """``||G^-1 grad Phi~(u_0)||`` of the first step: the scale of ``simulate``'s relative tol
+        (NaN before it; see :func:`~feedbackopt.controllers._metric.first_step_scale`)."""
+        return first_step_scale(self)
 
     # -- the step --------------------------------------------------------------------------------
     def _step_size_now(self) -> float:
