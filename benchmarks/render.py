@@ -153,6 +153,16 @@ for _table in ("defaults", "before_step_size_0.5", "step_size_0.5", "defaults_no
 #: a second view of a table under another block name: the table it shows (its columns and row
 #: filter are the view's own entries in TABLES and ROW_FILTERS)
 VIEWS: dict[str, str] = {"bench_scale_quick:scale_all": "scale"}
+# where a feeder-scale step's time goes (docs/feeder_speed.md): the same runs, their parts
+_PARTS: list[Column] = [
+    ("net", "net", None), ("structured", "structured QP", None),
+    ("ms_step_mean", "mean ms / step", ".1f"), ("ms_power_flow", "power flow", ".1f"),
+    ("ms_factorize", "LU", ".1f"), ("ms_rows", "adjoint rows", ".1f"),
+    ("ms_products", "forward products", ".1f"), ("ms_qp_rest", "QP and the rest", ".1f"),
+    ("rows_per_step", "rows per step", ".0f"), ("kept_rows_first", "rows kept, first step", "d")]
+for _table in ("factorized", "factorized_daqp"):
+    VIEWS[f"bench_grid_scale_urban_pv8:parts_{_table}"] = _table
+    TABLES[f"bench_grid_scale_urban_pv8:parts_{_table}"] = _PARTS
 TABLES["bench_scale_quick:scale_all"] = [
     ("kind", "problem", None), ("p", "p", "d"), ("nnz", "nnz(J)", "d"), ("solver", "solver", None),
     ("auto", "auto picks it", None), ("ms_step", "ms / step (default)", ".3f"),

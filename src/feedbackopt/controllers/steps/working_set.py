@@ -135,9 +135,13 @@ class WorkingSetQP:
         self._gen_index = general
         self._gen = sp.csr_matrix(a)
         self._gen.sort_indices()
-        # each general row's unit, named by its first variable (capability facets: P's)
-        self._gen_unit = (self._gen.indices[self._gen.indptr[:-1]].astype(np.intp)
-                          if general.size else np.zeros(0, np.intp))
+        # each general row's unit: its first variable where it touches at most two (a
+        # capability facet: P's); a row of more variables is a unit of its own
+        g_nnz = np.diff(self._gen.indptr)
+        unit = p + np.arange(g_nnz.size)
+        small = (g_nnz >= 1) & (g_nnz <= 2)
+        unit[small] = self._gen.indices[self._gen.indptr[:-1][small]]
+        self._gen_unit = unit.astype(np.intp)
         self._gen_lo = inp.lower_rows[general] if general.size else np.zeros(0)
         self._gen_hi = inp.upper_rows[general] if general.size else np.zeros(0)
         norms = (np.asarray(abs(self._gen).max(axis=1).toarray()).ravel() if general.size
