@@ -29,12 +29,22 @@ PAPER_PAGE = ROOT / "docs" / "paper.md"
 # -- the public names ---------------------------------------------------------------------------
 
 
+def _needs_a_missing_extra(name: str) -> bool:
+    """Whether module ``name`` fails to import only for an optional dependency not installed."""
+    try:
+        _import_quietly(name)
+    except ModuleNotFoundError as exc:  # e.g. feedbackopt.cosim.mosaik without the cosim extra
+        return not (exc.name or "feedbackopt").startswith("feedbackopt")
+    return False
+
+
 def public_modules() -> list[str]:
-    """Every public module of the package, sorted."""
+    """Every public module of the package that imports with the extras installed, sorted."""
     names = ["feedbackopt"]
     for info in pkgutil.walk_packages(feedbackopt.__path__, "feedbackopt."):
         if not any(part.startswith("_") for part in info.name.split(".")):
-            names.append(info.name)
+            if not _needs_a_missing_extra(info.name):
+                names.append(info.name)
     return sorted(names)
 
 
