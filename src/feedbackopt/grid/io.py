@@ -304,7 +304,8 @@ def load_simbench(grid_code: str) -> Any:
         except Exception as exc:  # noqa: BLE001 - simbench raises many kinds for a bad code
             raise InvalidArgumentError(
                 f"{grid_code!r} is not a SimBench grid code simbench can build "
-                f"({type(exc).__name__}: {exc}); e.g. '1-MV-rural--2-sw'"
+                f"({type(exc).__name__}: {exc})"
+                + (_did_you_mean(grid_code, _simbench_codes()) or "; e.g. '1-MV-rural--2-sw'")
             ) from exc
     net.name = grid_code
     return net
@@ -418,6 +419,15 @@ def _did_you_mean(name: str, known: list[str]) -> str:
     return f"; did you mean {lower[close[0]]!r}?" if close else ""
 
 
+def _simbench_codes() -> list[str]:
+    """simbench's grid codes, for a "did you mean"; none without the simbench extra."""
+    try:
+        import simbench
+    except ImportError:
+        return []
+    return list(simbench.collect_all_simbench_codes())
+
+
 def _pandapower_networks(name: str) -> Any:
     import inspect
 
@@ -432,7 +442,8 @@ def _pandapower_networks(name: str) -> Any:
             f"({', '.join(shipped)}), a function "
             "of pandapower.networks nor a SimBench grid code (e.g. 1-MV-rural--0-sw)"
             + _did_you_mean(name, shipped + [n for n, f in vars(pn).items()
-                                             if not n.startswith("_") and inspect.isfunction(f)])
+                                             if not n.startswith("_") and inspect.isfunction(f)]
+                            + _simbench_codes())
         )
     try:
         net = func()

@@ -1,0 +1,29 @@
+"""A new user's mistyped network names: the error names the closest one, SimBench codes included."""
+
+from __future__ import annotations
+
+import pytest
+
+from feedbackopt.errors import InvalidArgumentError
+
+
+@pytest.mark.parametrize("typed", ["1-MV-rural--2-sv", "1-MV-rural--9-sw", "1-mv-rural--2-sw "])
+def test_a_mistyped_simbench_code_that_is_no_code_gets_the_closest_one(typed: str) -> None:
+    pytest.importorskip("simbench")
+    pytest.importorskip("pandapower")
+    from feedbackopt.grid.io import load_network
+
+    with pytest.raises(InvalidArgumentError) as exc:
+        load_network(typed)
+    assert str(exc.value).endswith("; did you mean '1-MV-rural--2-sw'?")
+
+
+def test_a_simbench_code_simbench_cannot_build_gets_the_closest_one() -> None:
+    pytest.importorskip("simbench")
+    from feedbackopt.grid.io import load_simbench
+
+    with pytest.raises(InvalidArgumentError) as exc:
+        load_simbench("1-MV-rurl--2-sw")
+    message = str(exc.value)
+    assert message.startswith("'1-MV-rurl--2-sw' is not a SimBench grid code simbench can build (")
+    assert message.endswith("; did you mean '1-MV-rural--2-sw'?") and "e.g." not in message
