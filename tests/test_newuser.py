@@ -27,3 +27,19 @@ def test_a_simbench_code_simbench_cannot_build_gets_the_closest_one() -> None:
     message = str(exc.value)
     assert message.startswith("'1-MV-rurl--2-sw' is not a SimBench grid code simbench can build (")
     assert message.endswith("; did you mean '1-MV-rural--2-sw'?") and "e.g." not in message
+
+
+@pytest.mark.parametrize(("argv", "hint"), [
+    (["grdi", "lv_97bus"], "did you mean 'grid'?"),
+    (["reproduce", "haberle2020"], "did you mean 'haberle2021'?"),
+])
+def test_a_mistyped_choice_gets_the_closest_one(argv: list[str], hint: str,
+                                                capsys: pytest.CaptureFixture[str]) -> None:
+    from feedbackopt.cli import main
+
+    with pytest.raises(SystemExit) as exc:
+        main(argv)
+    assert exc.value.code == 2
+    err = capsys.readouterr().err
+    assert len(err.strip().splitlines()) == 1 and "invalid choice" in err
+    assert f"; {hint} (see 'feedbackopt" in err

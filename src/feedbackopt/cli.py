@@ -84,6 +84,7 @@ class _Parser(argparse.ArgumentParser):
             if sub is not None:
                 prog = sub.prog
                 message += _closest_flags(sub, message.removeprefix("unrecognized arguments: "))
+        message += _closest_choice(message)
         if _JSON_REQUESTED.get():
             print(json.dumps({"status": "error", "message": _one_line(message)}))
         self.exit(EXIT_ERROR, f"{prog}: error: {_one_line(message)} (see '{prog} --help')\n")
@@ -101,6 +102,19 @@ def _closest_flags(parser: argparse.ArgumentParser, unknown: str) -> str:
         if close:
             hints.append(f"{close[0]} for {flag}" if len(given) > 1 else close[0])
     return f" (did you mean {', '.join(hints)}?)" if hints else ""
+
+
+def _closest_choice(message: str) -> str:
+    """``"; did you mean 'grid'?"`` for argparse's "invalid choice: 'grdi' (choose from ...)"."""
+    import difflib
+    import re
+
+    match = re.search(r"invalid choice: '([^']*)' \(choose from (.*)\)$", message)
+    if match is None:
+        return ""
+    choices = re.findall(r"'([^']*)'", match.group(2))
+    close = difflib.get_close_matches(match.group(1), choices, n=1, cutoff=0.6)
+    return f"; did you mean {close[0]!r}?" if close else ""
 
 
 def build_parser() -> argparse.ArgumentParser:
