@@ -83,7 +83,7 @@ class ProjectedGradient(Controller, StepLayout):
         alpha_0 from the model's curvature, shrunk when the measured change of V (eq. (10)),
         of the violation or of the outputs disagrees with the step's prediction, grown back
         slowly while they agree; a violated row is then corrected by the same fraction. A
-        float is the paper's constant alpha (Theorem 3 needs alpha < alpha*, eq. (11)).
+        float is the paper's constant alpha (Theorem 3 needs alpha < alpha*, eq. (15)).
     sensitivity : callable, array_like, scipy.sparse matrix or None
         Keyword-only. The controller's model of dh/du: a callable ``u -> (n, p)`` (dense
         or sparse), a constant ``(n, p)`` matrix, or None to use the plant's own jacobian.

@@ -1,6 +1,6 @@
 """The step-size safeguard of :class:`~feedbackopt.ProjectedGradient`: ``step_size="auto"``.
 
-The paper's guarantees (Lemma 5, Theorem 3) need ``alpha < alpha*`` of eq. (11),
+The paper's guarantees (Lemma 5, Theorem 3) need ``alpha < alpha*`` of eq. (15),
 ``alpha* = 2 lambda_min(G) / (L + xi sum_i l_i)``, a bound built from Lipschitz constants
 nobody knows for a real plant. Above it the loop can cycle or hold a violation for ever.
 The safeguard measures instead of assuming. After each step it compares what the step's QP
