@@ -43,3 +43,12 @@ def test_a_mistyped_choice_gets_the_closest_one(argv: list[str], hint: str,
     err = capsys.readouterr().err
     assert len(err.strip().splitlines()) == 1 and "invalid choice" in err
     assert f"; {hint} (see 'feedbackopt" in err
+
+
+def test_a_mistyped_example_network_gets_the_closest_one() -> None:
+    from feedbackopt.grid import example_network
+
+    with pytest.raises(InvalidArgumentError) as exc:
+        example_network("lv_97bs")
+    assert str(exc.value).endswith("known: lv_97bus, simple_example, "
+                                   "simple_example_with_transformer; did you mean 'lv_97bus'?")

@@ -247,7 +247,8 @@ def example_network(name: str) -> GridNetwork:
     path = DATA_DIR / f"{name}.json"
     if not path.exists():
         known = sorted(p.stem for p in DATA_DIR.glob("*.json"))
-        raise InvalidArgumentError(f"no example network {name!r}; known: {', '.join(known)}")
+        raise InvalidArgumentError(f"no example network {name!r}; known: {', '.join(known)}"
+                                   + _did_you_mean(str(name), known))
     with warnings.catch_warnings():
         warnings.filterwarnings("ignore", message=r".*index field is ignored")
         return read_peer_json(path)
