@@ -52,3 +52,13 @@ def test_a_mistyped_example_network_gets_the_closest_one() -> None:
         example_network("lv_97bs")
     assert str(exc.value).endswith("known: lv_97bus, simple_example, "
                                    "simple_example_with_transformer; did you mean 'lv_97bus'?")
+
+
+def test_a_mistyped_solver_gets_the_closest_one() -> None:
+    import feedbackopt as fo
+    from feedbackopt.examples import haberle2021
+
+    with pytest.raises(InvalidArgumentError) as exc:
+        fo.ProjectedGradient(haberle2021.make().problem, 0.1, solver="daq")
+    assert str(exc.value).startswith("solver must be 'auto' or one of the installed QP solvers [")
+    assert str(exc.value).endswith(", got 'daq'; did you mean 'daqp'?")

@@ -87,8 +87,12 @@ def check_solver_name(solver: Any) -> str:
             + ("" if solver == "daqp" else "; qpsolvers is needed too: pip install qpsolvers")
             + ". solver='auto' picks DAQP for small dense problems and PIQP for large sparse ones."
         )
+    import difflib
+
+    close = difflib.get_close_matches(solver.lower(), ["auto", *installed, *SOLVER_HINTS], n=1)
     raise InvalidArgumentError(
         f"solver must be 'auto' or one of the installed QP solvers {installed}, got {solver!r}"
+        + (f"; did you mean {close[0]!r}?" if close else "")
     )
 
 
