@@ -74,9 +74,9 @@ STRUCTURED = True
 STRUCTURED_MIN_INPUTS = 500
 #: ... on a step after one whose constraint generation took at most this many rounds (while
 #: the working set still moves, its faces and rows change from round to round and its
-#: reduced QPs grow to thousands of rows: on 1-MVLV-urban-all-0-sw with PV x 8 it cost 1.4-2x
-#: DAQP's time on the early steps, a third of it in steady state)
-STRUCTURED_MAX_ROUNDS = 2
+#: reduced QPs grow to thousands of rows: on the first QPs of 1-MVLV-urban-all-0-sw with PV
+#: x 8 it cost more than DAQP after steps of two rounds too, a third of DAQP's in steady state)
+STRUCTURED_MAX_ROUNDS = 1
 #: after attempts that gave no answer the structured QP waits 1, 2, 4, ... steps, at most this
 STRUCTURED_BACKOFF_MAX = 32
 #: where the structured QP is not used: try the working-set QP by the warm active-set LDP
