@@ -62,3 +62,17 @@ def test_a_mistyped_solver_gets_the_closest_one() -> None:
         fo.ProjectedGradient(haberle2021.make().problem, 0.1, solver="daq")
     assert str(exc.value).startswith("solver must be 'auto' or one of the installed QP solvers [")
     assert str(exc.value).endswith(", got 'daq'; did you mean 'daqp'?")
+
+
+def test_the_docs_front_page_names_every_extra_and_only_those() -> None:
+    import re
+    import tomllib
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    extras = tomllib.loads((root / "pyproject.toml").read_text(encoding="utf-8"))["project"][
+        "optional-dependencies"]
+    page = (root / "docs" / "index.md").read_text(encoding="utf-8")
+    install = page.split("Install from the repository root", 1)[1].split("\n\n", 1)[0]
+    named = set(re.findall(r"`([a-z]+)`", install))
+    assert named == set(extras), (named ^ set(extras))
