@@ -111,7 +111,10 @@ class ProgressWatch:
             recent, before = v[-_HELD_SPAN:], v[-2 * _HELD_SPAN:-_HELD_SPAN]
             # neither the envelope nor the floor of the violation falls (a decaying
             # oscillation, e.g. of a dynamic plant, lowers its envelope)
-            if (recent.max() >= 0.95 * before.max() and recent.min() >= 0.95 * before.min()):
+            # ... nor the recent window's own envelope (a violation decaying again after a
+            # spike, e.g. the safeguard's trial of a larger step, is not held)
+            if (recent.max() >= 0.95 * before.max() and recent.min() >= 0.95 * before.min()
+                    and recent[-2:].max() >= 0.95 * recent.max()):
                 return Verdict("stalled", f"an output violation has been held for "
                                f"{self._violated_run} steps (now {violation:.3g}, no 5 % "
                                f"decrease over {_HELD_SPAN} steps)")

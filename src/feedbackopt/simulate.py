@@ -326,9 +326,9 @@ class _Loop:
         _observe(self.controller, u_next, y_next, k)
         if j == 0:
             self.tol.start(self.controller, u, y, info.residual)
-            # a violation held below 1e-6 of the rows' scale (a power flow's accuracy is far
-            # below it) is not called stalled: such a run goes on to converge or to n_steps
-            held_tol = max(self.tol.violation, 1e-6 * self.tol.violation_scale)
+            # a violation held below 1e-5 of the rows' scale (the safeguard's dead zone: a step
+            # along a curved limit holds one while it moves) is not stalled: it runs on
+            held_tol = max(self.tol.violation, 1e-5 * self.tol.violation_scale)
             self.watch = ProgressWatch(n_rows=self.l_rows, violation_tol=held_tol,
                                        adaptive=self.safeguard is not None,
                                        enforces_rows=bool(getattr(self.controller, "lemma3_applies",
