@@ -26,7 +26,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         server = InverterFleetServer(demo_plant(v_max=args.v_max), port=args.port).start()
     except (FeedbackOptError, RuntimeError, OSError) as exc:
-        print(f"error: {exc}", file=sys.stderr)
+        print(f"{parser.prog}: error: {exc}", file=sys.stderr)
         return 2
     print(f"serving {len(server.unit_ids)} SunSpec inverters (unit ids "
           f"{server.unit_ids[0]}-{server.unit_ids[-1]}) on 127.0.0.1:{server.port}", flush=True)
