@@ -160,7 +160,7 @@ def describe_rows(rows_now: FloatArray, rows_before: FloatArray, predicted: Floa
 def advice(status: str, *, adaptive: bool, user_sensitivity: bool) -> str:
     """What to change, for a watch's status."""
     if status == "oscillating":
-        text = ("the step size is above the paper's alpha* (eq. (11)): use step_size='auto' or a "
+        text = ("the step size is above the paper's alpha* (eq. (15)): use step_size='auto' or a "
                 "smaller step_size (fo.analysis.step_size_bound estimates alpha*)")
         if adaptive:
             text = "lower step_size.initial or step_size.floor"
