@@ -40,7 +40,9 @@ def relaxed_qp(metric: FloatArray, f: FloatArray, weight: float, r_out: FloatArr
     lower = np.concatenate((vlo, np.zeros(k), lo_in, -inf, lo_out))
     upper = np.concatenate((vhi, inf, hi_in, hi_out, inf))
     sol = solve_dense_warm(hess, lin, rows, lower, upper, p + k)
-    if sol.x is None:
+    if sol.x is None and sol.status != "infeasible":
+        sol = _other_solver(hess, lin, rows, lower, upper, p + k)
+    if sol is None or sol.x is None:
         return None
     lam = sol.multipliers
     ni = r_in.shape[0]
@@ -49,6 +51,27 @@ def relaxed_qp(metric: FloatArray, f: FloatArray, weight: float, r_out: FloatArr
     return {"w": sol.x[:p], "bounds": lam[:p], "in": lam[p + k:p + k + ni] * s_in,
             "out": mu * s_out, "slack": slack,
             "slack_side": np.where(lam[p + k + ni + k:] < 0, -1.0, 1.0)}
+
+
+def _other_solver(hess: FloatArray, lin: FloatArray, rows: FloatArray, lower: FloatArray,
+                  upper: FloatArray, n: int) -> Any:
+    """The relaxed QP by an interior-point solver where DAQP failed on it (a three-phase LV
+    feeder's first relaxed QP: 744 slack rows, unbounded reactive inputs; Clarabel and HiGHS
+    solve it, verified); None when no other solver is installed."""
+    from ..._qp.once import solve_qp_once
+    from ..._qp.registry import available_solvers
+
+    have = available_solvers()
+    for name in ("clarabel", "highs", "piqp", "proxqp", "osqp"):
+        if name in have:
+            try:
+                sol = solve_qp_once(hess, lin, rows, lower[:n], upper[:n], lower[n:],
+                                    upper[n:], solver=name)
+            except Exception:  # noqa: BLE001 - an unverified answer: the next solver
+                continue
+            if sol.x is not None:
+                return sol
+    return None
 
 
 def _signs(index: IntArray, lam: FloatArray) -> dict[int, float]:
