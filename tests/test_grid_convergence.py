@@ -32,6 +32,9 @@ SAMPLE = [
     pytest.param("1-LV-semiurb4--2-sw", 2, 3, "power-grid-model", id="LV-semiurb4-s2-x3-pgm"),
     pytest.param("kerber_landnetz_kabel_1+pv", None, 3, "power-grid-model",
                  id="kerber_landnetz_kabel_1-x3-pgm"),
+    # the watch found a period-2 cycle of 1e-6 kW here; the safeguard now shrinks on it
+    pytest.param("kb_extrem_landnetz_kabel+pv", None, 1, "power-grid-model",
+                 id="kb_extrem_landnetz_kabel-x1-pgm"),
     pytest.param("1-LV-rural1--0-sw", 0, 3, "pandapower", id="LV-rural1-s0-x3-pp",
                  marks=pytest.mark.slow),
     pytest.param("1-MV-rural--0-sw", 0, 3, "power-grid-model", id="MV-rural-s0-x3-pgm",

@@ -376,11 +376,8 @@ class _Loop:
             return False
         guard = self.safeguard
         at_floor = int(getattr(guard, "at_floor", 0)) if guard is not None else 0
-        changed = False
-        if guard is not None:
-            shrunk = int(getattr(guard, "n_shrunk", 0))
-            changed = shrunk != getattr(self, "_shrunk_seen", 0)
-            self._shrunk_seen = shrunk
+        shrunk = int(getattr(guard, "n_shrunk", 0)) if guard is not None else 0
+        changed, self._shrunk_seen = shrunk != getattr(self, "_shrunk_seen", 0), shrunk
         state = u_next
         if not self.watch.enforces_rows:  # a saddle-point scheme's state includes its duals
             state = np.concatenate((u_next, np.asarray(info.output_multipliers, dtype=np.float64)))
@@ -389,6 +386,8 @@ class _Loop:
                                     at_floor=at_floor, scale_changed=changed)
         if verdict is None:
             return False
+        if verdict.status == "oscillating" and guard is not None and guard.on_cycle():
+            return False  # the safeguard takes a cycle as a disagreement and goes on smaller
         hist = self.hist
         rows_now, rows_before = hist.rows[k], hist.rows[k - 1]
         predicted = self._predicted_rows(k)

@@ -306,6 +306,21 @@ class AdaptiveStepSize:
             self._grow("beta_scale")
         return True
 
+    def on_cycle(self) -> bool:
+        """A limit cycle that :func:`feedbackopt.simulate`'s watch found: alpha and beta shrink
+        as after a disagreeing step (capped below where the loop cycled); False at the floor,
+        where the run then ends ``oscillating``.
+
+        Returns
+        -------
+        bool
+            Whether the scale shrank.
+        """
+        self.last_reason = "the input repeats (a limit cycle)"
+        self._agree_run = 0
+        shrunk = self._shrink("scale")
+        return self._shrink("beta_scale") or shrunk
+
     def _shrink(self, name: str) -> bool:
         """Shrink a scale (and cap its regrowth below where it failed); False at the floor."""
         now = getattr(self, name)
