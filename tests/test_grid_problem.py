@@ -146,3 +146,21 @@ def test_unbounded_reactive_power_is_warned(small_plant: grid.GridPlant) -> None
         assert np.isinf(lo[1]) and np.isinf(hi[1]) and hi[0] == 60.0
     finally:
         small_plant.units = saved
+
+
+def test_capability_set_of_many_units_takes_the_sparse_box(lv97_plant: grid.GridPlant,
+                                                            monkeypatch: pytest.MonkeyPatch
+                                                            ) -> None:
+    # a box of more than sets.DENSE_BOX_MAX inputs comes sparse from as_inequalities (SimBench
+    # 1-MVLV-semiurb-all nets: 1108 units); the capability polygon stacks it with its facets
+    from feedbackopt import sets
+
+    dense = grid.capability_set(lv97_plant, facets=8)
+    monkeypatch.setattr(sets, "DENSE_BOX_MAX", 4)
+    assert hasattr(fo.Box(np.zeros(8), np.ones(8)).as_inequalities()[0], "toarray")
+    big = grid.capability_set(lv97_plant, facets=8)
+    a1, b1 = dense.as_inequalities()
+    a2, b2 = big.as_inequalities()
+    np.testing.assert_array_equal(np.asarray(a1.toarray() if hasattr(a1, "toarray") else a1),
+                                  np.asarray(a2.toarray() if hasattr(a2, "toarray") else a2))
+    np.testing.assert_array_equal(b1, b2)

@@ -122,6 +122,8 @@ def capability_set(plant: GridPlant, *, facets: int = 32,
     if not rows:
         return Box(lower, upper)
     a_box, b_box = Box(lower, upper).as_inequalities()
+    if hasattr(a_box, "toarray"):  # a large box comes sparse (sets.DENSE_BOX_MAX)
+        a_box = a_box.toarray()
     return CapabilitySet(np.vstack([a_box, np.array(rows)]), np.concatenate([b_box, rhs]), m)
 
 def _power_factor_rows(k: int, m: int, pf: float, p_lo: float, p_hi: float,
