@@ -41,7 +41,7 @@ def relaxed_qp(metric: FloatArray, f: FloatArray, weight: float, r_out: FloatArr
     upper = np.concatenate((vhi, inf, hi_in, hi_out, inf))
     sol = solve_dense_warm(hess, lin, rows, lower, upper, p + k)
     if sol.x is None and sol.status != "infeasible":
-        sol = _other_solver(hess, lin, rows, lower, upper, p + k)
+        sol = other_solver(hess, lin, rows, lower, upper, p + k)
     if sol is None or sol.x is None:
         return None
     lam = sol.multipliers
@@ -53,11 +53,27 @@ def relaxed_qp(metric: FloatArray, f: FloatArray, weight: float, r_out: FloatArr
             "slack_side": np.where(lam[p + k + ni + k:] < 0, -1.0, 1.0)}
 
 
-def _other_solver(hess: FloatArray, lin: FloatArray, rows: FloatArray, lower: FloatArray,
+def other_solver(hess: FloatArray, lin: FloatArray, rows: FloatArray, lower: FloatArray,
                   upper: FloatArray, n: int) -> Any:
-    """The relaxed QP by an interior-point solver where DAQP failed on it (a three-phase LV
+    """A working-set QP by an interior-point solver where DAQP failed on it (a three-phase LV
     feeder's first relaxed QP: 744 slack rows, unbounded reactive inputs; Clarabel and HiGHS
-    solve it, verified); None when no other solver is installed."""
+    solve it, verified); None when no other installed solver solves it.
+
+    Parameters
+    ----------
+    hess, lin : ndarray
+        The QP's cost.
+    rows : ndarray
+        Its general rows.
+    lower, upper : ndarray
+        The ``n`` simple bounds, then the rows' bounds.
+    n : int
+        Number of variables.
+
+    Returns
+    -------
+    QPSolution or None
+    """
     from ..._qp.once import solve_qp_once
     from ..._qp.registry import available_solvers
 

@@ -37,7 +37,7 @@ from ..._qp import DUAL_TOL, PRIMAL_TOL, solve_dense_warm, verify_solution
 from ...errors import InfeasibleStepError, SolverError
 from ...problem import Problem
 from ..base import StepInfo, _is_sparse
-from ._working_set_parts import _call, _nearest, _signs, relaxed_qp
+from ._working_set_parts import _call, _nearest, _signs, other_solver, relaxed_qp
 from .relaxed import brief, infeasible_message
 
 if TYPE_CHECKING:
@@ -379,6 +379,7 @@ class WorkingSetQP:
                 sol = solve_dense_warm(metric, f, rows, lower, upper, p, dual_start=start)
                 if sol.status == "infeasible":
                     return None
+                sol = sol if sol.x is not None else other_solver(metric, f, rows, lower, upper, p) or sol
                 if sol.x is None:
                     raise SolverError("the step QP solver 'daqp' failed on the working set")
                 x, lam = sol.x, sol.multipliers
