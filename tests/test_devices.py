@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import sys
 import time
 
 import numpy as np
@@ -39,6 +40,15 @@ class FakeClock:
 
     def __call__(self) -> float:
         return self.t
+
+
+def with_sigint(module: str, *args: str) -> list[str]:
+    """``python -m module args`` with Python's SIGINT handler installed whatever the parent's
+    disposition (a CI shell that starts the suite in the background ignores SIGINT, and a
+    Python started so keeps ignoring it)."""
+    code = ("import runpy, signal, sys; signal.signal(signal.SIGINT, signal.default_int_handler); "
+            f"sys.argv = [{module!r}] + sys.argv[1:]; runpy.run_module({module!r}, run_name='__main__')")
+    return [sys.executable, "-c", code, *args]
 
 
 @pytest.fixture(scope="module")
@@ -320,9 +330,8 @@ def test_the_demo_fleet_serves_from_the_command_line():
     import re
     import signal
     import subprocess
-    import sys
 
-    proc = subprocess.Popen([sys.executable, "-m", "feedbackopt.devices"], stdout=subprocess.PIPE,
+    proc = subprocess.Popen(with_sigint("feedbackopt.devices"), stdout=subprocess.PIPE,
                             stderr=subprocess.DEVNULL, text=True)
     try:
         line = proc.stdout.readline()

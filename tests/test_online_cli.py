@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import sys
+
 import numpy as np
 import pytest
 
@@ -34,6 +36,16 @@ missing = "hold"
 hold_periods = 2
 output_bounds = [-10.0, 10.0]
 """
+
+
+
+def with_sigint(module: str, *args: str) -> list[str]:
+    """``python -m module args`` with Python's SIGINT handler installed whatever the parent's
+    disposition (a CI shell that starts the suite in the background ignores SIGINT, and a
+    Python started so keeps ignoring it)."""
+    code = ("import runpy, signal, sys; signal.signal(signal.SIGINT, signal.default_int_handler); "
+            f"sys.argv = [{module!r}] + sys.argv[1:]; runpy.run_module({module!r}, run_name='__main__')")
+    return [sys.executable, "-c", code, *args]
 
 
 def write(tmp_path, text, name="run.toml"):
@@ -183,13 +195,13 @@ def test_dashboard_command_serves_a_log(tmp_path):
     import json
     import signal
     import subprocess
-    import sys
     import urllib.request
 
     log = tmp_path / "log"
     assert main(["online", write(tmp_path, CONFIG.format(log=log)), "--n-steps", "4"]) == 0
-    proc = subprocess.Popen([sys.executable, "-m", "feedbackopt.cli", "online", "dashboard", str(log),
-                             "--dashboard", "0"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(with_sigint("feedbackopt.cli", "online", "dashboard", str(log),
+                                        "--dashboard", "0"),
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         line = proc.stdout.readline()
         url = line.split(" at ")[1].split(" ")[0]
