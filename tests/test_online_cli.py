@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 import feedbackopt as fo
+from child_process import with_sigint
 from feedbackopt import online
 from feedbackopt.cli import main
 from feedbackopt.examples import haberle2021 as ex
@@ -36,16 +37,6 @@ missing = "hold"
 hold_periods = 2
 output_bounds = [-10.0, 10.0]
 """
-
-
-
-def with_sigint(module: str, *args: str) -> list[str]:
-    """``python -m module args`` with Python's SIGINT handler installed whatever the parent's
-    disposition (a CI shell that starts the suite in the background ignores SIGINT, and a
-    Python started so keeps ignoring it)."""
-    code = ("import runpy, signal, sys; signal.signal(signal.SIGINT, signal.default_int_handler); "
-            f"sys.argv = [{module!r}] + sys.argv[1:]; runpy.run_module({module!r}, run_name='__main__')")
-    return [sys.executable, "-c", code, *args]
 
 
 def write(tmp_path, text, name="run.toml"):
@@ -164,7 +155,6 @@ log = "{log}"
 def test_sigterm_to_the_command_ends_interrupted_with_the_log_closed(tmp_path):
     import signal
     import subprocess
-    import sys
     import time
 
     log = tmp_path / "log"
