@@ -139,3 +139,24 @@ def test_a_stalled_run_names_its_rows_by_the_problem_s_labels():
                       plant.initial_input(), 200)
     assert res.status == "stalled" and res.n_steps < 200
     assert "rows: v[bus 0 'Bus 0'] <= 0.98 at +0.02" in res.message  # not the plant's vm[0]
+
+
+def test_three_phase_messages_name_bus_branch_and_phase():
+    pytest.importorskip("pandapower")
+    from feedbackopt.grid.labels import three_phase_output_labels
+    from feedbackopt.grid.three_phase.cases import small_unbalanced_feeder
+
+    plant = grid.GridPlant(small_unbalanced_feeder())
+    assert plant.phases == 3
+    labels = three_phase_output_labels(plant)
+    assert len(labels) == plant.n_outputs
+    assert labels[:4] == ["v[bus 0 'HV' a]", "v[bus 0 'HV' b]", "v[bus 0 'HV' c]",
+                          "v[bus 1 'LV0' a]"]
+    assert labels[plant.line_slice][3:6] == ["loading[line 1 a]", "loading[line 1 b]",
+                                             "loading[line 1 c]"]
+    assert labels[plant.vuf_slice][1] == "vuf[bus 1 'LV0']"
+    problem = grid.grid_problem(plant, v_max=1.0)  # the HV bus is held at 1.02 pu
+    assert problem.output_names == labels
+    res = fo.simulate(plant, fo.ProjectedGradient(problem), plant.initial_input(), 5)
+    assert res.status == "infeasible"
+    assert "row 0 v[bus 0 'HV' a] (1*y[0] <= 1; needs relaxing by 0.02" in res.message

@@ -273,6 +273,45 @@ def test_first_step_infeasible_through_a_zero_sensitivity_row() -> None:
         np.testing.assert_allclose(relaxed.u_final, [0.0, 0.0], atol=1e-6)  # the rest is optimized
 
 
+def _held_row_plant(held: float, n_free: int = 1) -> tuple[fo.Problem, fo.StaticPlant]:
+    """y[0] = ``held`` whatever u (a slack bus's voltage), bound 0.99; y[1:] = u0 + u1."""
+    cost = fo.Cost(lambda u, y: float(u @ u), lambda u, y: 2 * u, lambda u, y: np.zeros(1 + n_free))
+    pb = fo.Problem(cost, fo.Box([-1.0, -1.0], [1.0, 1.0]),
+                    fo.Box(np.full(1 + n_free, -np.inf), np.r_[0.99, np.full(n_free, 5.0)]))
+    jac = np.vstack((np.zeros((1, 2)), np.ones((n_free, 2))))
+    plant = fo.StaticPlant(lambda u: np.r_[held, np.full(n_free, u[0] + u[1])], lambda u: jac,
+                           n_inputs=2)
+    return pb, plant
+
+
+@pytest.mark.parametrize("solver", ["daqp", "clarabel"])
+def test_a_held_row_over_its_bound_by_rounding_is_not_infeasible(solver: str) -> None:
+    """A row no input moves, over its bound by less than 1e-8 of it (the power flow's rounding
+    at a slack bus on the edge of its band): the run converges; by 1e-7 it is infeasible."""
+    pb, plant = _held_row_plant(0.99 + 5e-9)
+    res = fo.simulate(plant, fo.ProjectedGradient(pb, 0.1, solver=solver), [0.5, 0.5], 300)
+    assert res.status == "converged", res.message
+    assert not res.relaxed.any()
+    np.testing.assert_allclose(res.u_final, [0.0, 0.0], atol=1e-6)
+    pb, plant = _held_row_plant(0.99 + 1e-7)
+    res = fo.simulate(plant, fo.ProjectedGradient(pb, 0.1, solver=solver), [0.5, 0.5], 300)
+    assert res.status == "infeasible", res.message
+    assert "row 0 (1*y[0] <= 0.99; needs relaxing by 1e-07)" in res.message
+
+
+def test_relaxed_qp_of_thousands_of_rows_is_solved_sparse() -> None:
+    """The relaxed QP (one slack per output row) above RELAXED_DENSE_MAX variables: built
+    sparse, its relaxation the row's excess, the free rows untouched."""
+    from feedbackopt.controllers.steps import relaxed
+
+    pb, plant = _held_row_plant(1.0, n_free=relaxed.RELAXED_DENSE_MAX + 500)
+    res = fo.simulate(plant, fo.ProjectedGradient(pb, 0.1, on_infeasible="relax"), [0.5, 0.5], 3)
+    assert res.relaxed.all()
+    np.testing.assert_allclose(res.slack[:, 0], 0.01, atol=1e-7)
+    assert np.all(np.abs(res.slack[:, 1:]) < 1e-7)
+    np.testing.assert_allclose(res.u[1], 0.8 * np.r_[0.5, 0.5], atol=1e-6)  # u - 0.1 * 2u
+
+
 @pytest.mark.parametrize("scale", [1e-9, 1e-7, 1e-4, 1e4, 1e7])
 def test_output_units_do_not_change_the_trajectory(example: haberle2021.Example, scale: float) -> None:
     """Outputs in badly scaled units (W with tiny sensitivities, ...): the QP rows are scaled."""

@@ -38,7 +38,7 @@ from .registry import register_controller
 from .step_size import AdaptiveStepSize, as_step_size, guarded_step
 from .steps.compiled import CompiledStep, box_step_end, compiled_step_applies
 from .steps.dense import DenseStep, Solution
-from .steps.relaxed import brief, infeasible_message, relaxed_failed, relaxed_step
+from .steps.relaxed import brief, conflicting_rows, infeasible_message, relaxed_failed, relaxed_step
 from .steps.working_set import WorkingSetStep
 
 FloatArray = NDArray[np.float64]
@@ -347,11 +347,12 @@ class ProjectedGradient(Controller, StepLayout):
                                      dense.data_hint(dense.output_values(y), f, metric))
             w = w_relaxed
             n_kept = self._n_ineq_out
-            conflicting = np.flatnonzero(slack > 1e-9)
+            conflicting = conflicting_rows(self.problem, slack)
             if conflicting.size == 0:
-                # the solver's "infeasible" was numerical: the relaxed QP needs no relaxation
+                # numerical: no row needs more than the floor (1e-8 of its bound) relaxing
                 logger.warning("step QP reported infeasible at u=%s, but it is feasible within "
-                               "1e-9: using the solution of the relaxed QP", brief(u))
+                               "1e-8 of each bound: using the solution of the relaxed QP",
+                               brief(u))
                 slack = self._zero_slack
             elif self.on_infeasible == "raise":
                 raise InfeasibleStepError(infeasible_message(self.problem, u, conflicting, slack),

@@ -17,7 +17,7 @@ import numpy as np
 
 from .plant import GridPlant
 
-__all__ = ["output_labels", "slack_buses", "annotate_problem"]
+__all__ = ["output_labels", "three_phase_output_labels", "slack_buses", "annotate_problem"]
 
 
 def _names(table: Any, labels: list[str]) -> list[str | None]:
@@ -87,6 +87,42 @@ def output_labels(plant: GridPlant) -> list[str]:
                 for i, (b, n) in enumerate(zip(lines, line_names, strict=True))]
         rest = rest[:len(rest) - len(ends)] + ends
     return out + rest
+
+
+def three_phase_output_labels(plant: Any) -> list[str]:
+    """A label for every output of a three-phase plant, e.g. ``v[bus 3 'Bus 3' b]``.
+
+    Parameters
+    ----------
+    plant : ThreePhaseGridPlant
+        The plant: phase voltages (bus-major, phases a, b, c), line and transformer phase
+        loadings, then one voltage-unbalance factor per bus.
+
+    Returns
+    -------
+    list of str
+        One label per output, in the plant's order (``plant.n_outputs`` of them).
+    """
+    net = plant.network
+    buses = [str(b) for b in plant.bus_labels]
+    lines = [str(b) for b in plant.line_labels]
+    trafos = [str(b) for b in plant.transformer_labels]
+    pandapower = type(net).__name__ == "pandapowerNet"
+    bus_names = _names(net.bus, buses) if pandapower else [None] * len(buses)
+    line_names = _names(net.line, lines) if pandapower else [None] * len(lines)
+    trafo_names = _names(net.trafo, trafos) if pandapower else [None] * len(trafos)
+    phases = ("a", "b", "c")
+
+    def per_phase(kind: str, what: str, labels: list[str], names: list[str | None]) -> list[str]:
+        return [_label(kind, what, i, b, n)[:-1] + f" {ph}]"
+                for i, (b, n) in enumerate(zip(labels, names, strict=True)) for ph in phases]
+
+    out = per_phase("v", "bus", buses, bus_names)
+    out += per_phase("loading", "line", lines, line_names)
+    out += per_phase("loading", "transformer", trafos, trafo_names)
+    out += [_label("vuf", "bus", i, b, n) for i, (b, n) in enumerate(zip(buses, bus_names,
+                                                                          strict=True))]
+    return out
 
 
 def slack_buses(plant: GridPlant) -> list[tuple[int, float]]:

@@ -90,6 +90,64 @@ def other_solver(hess: FloatArray, lin: FloatArray, rows: FloatArray, lower: Flo
     return None
 
 
+def conflicts_beyond_floor(sol: dict[str, Any], lower: FloatArray, upper: FloatArray,
+                           alpha: float) -> bool:
+    """Whether a relaxed working-set QP's answer (:func:`relaxed_qp`) relaxes a row by more than
+    :data:`.relaxed.NUMERICAL_RELAXATION` of its bound (at least 1): the rows of the working set
+    then cannot be met together, and neither can the full QP's (``on_infeasible="raise"``
+    stops there instead of growing the relaxed QP to every violated row).
+
+    Parameters
+    ----------
+    sol : dict
+        The relaxed QP's answer (``slack`` and ``slack_side`` per working-set row).
+    lower, upper : ndarray
+        The working-set rows' bounds.
+    alpha : float
+        The step size (the output relaxation is ``alpha * slack``).
+
+    Returns
+    -------
+    bool
+    """
+    from .relaxed import NUMERICAL_RELAXATION
+
+    bound = np.where(sol["slack_side"] > 0, upper, lower)
+    floor = NUMERICAL_RELAXATION * np.maximum(1.0, np.abs(bound))
+    return bool(np.any(alpha * sol["slack"] > floor))
+
+
+def worst_facets(bad: NDArray[np.bool_], nxt: FloatArray | None, lower: FloatArray,
+                 upper: FloatArray, scale: FloatArray, unit_of: IntArray) -> IntArray:
+    """Of the violated general input rows ``bad``, the ``ADD_FACETS_PER_UNIT`` (of
+    :mod:`.working_set`) most violated (scaled by ``scale``) of each unit (``unit_of``: the
+    rows sharing their first variable), at the rows' values ``nxt``.
+
+    Parameters
+    ----------
+    bad : ndarray of bool
+        The violated rows.
+    nxt : ndarray or None
+        The rows' values at the QP's answer.
+    lower, upper, scale, unit_of : ndarray
+        The rows' bounds, scales and units.
+
+    Returns
+    -------
+    ndarray of int
+    """
+    from .working_set import ADD_FACETS_PER_UNIT
+
+    idx = np.flatnonzero(bad)
+    if nxt is None or idx.size <= 1:
+        return idx
+    excess = np.maximum(nxt[idx] - upper[idx], lower[idx] - nxt[idx]) * scale[idx]
+    order = np.lexsort((-excess, unit_of[idx]))
+    unit = unit_of[idx[order]]
+    rank = np.arange(unit.size) - np.searchsorted(unit, unit)  # place within its unit
+    return np.sort(idx[order[rank < ADD_FACETS_PER_UNIT]])
+
+
 def _signs(index: IntArray, lam: FloatArray) -> dict[int, float]:
     """Row -> active side (+1 upper, -1 lower) of the rows ``index`` with a nonzero multiplier."""
     act = np.flatnonzero(lam)

@@ -16,10 +16,21 @@ from ..._qp import solve_qp_once
 from ...errors import SolverError
 from ...problem import Problem
 from ..base import _is_sparse
+from ._working_set_parts import other_solver
 
 FloatArray = NDArray[np.float64]
 
-__all__ = ["infeasible_message", "relaxed_step"]
+__all__ = ["conflicting_rows", "infeasible_message", "relaxed_step"]
+
+#: A relaxation below this, relative to the row's bound (at least 1), is numerical: it is
+#: simulate's default output tolerance (``tol=1e-8``), below which the loop counts an output as
+#: feasible, so a step QP "infeasible" by less than that is not reported as infeasible.
+NUMERICAL_RELAXATION = 1e-8
+
+#: Above this many variables (inputs plus one slack per output row) the relaxed QP is built
+#: sparse and solved by the ``"auto"`` backend for sparse data; a dense DAQP solve of a
+#: three-phase feeder's 9000 slack rows failed ("the input constraints alone are infeasible").
+RELAXED_DENSE_MAX = 2000
 
 
 def relaxed_step(problem: Problem, u: FloatArray, y: FloatArray, metric: Any, f: FloatArray,
@@ -58,33 +69,57 @@ def relaxed_step(problem: Problem, u: FloatArray, y: FloatArray, metric: Any, f:
     inp = problem.input_set
     c_any: Any
     c_any, d = problem.output_inequalities()
-    c = c_any.toarray() if _is_sparse(c_any) else c_any
     jd = jac.toarray() if _is_sparse(jac) else jac
     g = metric.toarray() if _is_sparse(metric) else metric
-    l_rows = c.shape[0]
-    hess = np.zeros((p + l_rows, p + l_rows))
-    hess[:p, :p] = g
-    hess[p:, p:] = np.eye(l_rows)
+    cj = np.asarray(c_any @ jd)  # C stays sparse (thousands of rows over thousands of outputs)
+    cy = np.asarray(c_any @ y).ravel()
+    l_rows = cj.shape[0]
+    n = p + l_rows
+    big = n > RELAXED_DENSE_MAX  # thousands of output rows: a sparse QP (the slacks' I)
+    hess: Any
+    out_rows: Any
+    if big:
+        import scipy.sparse as sp
+
+        hess = sp.block_diag((sp.csr_matrix(g), sp.identity(l_rows)), format="csc")
+        out_rows = sp.hstack((sp.csr_matrix(cj), -sp.identity(l_rows)), format="csr")
+    else:
+        hess = np.zeros((n, n))
+        hess[:p, :p] = g
+        hess[p:, p:] = np.eye(l_rows)
+        out_rows = np.hstack((cj, -np.eye(l_rows)))
     lin = np.concatenate((f, np.full(l_rows, weight)))
-    out_rows = np.hstack((c @ jd, -np.eye(l_rows)))
-    out_hi = (d - c @ y) / alpha
+    out_hi = (d - cy) / alpha
     var_lo = np.concatenate((np.full(p, -np.inf), np.zeros(l_rows)))
-    var_hi = np.full(p + l_rows, np.inf)
+    var_hi = np.full(n, np.inf)
     if inp.is_box:
         var_lo[:p] = (inp.lower_rows - u) / alpha
         var_hi[:p] = (inp.upper_rows - u) / alpha
         rows, rlo, rhi = out_rows, np.full(l_rows, -np.inf), out_hi
     else:
         a = inp.matrix.toarray() if inp.is_sparse else inp.matrix
-        a_in = np.hstack((a, np.zeros((a.shape[0], l_rows))))
         au = a @ u
-        rows = np.vstack((a_in, out_rows))
+        if big:
+            rows = sp.vstack((sp.hstack((sp.csr_matrix(a), sp.csr_matrix((a.shape[0], l_rows)))),
+                              out_rows), format="csr")
+        else:
+            rows = np.vstack((np.hstack((a, np.zeros((a.shape[0], l_rows)))), out_rows))
         rlo = np.concatenate(((inp.lower_rows - au) / alpha, np.full(l_rows, -np.inf)))
         rhi = np.concatenate(((inp.upper_rows - au) / alpha, out_hi))
-    sol = solve_qp_once(hess, lin, rows, var_lo, var_hi, rlo, rhi)
-    if sol.x is None:
-        empty = np.zeros(0)
-        return None, empty, empty, empty, sol.status
+    try:
+        sol = solve_qp_once(hess, lin, rows, var_lo, var_hi, rlo, rhi,
+                            solver="auto" if big else "daqp")
+    except SolverError as exc:
+        sol = None
+        status = str(exc)
+    if sol is None or sol.x is None:  # the QP is feasible whenever U is: another solver
+        status = status if sol is None else sol.status
+        alt = other_solver(hess, lin, rows, np.concatenate((var_lo, rlo)),
+                           np.concatenate((var_hi, rhi)), n)
+        if alt is None:
+            empty = np.zeros(0)
+            return None, empty, empty, empty, status
+        sol = alt
     w = sol.x[:p]
     s = np.maximum(sol.x[p:], 0.0)
     if inp.is_box:
@@ -95,6 +130,29 @@ def relaxed_step(problem: Problem, u: FloatArray, y: FloatArray, metric: Any, f:
         nu = inp.row_multipliers(sol.row_multipliers[:nq])
         mu = np.maximum(sol.row_multipliers[nq:], 0.0)
     return w, nu, mu, alpha * s, sol.status
+
+
+def conflicting_rows(problem: Problem, slack: FloatArray) -> NDArray[np.intp]:
+    """The output rows that need a relaxation beyond the numerical floor.
+
+    Parameters
+    ----------
+    problem : Problem
+        The problem (its output inequalities ``C y <= d`` give each row's scale).
+    slack : ndarray
+        How much each output inequality needs relaxing (from :func:`relaxed_step`).
+
+    Returns
+    -------
+    ndarray of int
+        The rows whose relaxation exceeds ``NUMERICAL_RELAXATION * max(1, |d_i|)`` (a row
+        held by what no input moves, such as a slack bus at the edge of its band, violated
+        by the power flow's rounding, is not among them).
+    """
+    _, d = problem.output_inequalities()
+    scale = np.maximum(1.0, np.abs(np.asarray(d, dtype=np.float64)))
+    scale[~np.isfinite(scale)] = 1.0
+    return np.flatnonzero(slack > NUMERICAL_RELAXATION * scale)
 
 
 def relaxed_failed(where: str, status: str, hint: str) -> SolverError:

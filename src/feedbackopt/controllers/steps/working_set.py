@@ -37,8 +37,16 @@ from ..._qp import DUAL_TOL, PRIMAL_TOL, solve_dense_warm, verify_solution
 from ...errors import InfeasibleStepError, SolverError
 from ...problem import Problem
 from ..base import StepInfo, _is_sparse
-from ._working_set_parts import _call, _nearest, _signs, other_solver, relaxed_qp
-from .relaxed import brief, infeasible_message
+from ._working_set_parts import (
+    _call,
+    _nearest,
+    _signs,
+    conflicts_beyond_floor,
+    other_solver,
+    relaxed_qp,
+    worst_facets,
+)
+from .relaxed import brief, conflicting_rows, infeasible_message
 
 if TYPE_CHECKING:
     from ..projected_gradient import ProjectedGradient
@@ -101,6 +109,7 @@ class WorkingSetQP:
     def __init__(self, problem: Problem, *, relaxation_weight: float) -> None:
         self.problem = problem
         self.weight = relaxation_weight
+        self.stop_when_infeasible = False  # on_infeasible="raise": no full relaxed QP needed
         self.damp: Any = None  # row values -> the row values the QP sees (damping)
         p = problem.n_inputs
         inp = problem.input_set
@@ -276,6 +285,9 @@ class WorkingSetQP:
             if not relax:
                 signs = (np.sign(sol["bounds"]), _signs(w_in, sol["in"]), _signs(w_out, sol["out"]))
             pred = my + alpha * self._predict(op, w, where)
+            if relax and self.stop_when_infeasible and conflicts_beyond_floor(
+                    sol, self._olo[w_out], self._ohi[w_out], alpha):
+                break  # these rows cannot be met together: the error names them
             tol = 1e-9 * (1.0 + np.abs(my))
             bad_out = (pred > self._ohi + tol) | (pred < self._olo - tol)
             bad_out[w_out] = False
@@ -296,7 +308,8 @@ class WorkingSetQP:
                 excess = np.maximum(pred[add] - self._ohi[add], self._olo[add] - pred[add])
                 add = add[np.argsort(-excess / (1.0 + np.abs(my[add])))]
                 add = self._spread(op, add, most, cache, where)
-            add_in = self._worst_facets(bad_in, nxt)
+            add_in = worst_facets(bad_in, nxt, self._gen_lo, self._gen_hi, self._gen_scale,
+                                  self._gen_unit)
             logger.debug("round %d: %d output rows (%d left out violated, %d added), %d input "
                          "rows (%d violated, %d added)", rounds, w_out.size, int(bad_out.sum()),
                          add.size, w_in.size, int(bad_in.sum()), add_in.size)
@@ -327,19 +340,6 @@ class WorkingSetQP:
         first = np.sort(first)[:most]
         rest = np.setdiff1d(np.arange(cand.size), first)[:most - first.size]
         return cand[np.concatenate((first, rest)).astype(np.intp)]
-
-    def _worst_facets(self, bad: NDArray[np.bool_], nxt: FloatArray | None) -> IntArray:
-        """Of the violated general input rows ``bad``, the :data:`ADD_FACETS_PER_UNIT` most
-        violated (scaled) of each unit (the rows sharing their first variable)."""
-        idx = np.flatnonzero(bad)
-        if nxt is None or idx.size <= 1:
-            return idx
-        excess = np.maximum(nxt[idx] - self._gen_hi[idx], self._gen_lo[idx] - nxt[idx])
-        excess = excess * self._gen_scale[idx]
-        order = np.lexsort((-excess, self._gen_unit[idx]))
-        unit = self._gen_unit[idx[order]]
-        rank = np.arange(unit.size) - np.searchsorted(unit, unit)  # place within its unit
-        return np.sort(idx[order[rank < ADD_FACETS_PER_UNIT]])
 
     def _solve_qp(self, u: FloatArray, my: FloatArray, gen_u: FloatArray, f: FloatArray,
                   metric: FloatArray, out_rows: FloatArray, w_out: IntArray, w_in: IntArray,
@@ -569,6 +569,7 @@ class WorkingSetStep:
             if self._eye is None:
                 self._eye = np.eye(p)
             metric = self._eye
+        self.qp.stop_when_infeasible = c.on_infeasible == "raise"
         res = self.qp.solve(u, y, op, f, metric, lambda: c._where(u), alpha)
         w = res["w"]
         inp, out = c.problem.input_set, c.problem.output_set
@@ -578,15 +579,14 @@ class WorkingSetStep:
         relaxed = False
         if res["slack"] is not None and out is not None:
             slack_rows = out.row_multipliers(res["slack"])
-            conflicting = np.flatnonzero(slack_rows > 1e-9)
+            conflicting = conflicting_rows(c.problem, slack_rows)
             if conflicting.size and c.on_infeasible == "raise":
                 raise InfeasibleStepError(infeasible_message(c.problem, u, conflicting, slack_rows),
                                           conflicting.tolist(), slack_rows[conflicting].tolist())
             if conflicting.size:
                 relaxed, slack = True, slack_rows
                 logger.warning("step QP infeasible at u=%s: relaxed %d output rows (largest "
-                               "relaxation %.3g)", brief(u), conflicting.size,
-                               float(slack_rows.max()))
+                               "relaxation %.3g)", brief(u), conflicting.size, slack_rows.max())
         n_kept = int(c._out_sides[res["kept"]].sum())
         u_next = self.qp.clip_to_bounds(u + alpha * w)
         if not c._input_is_box and self.qp.input_violation(u_next) > PRIMAL_TOL * 1e-2:

@@ -129,6 +129,9 @@ def three_phase_problem(plant: ThreePhaseGridPlant, *, v_min: float | ArrayLike 
     Returns
     -------
     Problem
+        With ``output_names`` set to
+        :func:`~feedbackopt.grid.labels.three_phase_output_labels` (the messages name
+        buses, branches and phases).
     """
     if not isinstance(plant, ThreePhaseGridPlant):
         raise InvalidArgumentError(
@@ -140,4 +143,10 @@ def three_phase_problem(plant: ThreePhaseGridPlant, *, v_min: float | ArrayLike 
                                    max_transformer_loading=max_transformer_loading)
     with warnings.catch_warnings():
         warnings.filterwarnings("ignore", message="input_set is unbounded")
-        return Problem(cost, u_set, y_set)
+        problem = Problem(cost, u_set, y_set)
+    from ..labels import three_phase_output_labels  # the messages name buses and phases
+
+    labels = three_phase_output_labels(plant)
+    if len(labels) == problem.n_outputs:
+        problem.output_names = labels
+    return problem
