@@ -200,6 +200,7 @@ def run_row(spec: RowSpec, engine: str, options: dict[str, Any],
         "violation": float(res.violation[-1]), "max_violation": float(np.nanmax(res.violation)),
         "cost": cost, "ms_per_step": 1e3 * (t2 - t1) / max(steps, 1),
         "build_s": t1 - t0, "message": " ".join(str(res.message).split())[:300],
+        "max_steps": options["max_steps"], "timeout_s": options["timeout"],
     })
     if res.status == "stopped":  # the time budget, not a callback of the user's
         row["status"] = "timeout"
@@ -239,6 +240,9 @@ def with_gap(row: dict[str, Any], refs: dict[str, dict[str, Any]]) -> dict[str, 
     note = "" if row["status"] == "converged" else " ".join(str(row.get("message", "")).split())
     if len(note) > 160:
         note = note[:159] + "…"
+    if row.get("max_steps", 3000) > 3000 or row.get("timeout_s", 300) > 300:
+        note = (f"run with up to {row['max_steps']} steps and {row['timeout_s']:.0f} s; "
+                + note).rstrip("; ")
     if gap is not None and start == "final":
         note = ("reference: SLSQP from the run's final set-points; " + note).rstrip("; ")
     if gap is not None and ref and ref.get("ref_engine"):
@@ -432,6 +436,9 @@ def main(argv: list[str] | None = None) -> int:
                              "the run's final ones (cheaper; a gap then shows only a descent "
                              "SLSQP finds from the loop's point)")
     parser.add_argument("--redo", action="store_true", help="rerun rows the table already has")
+    parser.add_argument("--redo-status", nargs="*", default=None, metavar="STATUS",
+                        help="rerun the rows the table has with one of these statuses (e.g. "
+                             "timeout max_steps), with the other options given")
     parser.add_argument("--table", default=None,
                         help="the table's name (default: defaults or step_size_<value>)")
     parser.add_argument("--code-note", default=None,
@@ -463,8 +470,9 @@ def main(argv: list[str] | None = None) -> int:
     specs = row_specs(quick=args.quick)
     if args.nets:
         specs = [s for s in specs if any(n in s.net for n in args.nets)]
+    again = {_key(r) for r in rows if r["status"] in set(args.redo_status or ())}
     jobs = [(s, e) for s in specs for e in engines
-            if args.redo or s.key + "@" + e not in done]
+            if args.redo or s.key + "@" + e not in done or s.key + "@" + e in again]
     options = {"step_size": args.step_size, "tol": args.tol, "max_steps": args.max_steps,
                "reference_max_inputs": args.reference_max_inputs, "timeout": args.timeout,
                "line_ends": not args.no_line_ends, "reference_from": args.reference_from}

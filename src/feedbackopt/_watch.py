@@ -7,7 +7,9 @@ runner) and ends it with
   (``u_k = u_{k-P}`` to 1e-4 of the step length, for three periods in a row);
 * ``"stalled"``: an output violation stays put (no 5 % decrease over 20 steps, after 30
   violated steps), or the step-size safeguard sits at its floor while the plant keeps
-  disagreeing with the model;
+  disagreeing with the model, or the input is stationary (the residual within its tolerance)
+  for 20 steps while a violation above the stopping rule's tolerance stays put (one below
+  ``violation_tol``, which the first rule lets run on, cannot fall once the input stops);
 * ``"infeasible"``: relaxed steps (``on_infeasible="relax"``) whose input is stationary while a
   violation remains: the rows cannot be met from here.
 
@@ -55,11 +57,16 @@ class ProgressWatch:
         Whether each step enforces the linearized output rows (the paper's controller): only
         then is a held violation a stall (a saddle-point scheme's violations decay through its
         dual variables, slowly, by design).
+    strict_tol : float, optional
+        The stopping rule's violation tolerance (default ``violation_tol``): a violation above
+        it held while the input is stationary is a stall.
     """
 
     def __init__(self, *, n_rows: int, violation_tol: float, adaptive: bool = False,
-                 enforces_rows: bool = True) -> None:
+                 enforces_rows: bool = True, strict_tol: float | None = None) -> None:
         self.n_rows = n_rows
+        self.strict_tol = violation_tol if strict_tol is None else strict_tol
+        self._stationary_violated = 0
         self.enforces_rows = enforces_rows
         self.violation_tol = violation_tol
         self.adaptive = adaptive
@@ -90,6 +97,16 @@ class ProgressWatch:
                                "remains: these rows cannot be met from here")
         else:
             self._stationary_relaxed = 0
+        still = self.enforces_rows and residual <= residual_tol and violation > self.strict_tol
+        self._stationary_violated = self._stationary_violated + 1 if still else 0
+        if self._stationary_violated >= _HELD_SPAN and len(self._viol) >= _HELD_SPAN:
+            first = self._viol[-_HELD_SPAN]
+            if violation >= 0.95 * first:
+                return Verdict("stalled", f"the input has been stationary (residual {residual:.3g}"
+                               f", within its tolerance {residual_tol:.3g}) for "
+                               f"{self._stationary_violated} steps while an output violation "
+                               f"of {violation:.3g} stays (above the tolerance "
+                               f"{self.strict_tol:.3g})")
         if at_floor >= 10 and violated:
             return Verdict("stalled", f"the step-size safeguard sat at its floor for {at_floor} "
                            f"steps while the plant disagreed with the model and a violation of "

@@ -326,10 +326,10 @@ class _Loop:
         _observe(self.controller, u_next, y_next, k)
         if j == 0:
             self.tol.start(self.controller, u, y, info.residual)
-            # a violation held below 1e-5 of the rows' scale (the safeguard's dead zone: a step
-            # along a curved limit holds one while it moves) is not stalled: it runs on
+            # a violation below 1e-5 of the rows' scale held while u moves is not stalled
             held_tol = max(self.tol.violation, 1e-5 * self.tol.violation_scale)
             self.watch = ProgressWatch(n_rows=self.l_rows, violation_tol=held_tol,
+                                       strict_tol=self.tol.violation,
                                        adaptive=self.safeguard is not None,
                                        enforces_rows=bool(getattr(self.controller, "lemma3_applies",
                                                                   False)))

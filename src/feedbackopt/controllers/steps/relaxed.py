@@ -112,14 +112,15 @@ def relaxed_step(problem: Problem, u: FloatArray, y: FloatArray, metric: Any, f:
     except SolverError as exc:
         sol = None
         status = str(exc)
-    if sol is None or sol.x is None:  # the QP is feasible whenever U is: another solver
-        status = status if sol is None else sol.status
-        alt = other_solver(hess, lin, rows, np.concatenate((var_lo, rlo)),
+    if sol is not None and sol.x is None:
+        status = sol.status
+    if (sol is None or sol.x is None) and big:  # feasible whenever U is: another solver
+        # (a small dense QP that DAQP fails on has data beyond precision: the caller says so)
+        sol = other_solver(hess, lin, rows, np.concatenate((var_lo, rlo)),
                            np.concatenate((var_hi, rhi)), n)
-        if alt is None:
-            empty = np.zeros(0)
-            return None, empty, empty, empty, status
-        sol = alt
+    if sol is None or sol.x is None:
+        empty = np.zeros(0)
+        return None, empty, empty, empty, status
     w = sol.x[:p]
     s = np.maximum(sol.x[p:], 0.0)
     if inp.is_box:
