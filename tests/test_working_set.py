@@ -127,6 +127,36 @@ def test_infeasible_step_raises_or_relaxes_like_the_dense_path() -> None:
     assert sa.slack.max() > 1.0  # a real relaxation, reported in output units
 
 
+def test_raise_stops_at_the_first_working_set_that_conflicts() -> None:
+    """on_infeasible="raise": the error names the two rows that conflict, found on the first
+    relaxed working-set QP, without growing it to the hundreds of other violated rows (which
+    the relaxed step, on_infeasible="relax", takes in)."""
+    rng = np.random.default_rng(7)
+    p, n = 8, 600
+    jac = rng.normal(size=(n, p))
+    u, y = np.zeros(p), np.zeros(n)
+    upper, lower = np.full(n, 50.0), np.full(n, -50.0)
+    upper[0], lower[1] = -2.0, 2.0  # opposite demands on one row: no u meets both
+    jac[1] = jac[0]
+    upper[2:300] = -1e-3 * np.abs(jac[2:300]).sum(axis=1)  # violated, each met by a small move
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        problem = fo.Problem(fo.Cost(lambda u, y: 0.5 * float(u @ u), lambda u, y: u,
+                                     lambda u, y: np.zeros(n)),
+                             fo.Box(-0.1 * np.ones(p), 0.1 * np.ones(p)), fo.Box(lower, upper))
+    a, _, op = _pair(problem, jac, 0.5)
+    with pytest.raises(fo.errors.InfeasibleStepError) as info:
+        a.step(u, y)
+    assert set(info.value.conflicting_rows) >= {0, n + 1}  # row 0's upper, row 1's lower side
+    assert "y[0] <= -2; needs relaxing by" in str(info.value)
+    asked_raise = op.rows_asked
+    a, _, op = _pair(problem, jac, 0.5, on_infeasible="relax")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        assert a.step(u, y).relaxed
+    assert asked_raise < op.rows_asked
+
+
 @pytest.mark.parametrize("bad", ["nan_rows", "shape_rows", "raises", "nan_matvec"])
 def test_a_failing_operator_is_a_model_error_status(bad: str) -> None:
     problem, jac, u, y, alpha = _random_case(2)
