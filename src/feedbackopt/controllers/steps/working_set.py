@@ -37,15 +37,7 @@ from ..._qp import DUAL_TOL, PRIMAL_TOL, solve_dense_warm, verify_solution
 from ...errors import InfeasibleStepError, SolverError
 from ...problem import Problem
 from ..base import StepInfo, _is_sparse
-from ._working_set_parts import (
-    _call,
-    _nearest,
-    _signs,
-    conflicts_beyond_floor,
-    other_solver,
-    relaxed_qp,
-    worst_facets,
-)
+from ._working_set_parts import _call, _nearest, _signs, conflicts_beyond_floor, relaxed_qp, retry_qp, worst_facets
 from .relaxed import brief, conflicting_rows, infeasible_message
 
 if TYPE_CHECKING:
@@ -275,8 +267,7 @@ class WorkingSetQP:
                                  signs)
             if sol is None:  # the QP on the working set is infeasible: so is the full one
                 relax = True
-                sol = self._solve_qp(u, my, gen_u, f, metric, out_rows, w_out, w_in, relax, alpha,
-                                     signs)
+                sol = self._solve_qp(u, my, gen_u, f, metric, out_rows, w_out, w_in, True, alpha, signs)
                 if sol is None:
                     raise SolverError("the relaxed step QP failed: the input constraints "
                                       f"alone are infeasible ({where()})")
@@ -377,9 +368,10 @@ class WorkingSetQP:
                 x, lam = got
             else:
                 sol = solve_dense_warm(metric, f, rows, lower, upper, p, dual_start=start)
+                if sol.x is None and sol.status != "infeasible":  # cold DAQP, then the others
+                    sol = retry_qp(metric, f, rows, lower, upper, p) or sol
                 if sol.status == "infeasible":
                     return None
-                sol = sol if sol.x is not None else other_solver(metric, f, rows, lower, upper, p) or sol
                 if sol.x is None:
                     raise SolverError("the step QP solver 'daqp' failed on the working set")
                 x, lam = sol.x, sol.multipliers
