@@ -269,8 +269,9 @@ class WorkingSetQP:
                 relax = True
                 sol = self._solve_qp(u, my, gen_u, f, metric, out_rows, w_out, w_in, True, alpha, signs)
                 if sol is None:
-                    raise SolverError("the relaxed step QP failed: the input constraints "
-                                      f"alone are infeasible ({where()})")
+                    raise SolverError("the step QP and its relaxed form failed on the working "
+                                      "set: no installed solver solved them, or the input "
+                                      f"constraints alone are infeasible ({where()})")
             w = sol["w"]
             w_in = sol.get("w_in", w_in)  # (the structured QP holds every input row)
             if not relax:
@@ -370,10 +371,8 @@ class WorkingSetQP:
                 sol = solve_dense_warm(metric, f, rows, lower, upper, p, dual_start=start)
                 if sol.x is None and sol.status != "infeasible":  # cold DAQP, then the others
                     sol = retry_qp(metric, f, rows, lower, upper, p) or sol
-                if sol.status == "infeasible":
+                if sol.x is None:  # infeasible, or no solver solves it: the relaxed QP decides
                     return None
-                if sol.x is None:
-                    raise SolverError("the step QP solver 'daqp' failed on the working set")
                 x, lam = sol.x, sol.multipliers
             self._warm_structured(u, gen_u, alpha, vlo, vhi, lam[:p], lam[p:p + w_in.size], w_in)
             return {"w": x, "bounds": lam[:p], "in": lam[p:p + w_in.size] * s_in,
