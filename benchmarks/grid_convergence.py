@@ -380,8 +380,9 @@ def run_pool(jobs: list[tuple[RowSpec, str]], options: dict[str, Any], workers: 
 
 
 def reference_of(refs: dict[str, dict[str, Any]], key: str, engine: str) -> dict[str, Any] | None:
-    """The reference of a row on ``engine``, else the other engine's feasible one (the same
-    AC OPF; the engines agree far below the table's precision), marked ``ref_engine``."""
+    """The reference of a row on ``engine``, else the other engine's feasible one, marked
+    ``ref_engine`` (the same AC OPF on another model of the net: the engines' models differ on
+    some nets, so such a gap is no certificate)."""
     own = refs.get(key + "@" + engine)
     if own is not None:
         return own
