@@ -108,9 +108,10 @@ def three_phase_output_labels(plant: Any) -> list[str]:
     lines = [str(b) for b in plant.line_labels]
     trafos = [str(b) for b in plant.transformer_labels]
     pandapower = type(net).__name__ == "pandapowerNet"
-    bus_names = _names(net.bus, buses) if pandapower else [None] * len(buses)
-    line_names = _names(net.line, lines) if pandapower else [None] * len(lines)
-    trafo_names = _names(net.trafo, trafos) if pandapower else [None] * len(trafos)
+    none: list[str | None] = [None]
+    bus_names = _names(net.bus, buses) if pandapower else none * len(buses)
+    line_names = _names(net.line, lines) if pandapower else none * len(lines)
+    trafo_names = _names(net.trafo, trafos) if pandapower else none * len(trafos)
     phases = ("a", "b", "c")
 
     def per_phase(kind: str, what: str, labels: list[str], names: list[str | None]) -> list[str]:
