@@ -97,6 +97,15 @@ def test_closed_loop_equal_and_works_on_few_rows(seed: int) -> None:
     assert np.mean(kept[1:]) < problem.n_output_constraints
 
 
+def _small_box_problem(p: int, lower: np.ndarray, upper: np.ndarray) -> fo.Problem:
+    """min |u|^2 / 2 over |u| <= 0.1, outputs in [lower, upper]."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        return fo.Problem(fo.Cost(lambda u, y: 0.5 * float(u @ u), lambda u, y: u,
+                                  lambda u, y: np.zeros(lower.size)),
+                          fo.Box(-0.1 * np.ones(p), 0.1 * np.ones(p)), fo.Box(lower, upper))
+
+
 def test_infeasible_step_raises_or_relaxes_like_the_dense_path() -> None:
     rng = np.random.default_rng(5)
     p, n = 6, 40
@@ -109,11 +118,7 @@ def test_infeasible_step_raises_or_relaxes_like_the_dense_path() -> None:
     upper[0] = y[0] - 2.0
     lower[1] = y[1] + 2.0
     jac[1] = jac[0]
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        problem = fo.Problem(fo.Cost(lambda u, y: 0.5 * float(u @ u), lambda u, y: u,
-                                     lambda u, y: np.zeros(n)),
-                             fo.Box(-0.1 * np.ones(p), 0.1 * np.ones(p)), fo.Box(lower, upper))
+    problem = _small_box_problem(p, lower, upper)
     a, b, _ = _pair(problem, jac, 0.5)
     with pytest.raises(fo.errors.InfeasibleStepError):
         a.step(u, y)
@@ -139,11 +144,7 @@ def test_raise_stops_at_the_first_working_set_that_conflicts() -> None:
     upper[0], lower[1] = -2.0, 2.0  # opposite demands on one row: no u meets both
     jac[1] = jac[0]
     upper[2:300] = -1e-3 * np.abs(jac[2:300]).sum(axis=1)  # violated, each met by a small move
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        problem = fo.Problem(fo.Cost(lambda u, y: 0.5 * float(u @ u), lambda u, y: u,
-                                     lambda u, y: np.zeros(n)),
-                             fo.Box(-0.1 * np.ones(p), 0.1 * np.ones(p)), fo.Box(lower, upper))
+    problem = _small_box_problem(p, lower, upper)
     a, _, op = _pair(problem, jac, 0.5)
     with pytest.raises(fo.errors.InfeasibleStepError) as info:
         a.step(u, y)

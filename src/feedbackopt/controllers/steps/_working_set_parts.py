@@ -110,11 +110,10 @@ def conflicts_beyond_floor(sol: dict[str, Any], lower: FloatArray, upper: FloatA
     -------
     bool
     """
-    from .relaxed import NUMERICAL_RELAXATION
+    from .relaxed import relaxation_floor
 
     bound = np.where(sol["slack_side"] > 0, upper, lower)
-    floor = NUMERICAL_RELAXATION * np.maximum(1.0, np.abs(bound))
-    return bool(np.any(alpha * sol["slack"] > floor))
+    return bool(np.any(alpha * sol["slack"] > relaxation_floor(bound)))
 
 
 def worst_facets(bad: NDArray[np.bool_], nxt: FloatArray | None, lower: FloatArray,

@@ -20,7 +20,7 @@ from ._working_set_parts import other_solver
 
 FloatArray = NDArray[np.float64]
 
-__all__ = ["conflicting_rows", "infeasible_message", "relaxed_step"]
+__all__ = ["conflicting_rows", "infeasible_message", "relaxation_floor", "relaxed_step"]
 
 #: A relaxation below this, relative to the row's bound (at least 1), is numerical: it is
 #: simulate's default output tolerance (``tol=1e-8``), below which the loop counts an output as
@@ -151,9 +151,25 @@ def conflicting_rows(problem: Problem, slack: FloatArray) -> NDArray[np.intp]:
         by the power flow's rounding, is not among them).
     """
     _, d = problem.output_inequalities()
-    scale = np.maximum(1.0, np.abs(np.asarray(d, dtype=np.float64)))
+    return np.flatnonzero(slack > relaxation_floor(d))
+
+
+def relaxation_floor(bound: Any) -> FloatArray:
+    """``NUMERICAL_RELAXATION * max(1, |bound|)`` per row (an infinite bound counts as 1): a
+    relaxation at or below it is numerical.
+
+    Parameters
+    ----------
+    bound : array_like
+        The rows' bounds.
+
+    Returns
+    -------
+    ndarray
+    """
+    scale = np.maximum(1.0, np.abs(np.asarray(bound, dtype=np.float64)))
     scale[~np.isfinite(scale)] = 1.0
-    return np.flatnonzero(slack > NUMERICAL_RELAXATION * scale)
+    return NUMERICAL_RELAXATION * scale
 
 
 def relaxed_failed(where: str, status: str, hint: str) -> SolverError:
