@@ -438,6 +438,7 @@ def main(argv: list[str] | None = None) -> int:
                              "SLSQP finds from the loop's point)")
     parser.add_argument("--redo", action="store_true", help="rerun rows the table already has")
     parser.add_argument("--redo-status", nargs="*", default=None, metavar="STATUS",
+                        choices=(*STATUS_COLUMNS, "solver_error", "model_error", "stopped"),
                         help="rerun the rows the table has with one of these statuses (e.g. "
                              "timeout max_steps), with the other options given")
     parser.add_argument("--table", default=None,
