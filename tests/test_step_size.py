@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 import pytest
 
@@ -183,3 +185,45 @@ def test_a_step_beyond_floating_point_never_reads_as_converged(options: dict) ->
     assert res.status == "max_steps"
     assert "beyond what floating point resolves" in res.message and "step_size" in res.message
     assert np.abs(res.u_final - OPT_U).max() > 0.1  # indeed far from the optimum
+
+
+
+def _held_and_free_rows(held_slope: float, operator: bool) -> tuple[fo.Problem, fo.StaticPlant, Any]:
+    """y[0] = 0.99 + 1e-6 + held_slope * (u0 - 0.5), bound 0.99 (a slack bus 1e-6 over its band
+    that the inputs move by ``held_slope`` at most); y[1] = u0 + u1 <= 0.5, violated at the
+    start; the sensitivity a matrix or (the working-set step) an operator."""
+    from test_working_set import DenseOperator
+
+    cost = fo.Cost(lambda u, y: float(u @ u), lambda u, y: 2 * u, lambda u, y: np.zeros(2))
+    pb = fo.Problem(cost, fo.Box([-1.0, -1.0], [1.0, 1.0]), fo.Box([-np.inf, -np.inf], [0.99, 0.5]))
+    jac = np.array([[held_slope, 0.0], [1.0, 1.0]])
+    plant = fo.StaticPlant(lambda u: np.array([0.99 + 1e-6 + held_slope * (u[0] - 0.5), u[0] + u[1]]),
+                           lambda u: jac, n_inputs=2)
+    return pb, plant, (lambda u: DenseOperator(jac)) if operator else jac
+
+
+@pytest.mark.parametrize("operator", [False, True], ids=["matrix", "operator"])
+@pytest.mark.parametrize(("slope", "relaxation"), [(0.0, "1e-06"), (1e-7, "8.5e-07")])
+def test_a_row_the_inputs_cannot_bring_to_its_bound_is_infeasible_not_hidden(
+        operator: bool, slope: float, relaxation: str) -> None:
+    """A violated row of 1e-6 that no input in U brings to its bound, beside a row the step
+    corrects: halving the damping would hide it under the numerical floor (1e-8 of the bound)
+    while the rest crawls (ieee_european_lv on pandapower; the working-set step, without the
+    check, ended such a run ``stalled`` and blamed the sensitivity). The safeguard names it,
+    with its first-order relaxation (with slope 1e-7, u0 in [-1, 1] lowers it by 1.5e-7)."""
+    pb, plant, sens = _held_and_free_rows(slope, operator)
+    res = fo.simulate(plant, fo.ProjectedGradient(pb, sensitivity=sens), [0.5, 0.5], 300)
+    assert res.status == "infeasible", res.message
+    assert res.n_steps < 20
+    assert f"row 0 (1*y[0] <= 0.99; needs relaxing by {relaxation})" in res.message
+    assert "even alone" in res.message
+
+
+@pytest.mark.parametrize("operator", [False, True], ids=["matrix", "operator"])
+def test_a_small_violation_the_inputs_can_remove_converges(operator: bool) -> None:
+    """The same row, but the inputs move it by 1e-5 per unit of u0: u0 = 0.4 meets it."""
+    pb, plant, sens = _held_and_free_rows(1e-5, operator)
+    res = fo.simulate(plant, fo.ProjectedGradient(pb, sensitivity=sens), [0.5, 0.5], 3000)
+    assert res.status == "converged", res.message
+    assert res.y_final[0] <= 0.99 + 1e-8
+    assert res.y_final[1] <= 0.5 + 1e-8

@@ -35,7 +35,10 @@ so fixed points stay the KKT points of Theorem 3.
 
 A step QP that is infeasible (no input in U meets a violated row's linearization) is solved
 again with the fraction ``beta`` halved, down to the floor, before the step is called
-infeasible: a fraction of a violation is reachable wherever the rows can move at all.
+infeasible: a fraction of a violation is reachable wherever the rows can move at all. Before
+a halving would push a conflicting row's ask under the numerical floor (where it would count
+as met), the rows are checked alone (:func:`~feedbackopt.controllers.steps.relaxed.
+unmovable_rows`): one that no input in U brings to its bound is infeasible at once.
 
 The scale never falls below ``floor`` silently: a step at the floor that still disagrees is
 counted (:attr:`AdaptiveStepSize.at_floor`), and :func:`feedbackopt.simulate` ends the run
@@ -65,6 +68,7 @@ from numpy.typing import NDArray
 
 from .._validation import check_positive
 from ..errors import InfeasibleStepError, InvalidArgumentError, InvalidTypeError
+from .steps.relaxed import unmovable_rows
 
 FloatArray = NDArray[np.float64]
 
@@ -497,9 +501,13 @@ def guarded_step(ctrl: Any, u_in: Any, y_in: Any) -> Any:
                 ctrl._step_index += 1
                 info = ctrl._project(u, y, jac, f, alpha)
             break
-        except InfeasibleStepError:
+        except InfeasibleStepError as exc:
             # the damped rows ask for a smaller fraction of the violation: always reachable
             # for a small enough beta unless no input in U moves the rows at all
+            hidden = unmovable_rows(problem, u, exc, rows_now, jac, beta=guard.beta,
+                                    shrink=guard.shrink)
+            if hidden is not None:
+                raise hidden from exc
             if not guard._shrink("beta_scale"):
                 raise
             guard.last_reason = "the step QP was infeasible: a smaller fraction of the violation"

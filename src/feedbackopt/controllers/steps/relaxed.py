@@ -3,24 +3,29 @@
 :func:`relaxed_step` solves the QP with penalized slacks on the output rows (an exact L1
 penalty, so that a feasible QP's solution is unchanged); :func:`infeasible_message` names
 the output rows that cannot be met, for ``on_infeasible="raise"``.
+
+:func:`unmovable_rows` tells the step-size safeguard when a smaller damping would only hide a
+row that no input brings to its bound.
 """
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
 from ..._qp import solve_qp_once
-from ...errors import SolverError
+from ...errors import InfeasibleStepError, SolverError
 from ...problem import Problem
 from ..base import _is_sparse
 from ._working_set_parts import other_solver
 
 FloatArray = NDArray[np.float64]
 
-__all__ = ["conflicting_rows", "infeasible_message", "relaxation_floor", "relaxed_step"]
+__all__ = ["conflicting_rows", "infeasible_message", "relaxation_floor", "relaxed_step",
+           "unmovable_rows"]
 
 #: A relaxation below this, relative to the row's bound (at least 1), is numerical: it is
 #: simulate's default output tolerance (``tol=1e-8``), below which the loop counts an output as
@@ -224,3 +229,87 @@ def infeasible_message(problem: Problem, u: FloatArray, rows: NDArray[np.intp],
 def brief(u: FloatArray) -> str:
     """``u`` for a message: its entries when there are at most six."""
     return str(u.tolist()) if u.size <= 6 else f"<{u.size} inputs>"
+
+
+def unmovable_rows(problem: Any, u: FloatArray, exc: InfeasibleStepError,
+                   rows_now: FloatArray | None, jac: Any, *, beta: float,
+                   shrink: float) -> InfeasibleStepError | None:
+    """The error for violated rows that a smaller damping would only hide, or None.
+
+    A damped row asks the step to remove the fraction ``beta`` of its violation ``v_i``, and a
+    relaxation up to the numerical floor (:func:`relaxation_floor`, 1e-8 of the bound)
+    counts as met. Halving ``beta`` until the QP is feasible therefore ends, for a row that the
+    inputs cannot bring to its bound, once ``beta v_i`` sinks under the floor: the row then
+    looks met while its violation stays, and the rest of the net crawls at the rate ``beta``
+    (ieee_european_lv on pandapower's three-phase power flow: the source bus 1e-6 above its
+    band, beta held near 0.005 for thousands of steps). So once the next ask of a conflicting
+    row would fall under the floor, each conflicting row is checked alone: the lowest value of
+    its linearization over U, ``C_i y - d_i + min {C_i J du : u + du in U}`` (one linear
+    program), is a first-order certificate. Rows for which it stays above the floor are
+    infeasible now, with that value as their relaxation; if none does, shrinking goes on.
+
+    Parameters
+    ----------
+    problem : Problem
+        The problem (its input set and output inequalities ``C y <= d``).
+    u : ndarray
+        The step's input.
+    exc : InfeasibleStepError
+        The step QP's error at the damping ``beta`` (its conflicting rows).
+    rows_now : ndarray or None
+        ``C y - d`` at the measured output.
+    jac : array_like or operator
+        The step's sensitivity ``dh/du``.
+    beta : float
+        The damping the failed QP used.
+    shrink : float
+        The factor the next try would apply to ``beta``.
+
+    Returns
+    -------
+    InfeasibleStepError or None
+        The error naming the rows that the inputs cannot bring to their bounds, or None.
+    """
+    rows = np.asarray(exc.conflicting_rows, dtype=np.intp)
+    if rows_now is None or rows.size == 0:
+        return None
+    c, d = problem.output_inequalities()
+    floor = relaxation_floor(np.asarray(d)[rows])
+    v = np.asarray(rows_now)[rows]
+    if not np.any((v > floor) & (beta * shrink * v <= floor)):
+        return None
+    rows, floor, v = rows[:50], floor[:50], v[:50]
+    lowest = v + np.array([_lowest_change(problem.input_set, u, _row_gradient(jac, c, i))
+                           for i in rows])
+    stuck = lowest > floor
+    if not stuck.any():
+        return None
+    need = np.zeros(np.asarray(d).size)
+    need[rows] = np.maximum(lowest, 0.0)
+    named = rows[stuck]
+    message = infeasible_message(problem, u, named, need).replace(
+        "cannot be met together with the input constraints.",
+        "cannot be met together with the input constraints: no input in U brings them to "
+        "their bounds even alone, to first order (each needs the relaxation named).", 1)
+    return InfeasibleStepError(message, named.tolist(), need[named].tolist())
+
+
+def _row_gradient(jac: Any, c: Any, i: int) -> FloatArray:
+    """``(C_i J)^T``: the gradient of output row ``i`` with respect to the input."""
+    ci = np.asarray(c[i].toarray() if hasattr(c, "tocsr") else c[i], dtype=np.float64).ravel()
+    rmatvec = getattr(jac, "rmatvec", None)
+    if callable(rmatvec) and not isinstance(jac, np.ndarray) and not hasattr(jac, "tocsr"):
+        return np.asarray(rmatvec(ci), dtype=np.float64).ravel()
+    return np.asarray(jac.T @ ci, dtype=np.float64).ravel()
+
+
+def _lowest_change(input_set: Any, u: FloatArray, g: FloatArray) -> float:
+    """``min {g . du : u + du in U}`` (a clip for a box, else HiGHS); -inf if unbounded or failed."""
+    if input_set.is_box:
+        lo, hi = input_set.lower, input_set.upper
+        return float(np.sum(np.where(g > 0, g * (lo - u), g * (hi - u))))
+    from scipy.optimize import linprog
+
+    a, b = input_set.as_inequalities()
+    res = linprog(g, A_ub=a, b_ub=b - a @ u, bounds=[(None, None)] * u.size, method="highs")
+    return float(res.fun) if res.status == 0 else -math.inf
