@@ -221,6 +221,21 @@ def _key(row: dict[str, Any]) -> str:
     return RowSpec(row["net"], row["scenario"], row["pv"]).key + "@" + row["engine"]
 
 
+def _commit() -> str:
+    """The checkout's commit (``+`` when the working tree differs from it)."""
+    import subprocess
+
+    here = Path(__file__).resolve().parent
+    try:
+        head = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=here, check=True,
+                              capture_output=True, text=True).stdout.strip()
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=here,
+                               check=True, capture_output=True, text=True).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+    return head + ("+" if dirty else "")
+
+
 def load() -> dict[str, Any]:
     """The results file's contents (empty tables when there is none yet)."""
     path = HERE / "results" / f"{NAME}.json"
@@ -437,6 +452,9 @@ def main(argv: list[str] | None = None) -> int:
                              "the run's final ones (cheaper; a gap then shows only a descent "
                              "SLSQP finds from the loop's point)")
     parser.add_argument("--redo", action="store_true", help="rerun rows the table already has")
+    parser.add_argument("--redo-references", action="store_true",
+                        help="compute the OPF references of the rows run again (after a change "
+                             "of an engine's model)")
     parser.add_argument("--redo-status", nargs="*", default=None, metavar="STATUS",
                         choices=(*STATUS_COLUMNS, "solver_error", "model_error", "stopped"),
                         help="rerun the rows the table has with one of these statuses (e.g. "
@@ -465,7 +483,7 @@ def main(argv: list[str] | None = None) -> int:
         "table": table, "command": "python benchmarks/grid_convergence.py " + " ".join(
             argv if argv is not None else sys.argv[1:]),
         "feedbackopt": str(Path(feedbackopt.__file__).parent), "code": args.code_note,
-        "date": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())})
+        "commit": _commit(), "date": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())})
     rows = tables.setdefault(table, [])
     refs = {r["key"] + "@" + r["engine"]: r for r in tables.setdefault("reference", [])}
     done = {_key(r) for r in rows}
@@ -475,6 +493,14 @@ def main(argv: list[str] | None = None) -> int:
     again = {_key(r) for r in rows if r["status"] in set(args.redo_status or ())}
     jobs = [(s, e) for s in specs for e in engines
             if args.redo or s.key + "@" + e not in done or s.key + "@" + e in again]
+    if args.redo_references:  # dropped from the file too: the gaps are computed from it
+        drop = {spec.key + "@" + engine for spec, engine in jobs}
+        for key in drop:
+            refs.pop(key, None)
+        tables["reference"] = [r for r in tables["reference"]
+                               if r["key"] + "@" + r["engine"] not in drop]
+        save(data, "python benchmarks/grid_convergence.py " + " ".join(
+            argv if argv is not None else sys.argv[1:]))
     options = {"step_size": args.step_size, "tol": args.tol, "max_steps": args.max_steps,
                "reference_max_inputs": args.reference_max_inputs, "timeout": args.timeout,
                "line_ends": not args.no_line_ends, "reference_from": args.reference_from}
@@ -489,6 +515,7 @@ def main(argv: list[str] | None = None) -> int:
         tabs = fresh.setdefault("tables", {})
         tabs["runs"] = tables["runs"] + [r for r in tabs.get("runs", [])
                                          if r not in tables["runs"]]
+        row["commit"] = tables["runs"][-1]["commit"]  # the code that produced the row
         ref = row.pop("_reference", None)
         if ref is not None:
             tabs["reference"] = [r for r in tabs.get("reference", [])

@@ -42,7 +42,7 @@ def test_simbench_mv_net_exports_to_the_same_power_flow(tmp_path: Path, mv_net) 
     ours = as_grid_network(net)
     # the two closed bus-bus switches are fused: 97 -> 95 buses; open switches cut 6 lines
     assert (ours.n_buses, ours.n_lines, ours.n_transformers, ours.n_generators) == (95, 93, 2, 102)
-    with pytest.warns(UserWarning, match="sk = 1e\\+12 VA"):  # the ideal ext_grid's
+    with pytest.warns(UserWarning, match="sk = 1e\\+15 VA"):  # the ideal ext_grid's
         path = grid.to_peer_json(net, tmp_path / "mv.json", source_impedance=True)
     data = json.loads(path.read_text())
     # what the peer's pydantic models require is there, and its int fields are ints

@@ -82,7 +82,11 @@ def test_model_satisfies_power_grid_models_solution(european):
         b = pos[int(r["node"])]
         spec[3 * b:3 * b + 3] += (gen["p_specified"][k] - r["p_specified"]
                                   + 1j * (gen["q_specified"][k] - r["q_specified"])) / (1e6 / 3)
-    assert np.abs(s - spec).max() < 1e-8
+    # at the source's nodes the balance subtracts two terms of size sk (an ideal ext_grid's
+    # 1e15 VA, 1e9 per unit): their rounding, a few eps of each, is the floor there
+    floor = 1e-8 + 16 * np.finfo(float).eps * np.abs(v * np.conj(adm.source_current))
+    assert np.all(np.abs(s - spec) <= floor)
+    assert np.abs(s - spec)[floor < 1e-7].max() < 1e-8  # the other nodes: 1e-8
     assert np.abs(spec).max() > 1e-3  # there is load to balance
 
 

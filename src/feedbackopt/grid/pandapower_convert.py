@@ -17,12 +17,11 @@ import numpy as np
 import pandas as pd
 
 from ..errors import InvalidArgumentError, require_module
+from .engines._pgm_input import IDEAL_SOURCE_SK
 from .network import GridNetwork
 
 __all__ = ["to_pandapower", "from_pandapower", "pandapower_limits", "pandapower_units"]
 
-#: short-circuit power given to a pandapower ext_grid (ideal) on power-grid-model (VA)
-IDEAL_SOURCE_SK = 1e12
 
 
 def to_pandapower(network: GridNetwork, *, frequency: float = 50.0) -> Any:

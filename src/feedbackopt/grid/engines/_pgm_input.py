@@ -39,8 +39,11 @@ from ..network import GridNetwork
 
 __all__ = ["IDEAL_SOURCE_SK", "PgmSpec", "spec_from_grid_network", "spec_from_pandapower"]
 
-#: short-circuit power given to a pandapower ext_grid (ideal) on power-grid-model (VA)
-IDEAL_SOURCE_SK = 1e12
+#: short-circuit power given to a pandapower ext_grid (ideal) on power-grid-model (VA). The
+#: source's voltage drop is about S / sk per unit for a net drawing S: with 1e12 a SimBench
+#: MVLV net's buses sat 3e-5 pu below pandapower's, which moved a binding voltage limit
+#: and the optimal cost by up to 4 %; with 1e15 the engines agree to about 1e-7 pu.
+IDEAL_SOURCE_SK = 1e15
 
 #: pandapower tables neither power-grid-model-io nor this module converts
 _REFUSED = ("impedance", "xward", "dcline", "svc", "tcsc", "ssc", "vsc", "vsc_stacked",
