@@ -322,3 +322,23 @@ def test_warm_started_dense_solve_rejects_a_wrong_answer(monkeypatch: pytest.Mon
     monkeypatch.setattr(daqp, "solve", off)
     with pytest.raises(errors.SolverError, match="does not verify"):
         _qp.solve_dense_warm(H, f, R, lo, hi, 2)
+
+
+def test_daqp_failing_at_our_tolerance_is_retried_at_its_own(monkeypatch: pytest.MonkeyPatch) -> None:
+    """DAQP that stops short at the layer's settings (it cycled at primal_tol 1e-10 on a SimBench
+    MV step QP whose near-constant rows had bounds of 1e9; here: one iteration allowed) is run
+    once more at DAQP's own tolerance, and that answer is verified and returned: by the
+    persistent workspace and by the one-off warm solve."""
+    from feedbackopt._qp import once, registry
+
+    H, f, R, lo, hi = _box_qp()
+    monkeypatch.setitem(registry._DAQP_SETTINGS, "iter_limit", 1)
+    daqp = registry._import_daqp()
+    *_, flag, _ = daqp.solve(H, f, R, hi, lo, np.zeros(3, dtype=np.intc), **registry._DAQP_SETTINGS)
+    assert flag < 0 and flag != -1  # the layer's settings alone fail on this QP
+    for sol in (_qp.StepQP(2, 1, has_var_bounds=True).solve(H, f, R, lo, hi),
+                once.solve_dense_warm(H, f, R, lo, hi, 2)):
+        assert sol.status == "optimal"
+        np.testing.assert_allclose(sol.x, [1.0, 0.2], atol=1e-9)
+    monkeypatch.setitem(once._DAQP_LOOSE, "iter_limit", 1)  # the retry fails too: a failure
+    assert once.solve_dense_warm(H, f, R, lo, hi, 2).status == "failed"

@@ -17,6 +17,11 @@ from .workspace import StepQP
 
 __all__ = ["project_onto", "solve_dense_warm", "solve_qp_once", "sparse_if_large_and_mostly_zero"]
 
+#: DAQP's own primal tolerance and iteration limit, for a second try where ours (1e-10) made it
+#: cycle: with bounds of 1e9 (a row whose sensitivity is near zero, scaled to a unit entry) an
+#: absolute 1e-10 is below their rounding. The answer is still verified at PRIMAL_TOL.
+_DAQP_LOOSE = {"primal_tol": 1e-6, "iter_limit": 10000}
+
 
 def solve_qp_once(
     H: Matrix,  # noqa: N803
@@ -192,12 +197,19 @@ def solve_dense_warm(
     if flag < 1 and flag != -1 and "dual_start" in kwargs:  # a start DAQP could not use
         del kwargs["dual_start"]
         x, _, flag, info = daqp.solve(*args, **kwargs)
+    loose = False
+    if flag < 1 and flag != -1:  # cycling or out of iterations at our primal tolerance
+        kwargs.update(_DAQP_LOOSE)
+        x, _, flag, info = daqp.solve(*args, **kwargs)
+        loose = True
     if flag >= 1:
         x = np.array(x, dtype=np.float64)
         lam = np.array(info["lam"], dtype=np.float64)
         res = verify_solution(H, f, rows if rows.shape[0] else None, lower, upper, x, lam,
                               n_var_bounds)
         if not (res[0] <= PRIMAL_TOL and res[1] <= DUAL_TOL and res[2] <= DUAL_TOL):
+            if loose:  # the looser tolerance's answer is not good enough: a failure
+                return QPSolution(None, np.zeros(lower.size), n_var_bounds, "failed", "daqp")
             _raise_unverified("daqp", res)
         return QPSolution(x, lam, n_var_bounds, "optimal", "daqp")
     status = "infeasible" if flag == -1 else "failed"

@@ -120,7 +120,22 @@ class StepQP:
         if R is not None and not isinstance(R, np.ndarray):
             R = R.toarray() if _is_sparse(R) else np.asarray(R)  # noqa: N806
         if self._ldp:
-            return self._solve_least_distance(H, f, R, lower, upper, nb, update_H, update_R)
+            sol = self._solve_least_distance(H, f, R, lower, upper, nb, update_H, update_R)
+        else:
+            sol = self._solve_daqp(H, f, R, lower, upper, nb, update_H, update_R)
+        if sol.status == "failed":  # cycling or out of iterations: once more, DAQP's tolerance
+            from .once import solve_dense_warm
+
+            again = solve_dense_warm(H, f, R if (R is not None and self.n_rows) else
+                                     np.zeros((0, self.n_vars)), lower, upper, nb)
+            if again.x is not None:
+                return again
+        return sol
+
+    def _solve_daqp(self, H: FloatArray, f: FloatArray, R: FloatArray | None,  # noqa: N803
+                    lower: FloatArray, upper: FloatArray, nb: int, update_H: bool,  # noqa: N803
+                    update_R: bool) -> QPSolution:  # noqa: N803
+        """DAQP's persistent model on the QP as given (see :meth:`solve`)."""
         model = self._model
         if not self._ready:
             rows = R if self.n_rows else np.zeros((0, self.n_vars))
