@@ -258,6 +258,8 @@ def with_gap(row: dict[str, Any], refs: dict[str, dict[str, Any]]) -> dict[str, 
     if row.get("max_steps", 3000) > 3000 or row.get("timeout_s", 300) > 300:
         note = (f"run with up to {row['max_steps']} steps and {row['timeout_s']:.0f} s; "
                 + note).rstrip("; ")
+    if row["engine"] == "power-grid-model" and "commit" not in row:
+        note = ("run before a68b3e2 (the source of 1e12 VA); " + note).rstrip("; ")
     if gap is not None and start == "final":
         note = ("reference: SLSQP from the run's final set-points; " + note).rstrip("; ")
     if gap is not None and ref and ref.get("ref_engine"):

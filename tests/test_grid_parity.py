@@ -149,7 +149,10 @@ def test_engines_agree(name: str) -> None:
     # the same limits (a fused bus: the tighter band of its group, on both)
     for field in ("v_min", "v_max", "line_max_loading", "transformer_max_loading"):
         np.testing.assert_allclose(getattr(da, field), getattr(db, field), err_msg=field)
-    for part, sl, tol in (("bus", a.voltage_slice, 1e-4), ("line", a.line_slice, 1e-3),
+    # measured at these set-points: voltages within 3.2e-6 pu (mv_oberrhein), line loadings
+    # within 2.0e-6; with power-grid-model's source at 1e12 VA (before a68b3e2) the voltages of
+    # a SimBench MVLV net were 3e-5 pu apart
+    for part, sl, tol in (("bus", a.voltage_slice, 1e-5), ("line", a.line_slice, 1e-5),
                           ("transformer", a.transformer_slice, 1e-3)):
         if ya[sl].size:
             k = int(np.argmax(np.abs(ya[sl] - yb[sl])))
@@ -159,7 +162,7 @@ def test_engines_agree(name: str) -> None:
     # the two analytic sensitivities, each from its own engine's model and Jacobian, agree
     # row by row (measured: within 1.8e-4 of each block's largest entry, at most on
     # simple_mv_open_ring_net+pv and 1-MV-urban; power-grid-model's
-    # source is a 1e12 VA source and its fused buses hang on links); the dense dy/du of the
+    # source is a 1e15 VA source and its fused buses hang on links); the dense dy/du of the
     # MVLV "all" nets (thousands of buses) is left to the FD test's factorized columns
     if a.n_buses <= 1000:
         ja, jb = a.output_jacobian(u), b.output_jacobian(u)
