@@ -39,6 +39,10 @@ SAMPLE = [
                  marks=pytest.mark.slow),
     pytest.param("1-MV-rural--0-sw", 0, 3, "power-grid-model", id="MV-rural-s0-x3-pgm",
                  marks=pytest.mark.slow),
+    # DAQP cycled on its first step QP at primal_tol 1e-10 (a slack bus's near-zero row scaled
+    # to bounds of 1e9, once power-grid-model's source was made stiff): solver_error at step 1
+    pytest.param("1-MV-urban--1-sw", 1, 3, "power-grid-model", id="MV-urban-s1-x3-pgm",
+                 marks=pytest.mark.slow),
 ]
 
 
