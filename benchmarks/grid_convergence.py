@@ -244,9 +244,12 @@ def load() -> dict[str, Any]:
     return {"tables": {}, "figures": {}}
 
 
-def with_gap(row: dict[str, Any], refs: dict[str, dict[str, Any]]) -> dict[str, Any]:
+def with_gap(row: dict[str, Any], refs: dict[str, dict[str, Any]], *,
+             current: bool = True) -> dict[str, Any]:
     """The row with its cost gap to the reference (None without a feasible reference) and a
-    note: the message of a run that did not converge, or where the reference started."""
+    note: the message of a run that did not converge, or where the reference started;
+    ``current``: the table of the code as it is (a power-grid-model row from before a68b3e2
+    says so)."""
     ref = reference_of(refs, RowSpec(row["net"], row["scenario"], row["pv"]).key, row["engine"])
     gap = None
     if ref and ref.get("ref_ok") and row.get("cost") is not None:
@@ -258,7 +261,7 @@ def with_gap(row: dict[str, Any], refs: dict[str, dict[str, Any]]) -> dict[str, 
     if row.get("max_steps", 3000) > 3000 or row.get("timeout_s", 300) > 300:
         note = (f"run with up to {row['max_steps']} steps and {row['timeout_s']:.0f} s; "
                 + note).rstrip("; ")
-    if row["engine"] == "power-grid-model" and "commit" not in row:
+    if current and row["engine"] == "power-grid-model" and "commit" not in row:
         note = ("run before a68b3e2 (the source of 1e12 VA); " + note).rstrip("; ")
     if gap is not None and start == "final":
         note = ("reference: SLSQP from the run's final set-points; " + note).rstrip("; ")
@@ -292,7 +295,7 @@ def save(data: dict[str, Any], command: str) -> None:
     for name in [n for n in tables if n not in ("reference", "runs")
                  and not n.startswith("counts_")]:
         order = {s.key: i for i, s in enumerate(row_specs())}
-        rows = sorted((with_gap(r, refs) for r in tables[name]), key=lambda r: (
+        rows = sorted((with_gap(r, refs, current=name == "defaults") for r in tables[name]), key=lambda r: (
             order.get(RowSpec(r["net"], r["scenario"], r["pv"]).key, 1 << 30), r["engine"]))
         tables[name] = rows
         summary = []

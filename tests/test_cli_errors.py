@@ -434,7 +434,7 @@ def test_a_simbench_profile_day_out_of_range_names_the_flag(
     (["grid", "lv_97bus", "--max-iter", "-3", "--json"],
      "argument --max-iter: expected an integer >= 1, got '-3'"),
     (["grid", "--json"], "the following arguments are required: network"),
-    (["grid", "lv_97bus", "--js", "--step-size", "nan"],  # an abbreviation argparse accepts
+    (["grid", "lv_97bus", "--json", "--step-size", "nan"],
      "argument --step-size: expected 'auto' or a finite number > 0, got 'nan'"),
     (["grid", "lv_97bus", "--json", "--bogus"], "unrecognized arguments: --bogus"),
 ])
@@ -476,3 +476,18 @@ def test_one_iteration_is_singular_and_zero_has_no_time_per_iteration(
     assert main(["grid", "simple_example", "--v-max", "0.99", "--json"]) == 1
     out = json.loads(capsys.readouterr().out)
     assert out["iterations"] == 0 and out["ms_per_iteration"] is None
+
+
+@pytest.mark.parametrize(("argv", "flag"), [
+    (["grid", "lv_97bus", "--steps", "10"], "--steps"),  # was read as --steps-per-interval
+    (["grid", "lv_97bus", "--js"], "--js"),  # was read as --json
+])
+def test_an_abbreviated_flag_is_an_error_not_another_flag(
+        capsys: pytest.CaptureFixture[str], argv: list[str], flag: str) -> None:
+    """argparse's prefix matching would turn ``--steps 10`` into ``--steps-per-interval 10``,
+    a run of another length without a word; the flag must be given in full."""
+    with pytest.raises(SystemExit) as exc:
+        main(argv)
+    err = capsys.readouterr().err
+    assert exc.value.code == 2
+    assert f"unrecognized arguments: {flag}" in err and "did you mean" in err

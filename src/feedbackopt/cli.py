@@ -128,22 +128,23 @@ def build_parser() -> argparse.ArgumentParser:
     """
     from . import __version__
 
+    # no abbreviations: argparse would read ``--steps 10`` as ``--steps-per-interval 10``
     parser = _Parser(
         prog="feedbackopt",
         description="Feedback optimization with input and output constraints.",
+        allow_abbrev=False,
     )
     parser.add_argument("--version", action="version", version=f"feedbackopt {__version__}",
                         help="print the version and exit")
     parser.add_argument("--debug", action="store_true",
                         help="show the full traceback of an error instead of one line")
-    sub = parser.add_subparsers(dest="command", metavar="COMMAND",
-                                help="; ".join(f"{k}: {v[1]}" for k, v in SUBCOMMANDS.items()))
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", help="one of these:")
     for name, (module_name, help_text) in SUBCOMMANDS.items():
         try:
             module = importlib.import_module(module_name)
         except ImportError:  # subcommand whose optional dependencies are missing
             continue
-        sp = sub.add_parser(name, help=help_text, description=help_text)
+        sp = sub.add_parser(name, help=help_text, description=help_text, allow_abbrev=False)
         module.add_arguments(sp)
         # also after the subcommand; SUPPRESS keeps a --debug given before it
         sp.add_argument("--debug", action="store_true", default=argparse.SUPPRESS,
@@ -197,13 +198,13 @@ def _show_warning(message: Warning | str, category: type[Warning], filename: str
 
 
 def _wants_json(parser: argparse.ArgumentParser, words: list[str]) -> bool:
-    """Whether ``words`` name a subcommand that has ``--json`` and give it (or a prefix of it)."""
+    """Whether ``words`` name a subcommand that has ``--json`` and give it."""
     options = words[:words.index("--")] if "--" in words else words
     command = next((w for w in options if not w.startswith("-")), None)
     sub = getattr(parser, "subcommand_parsers", {}).get(command)
     if sub is None or "--json" not in sub._option_string_actions:
         return False
-    return any(w.startswith("--j") and "--json".startswith(w) for w in options)
+    return "--json" in options
 
 
 def main(argv: Sequence[str] | None = None) -> int:
