@@ -306,8 +306,9 @@ def _row_gradient(jac: Any, c: Any, i: int) -> FloatArray:
 def _lowest_change(input_set: Any, u: FloatArray, g: FloatArray) -> float:
     """``min {g . du : u + du in U}`` (a clip for a box, else HiGHS); -inf if unbounded or failed."""
     if input_set.is_box:
-        lo, hi = input_set.lower, input_set.upper
-        return float(np.sum(np.where(g > 0, g * (lo - u), g * (hi - u))))
+        moves = np.flatnonzero(g)  # (an unbounded side of an input no row moves is no motion)
+        lo, hi, gm, um = input_set.lower[moves], input_set.upper[moves], g[moves], u[moves]
+        return float(np.sum(np.where(gm > 0, gm * (lo - um), gm * (hi - um))))
     from scipy.optimize import linprog
 
     a, b = input_set.as_inequalities()
