@@ -248,8 +248,8 @@ def with_gap(row: dict[str, Any], refs: dict[str, dict[str, Any]], *,
              current: bool = True) -> dict[str, Any]:
     """The row with its cost gap to the reference (None without a feasible reference) and a
     note: the message of a run that did not converge, or where the reference started;
-    ``current``: the table of the code as it is (a power-grid-model row from before a68b3e2
-    says so)."""
+    ``current``: the table of the code as it is (a row from before a68b3e2, when rows began
+    to record their commit, says so)."""
     ref = reference_of(refs, RowSpec(row["net"], row["scenario"], row["pv"]).key, row["engine"])
     gap = None
     if ref and ref.get("ref_ok") and row.get("cost") is not None:
@@ -261,8 +261,9 @@ def with_gap(row: dict[str, Any], refs: dict[str, dict[str, Any]], *,
     if row.get("max_steps", 3000) > 3000 or row.get("timeout_s", 300) > 300:
         note = (f"run with up to {row['max_steps']} steps and {row['timeout_s']:.0f} s; "
                 + note).rstrip("; ")
-    if current and row["engine"] == "power-grid-model" and "commit" not in row:
-        note = ("run before a68b3e2 (the source of 1e12 VA); " + note).rstrip("; ")
+    if current and "commit" not in row:  # rows record their commit from a68b3e2 on
+        why = " (the source of 1e12 VA)" if row["engine"] == "power-grid-model" else ""
+        note = (f"run before a68b3e2{why}; " + note).rstrip("; ")
     if gap is not None and start == "final":
         note = ("reference: SLSQP from the run's final set-points; " + note).rstrip("; ")
     if gap is not None and ref and ref.get("ref_engine"):
