@@ -276,9 +276,11 @@ def unmovable_rows(problem: Any, u: FloatArray, exc: InfeasibleStepError,
     c, d = problem.output_inequalities()
     floor = relaxation_floor(np.asarray(d)[rows])
     v = np.asarray(rows_now)[rows]
-    if not np.any((v > floor) & (beta * shrink * v <= floor)):
+    hiding = (v > floor) & (beta * shrink * v <= floor)
+    if not hiding.any():
         return None
-    rows, floor, v = rows[:50], floor[:50], v[:50]
+    first = np.argsort(~hiding, kind="stable")[:50]  # the rows about to be hidden first
+    rows, floor, v = rows[first], floor[first], v[first]
     lowest = v + np.array([_lowest_change(problem.input_set, u, _row_gradient(jac, c, i))
                            for i in rows])
     stuck = lowest > floor
