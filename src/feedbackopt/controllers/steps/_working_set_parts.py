@@ -147,28 +147,6 @@ def worst_facets(bad: NDArray[np.bool_], nxt: FloatArray | None, lower: FloatArr
     return np.sort(idx[order[rank < ADD_FACETS_PER_UNIT]])
 
 
-def retry_qp(hess: FloatArray, lin: FloatArray, rows: FloatArray, lower: FloatArray,
-             upper: FloatArray, n: int) -> Any:
-    """A working-set QP that warm-started DAQP failed on (not infeasible): DAQP from a cold
-    start (1-MVLV-urban-all-0-sw, scenario 0, PV x 1: 4000 rows, the last step's active set a
-    bad start), then :func:`other_solver`; None when none solves it.
-
-    Parameters
-    ----------
-    hess, lin, rows, lower, upper, n
-        As :func:`other_solver`.
-
-    Returns
-    -------
-    QPSolution or None
-        An infeasible verdict of the cold start is returned as such.
-    """
-    sol = solve_dense_warm(hess, lin, rows, lower, upper, n)
-    if sol.x is not None or sol.status == "infeasible":
-        return sol
-    return other_solver(hess, lin, rows, lower, upper, n)
-
-
 def _signs(index: IntArray, lam: FloatArray) -> dict[int, float]:
     """Row -> active side (+1 upper, -1 lower) of the rows ``index`` with a nonzero multiplier."""
     act = np.flatnonzero(lam)

@@ -185,7 +185,7 @@ def relaxed_failed(where: str, status: str, hint: str) -> SolverError:
 
 
 def infeasible_message(problem: Problem, u: FloatArray, rows: NDArray[np.intp],
-                       slack: FloatArray) -> str:
+                       slack: FloatArray, *, why: str = "") -> str:
     """Why the step QP is infeasible: the output rows to relax and by how much (first ten).
 
     Parameters
@@ -198,6 +198,8 @@ def infeasible_message(problem: Problem, u: FloatArray, rows: NDArray[np.intp],
         The conflicting output inequalities (rows of ``problem.output_inequalities()``).
     slack : ndarray
         How much each output inequality needs relaxing.
+    why : str, optional
+        Why they cannot be met, appended to that sentence.
 
     Returns
     -------
@@ -221,7 +223,8 @@ def infeasible_message(problem: Problem, u: FloatArray, rows: NDArray[np.intp],
     return (
         f"step QP is infeasible (Assumption 2 fails) at u = {brief(u)}: the linearized "
         "output constraints " + ", ".join(parts) + more
-        + " cannot be met together with the input constraints. "
+        + " cannot be met together with the input constraints" + (f": {why}" if why else "")
+        + ". "
         "Pass on_infeasible='relax' to continue with relaxed output rows." + outside
     )
 
@@ -289,10 +292,9 @@ def unmovable_rows(problem: Any, u: FloatArray, exc: InfeasibleStepError,
     need = np.zeros(np.asarray(d).size)
     need[rows] = np.maximum(lowest, 0.0)
     named = rows[stuck]
-    message = infeasible_message(problem, u, named, need).replace(
-        "cannot be met together with the input constraints.",
-        "cannot be met together with the input constraints: no input in U brings them to "
-        "their bounds even alone, to first order (each needs the relaxation named).", 1)
+    message = infeasible_message(problem, u, named, need, why=(
+        "no input in U brings them to their bounds even alone, to first order (each needs the "
+        "relaxation named)"))
     return InfeasibleStepError(message, named.tolist(), need[named].tolist())
 
 

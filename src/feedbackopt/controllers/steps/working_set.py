@@ -37,7 +37,15 @@ from ..._qp import DUAL_TOL, PRIMAL_TOL, solve_dense_warm, verify_solution
 from ...errors import InfeasibleStepError, SolverError
 from ...problem import Problem
 from ..base import StepInfo, _is_sparse
-from ._working_set_parts import _call, _nearest, _signs, conflicts_beyond_floor, relaxed_qp, retry_qp, worst_facets
+from ._working_set_parts import (
+    _call,
+    _nearest,
+    _signs,
+    conflicts_beyond_floor,
+    other_solver,
+    relaxed_qp,
+    worst_facets,
+)
 from .relaxed import brief, conflicting_rows, infeasible_message
 
 if TYPE_CHECKING:
@@ -369,8 +377,9 @@ class WorkingSetQP:
                 x, lam = got
             else:
                 sol = solve_dense_warm(metric, f, rows, lower, upper, p, dual_start=start)
-                if sol.x is None and sol.status != "infeasible":  # cold DAQP, then the others
-                    sol = retry_qp(metric, f, rows, lower, upper, p) or sol
+                # (solve_dense_warm has tried DAQP cold and at its own tolerance too)
+                if sol.x is None and sol.status != "infeasible":  # the other solvers
+                    sol = other_solver(metric, f, rows, lower, upper, p) or sol
                 if sol.x is None:  # infeasible, or no solver solves it: the relaxed QP decides
                     return None
                 x, lam = sol.x, sol.multipliers
