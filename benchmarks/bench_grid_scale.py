@@ -19,8 +19,10 @@ The factorized path runs the issue's problem (``grid_problem(plant, v_min=0.95,
 v_max=1.05, max_loading=1.0)``, 32 facets) from the start state until ``--tol``: the
 headline is the **mean per step over the whole run** (first step included), with the
 **median of steady steps** (all after the first) and the mean CPU time per step beside it;
-each net twice, the working-set QP structured (:mod:`feedbackopt._qp.structured`) and DAQP
-on the working set as it is, in separate processes. The dense path: medians over the steps
+each net twice, the working-set QP accelerated (the polygon dual of
+:mod:`feedbackopt._qp.polygon_dual`, the structured QP of :mod:`feedbackopt._qp.structured`
+and the active-set LDP, as the controller picks them) and DAQP on the working set as it
+is, in separate processes. The dense path: medians over the steps
 after the first. The results go to ``benchmarks/results/bench_grid_scale.json`` with the
 load average before and after each run.
 
@@ -190,8 +192,8 @@ def measure_factorized(path: Path, steps: int, tol: float = 1e-6, facets: int = 
     the mean per step over the whole run (first step included); the median of the steady
     steps (all after the first) is given beside it, and so is the mean CPU time per step
     (``time.process_time``: what a loaded machine inflates least). ``structured``: the
-    working-set QP in the reduced space of the capability polygons
-    (:mod:`feedbackopt._qp.structured`), or DAQP on the working set as it is.
+    accelerated working-set QP (the polygon dual, the structured QP and the LDP, as the
+    controller picks them), or DAQP on the working set as it is.
     ``defaults``: ``ProjectedGradient(problem)`` as a user writes it (the step-size
     safeguard, the plant's own factorized sensitivity, an infeasible step an error)
     instead of alpha 0.5 with ``on_infeasible="relax"``.
@@ -208,6 +210,7 @@ def measure_factorized(path: Path, steps: int, tol: float = 1e-6, facets: int = 
 
     working_set.STRUCTURED = structured
     working_set.LDP = structured  # DAQP on the working set as it is, or the accelerated QP
+    working_set.POLYGON_DUAL = structured
     load_before = os.getloadavg()[0]
     network = pickle.loads(path.read_bytes())
     plant = grid.GridPlant(network)
@@ -380,8 +383,8 @@ def _tables(rows: list[dict[str, Any]], args: argparse.Namespace) -> None:
     print("**Factorized** (`PowerFlowSensitivity(plant, factorized=True)`): the mean per step "
           "over the whole run (first step included) is the headline; beside it the median of "
           "steady steps (all after the first) and the mean CPU time per step; the parts are "
-          "means per step. QP: the structured QP (capability polygons reduced) or DAQP on the "
-          "working set as it is, each in its own process:\n")
+          "means per step. QP: the accelerated QP (the polygon dual, the structured QP, the LDP) "
+          "or DAQP on the working set as it is, each in its own process:\n")
     print("| net | QP | inputs | output rows | mean ms / step | median of steady steps (ms) | "
           "mean CPU ms / step | power flow / LU / rows / products / QP + rest (ms) | first "
           "step (ms) | peak memory (MB) | status |")
@@ -411,7 +414,7 @@ def _tables(rows: list[dict[str, Any]], args: argparse.Namespace) -> None:
 def _figures(rows: list[dict[str, Any]]) -> dict[str, Any]:
     figures: dict[str, Any] = {}
     for r in rows:
-        for key, label in (("factorized", "structured QP"), ("factorized_daqp", "DAQP QP")):
+        for key, label in (("factorized", "accelerated QP"), ("factorized_daqp", "DAQP QP")):
             f = r.get(key, {})
             if "ms_step_mean" not in f:
                 continue
@@ -430,7 +433,8 @@ def main() -> int:
     parser.add_argument("--tol", type=float, default=1e-6, help="simulate's tol")
     parser.add_argument("--facets", type=int, default=32, help="capability polygon facets")
     parser.add_argument("--qp", choices=("both", "structured", "daqp"), default="both",
-                        help="the working-set QP: structured, DAQP as it is, or both side by side")
+                        help="the working-set QP: accelerated ('structured': the polygon dual, the "
+                             "structured QP and the LDP), DAQP as it is, or both side by side")
     parser.add_argument("--defaults", action="store_true",
                         help="ProjectedGradient(problem) with its defaults (step-size safeguard, "
                              "infeasible steps raise) instead of alpha 0.5 and relax")

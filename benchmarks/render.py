@@ -103,8 +103,8 @@ _RUN_COLUMNS: list[Column] = [
     ("cpu_ms_step_mean", "mean CPU ms / step", ".1f"),
     ("cpu_ms_step_median_steady", "CPU median of steady steps (ms)", ".1f"),
     ("ms_first_step", "first step (ms)", ".0f"), ("peak_mb", "peak MB", ".0f")]
-for _name in ("bench_grid_scale", "bench_grid_scale_urban_pv8"):
-    TABLES[f"{_name}:factorized"] = _RUN_COLUMNS  # the structured step QP
+for _name in ("bench_grid_scale", "bench_grid_scale_urban_pv8", "bench_grid_scale_urban_pv1"):
+    TABLES[f"{_name}:factorized"] = _RUN_COLUMNS  # the accelerated step QP
     TABLES[f"{_name}:factorized_daqp"] = _RUN_COLUMNS  # DAQP on the working set as it is
 TABLES["bench_scale_runs:runs"] = [
     ("kind", "problem", None), ("p", "p", "d"), ("rows", "output rows", "d"),
@@ -155,14 +155,15 @@ for _table in ("defaults", "before_step_size_0.5", "step_size_0.5", "defaults_no
 VIEWS: dict[str, str] = {"bench_scale_quick:scale_all": "scale"}
 # where a feeder-scale step's time goes (docs/feeder_speed.md): the same runs, their parts
 _PARTS: list[Column] = [
-    ("net", "net", None), ("structured", "structured QP", None),
+    ("net", "net", None), ("structured", "accelerated QP", None),
     ("ms_step_mean", "mean ms / step", ".1f"), ("ms_power_flow", "power flow", ".1f"),
     ("ms_factorize", "LU", ".1f"), ("ms_rows", "adjoint rows", ".1f"),
     ("ms_products", "forward products", ".1f"), ("ms_qp_rest", "QP and the rest", ".1f"),
     ("rows_per_step", "rows per step", ".0f"), ("kept_rows_first", "rows kept, first step", "d")]
 for _table in ("factorized", "factorized_daqp"):
-    VIEWS[f"bench_grid_scale_urban_pv8:parts_{_table}"] = _table
-    TABLES[f"bench_grid_scale_urban_pv8:parts_{_table}"] = _PARTS
+    for _name in ("bench_grid_scale_urban_pv8", "bench_grid_scale_urban_pv1"):
+        VIEWS[f"{_name}:parts_{_table}"] = _table
+        TABLES[f"{_name}:parts_{_table}"] = _PARTS
 TABLES["bench_scale_quick:scale_all"] = [
     ("kind", "problem", None), ("p", "p", "d"), ("nnz", "nnz(J)", "d"), ("solver", "solver", None),
     ("auto", "auto picks it", None), ("ms_step", "ms / step (default)", ".3f"),

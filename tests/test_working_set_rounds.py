@@ -17,8 +17,11 @@ import numpy as np
 import pytest
 
 
-@pytest.mark.parametrize(("structured", "ldp"), [(False, False), (True, False), (False, True)])
-def test_grid_rounds_one_row_at_a_time_give_the_full_qp_step(structured: bool, ldp: bool) -> None:
+@pytest.mark.parametrize(("structured", "ldp", "dual"),
+                         [(False, False, False), (True, False, False), (False, True, False),
+                          (False, False, True)])
+def test_grid_rounds_one_row_at_a_time_give_the_full_qp_step(structured: bool, ldp: bool,
+                                                            dual: bool) -> None:
     pytest.importorskip("power_grid_model")
     import feedbackopt as fo
     from feedbackopt import grid
@@ -32,8 +35,10 @@ def test_grid_rounds_one_row_at_a_time_give_the_full_qp_step(structured: bool, l
     u0 = problem.input_set.project(plant.initial_input())
     rounds: list[int] = []
     ldp_answers: list[bool] = []
+    dual_answers: list[bool] = []
     solve = working_set.WorkingSetQP.solve
     ldp_qp = working_set.WorkingSetQP._ldp_qp
+    dual_qp = working_set.WorkingSetQP._dual_qp
 
     def counting(self, *args, **kwargs):  # noqa: ANN001, ANN202
         out = solve(self, *args, **kwargs)
@@ -46,6 +51,11 @@ def test_grid_rounds_one_row_at_a_time_give_the_full_qp_step(structured: bool, l
         ldp_answers.append(out is not None)
         return out
 
+    def counting_dual(self, *args, **kwargs):  # noqa: ANN001, ANN202
+        out = dual_qp(self, *args, **kwargs)
+        dual_answers.append(isinstance(out, dict))
+        return out
+
     with pytest.MonkeyPatch.context() as mp:
         mp.setattr(working_set, "ADD_MIN", 1)
         mp.setattr(working_set, "NEAR_EXTRA", 0)
@@ -55,6 +65,9 @@ def test_grid_rounds_one_row_at_a_time_give_the_full_qp_step(structured: bool, l
         mp.setattr(working_set, "LDP", ldp)
         mp.setattr(working_set, "LDP_MIN_INPUTS", 0)
         mp.setattr(working_set.WorkingSetQP, "_ldp_qp", counting_ldp)
+        mp.setattr(working_set, "POLYGON_DUAL", dual)
+        mp.setattr(working_set, "POLYGON_DUAL_MIN_INPUTS", 0)
+        mp.setattr(working_set.WorkingSetQP, "_dual_qp", counting_dual)
         fast = fo.ProjectedGradient(problem, 0.5,
                                     sensitivity=grid.PowerFlowSensitivity(plant, factorized=True),
                                     on_infeasible="relax")
@@ -74,6 +87,8 @@ def test_grid_rounds_one_row_at_a_time_give_the_full_qp_step(structured: bool, l
     assert max(rounds) >= 3  # the one-row rounds were exercised
     if ldp:  # the LDP answered QPs (the others went to DAQP)
         assert sum(ldp_answers) >= 3
+    if dual:  # the dual answered QPs: every input row held, the facets never generated
+        assert sum(dual_answers) >= 3
 
 
 def test_structured_qp_waits_for_a_settled_working_set_and_backs_off() -> None:

@@ -147,6 +147,35 @@ def worst_facets(bad: NDArray[np.bool_], nxt: FloatArray | None, lower: FloatArr
     return np.sort(idx[order[rank < ADD_FACETS_PER_UNIT]])
 
 
+def spread(add: IntArray, most: int, cache: dict[int, FloatArray],
+           rows_of: Callable[[IntArray], FloatArray]) -> IntArray:
+    """Of the violated output rows ``add`` (the worst first), at most ``most`` to add to the
+    working set: of the ``ADD_SPREAD * most`` worst (:mod:`.working_set`), the worst of each
+    group of rows whose largest sensitivity is to the same input (rows of one feeder move
+    together: thousands of them violated, a few of each bind), then the next worst to fill
+    ``most``. Their rows (``rows_of``) are computed here and cached in ``cache`` (a row left
+    out now often comes in later).
+
+    Returns
+    -------
+    ndarray of int
+    """
+    from .working_set import ADD_SPREAD
+
+    if ADD_SPREAD <= 1:
+        return add[:most]
+    cand = add[:ADD_SPREAD * most]
+    new = np.array([i for i in cand.tolist() if i not in cache], dtype=np.intp)
+    if new.size:
+        for i, r in zip(new.tolist(), rows_of(new), strict=True):
+            cache[i] = r
+    lead = np.array([int(np.argmax(np.abs(cache[i]))) for i in cand.tolist()])
+    _, first = np.unique(lead, return_index=True)
+    first = np.sort(first)[:most]
+    rest = np.setdiff1d(np.arange(cand.size), first)[:most - first.size]
+    return cand[np.concatenate((first, rest)).astype(np.intp)]
+
+
 def _signs(index: IntArray, lam: FloatArray) -> dict[int, float]:
     """Row -> active side (+1 upper, -1 lower) of the rows ``index`` with a nonzero multiplier."""
     act = np.flatnonzero(lam)
@@ -178,3 +207,66 @@ def _call(fun: Any, arg: Any, shape: tuple[int, ...], name: str, where: Callable
         raise ModelError(f"sensitivity(u).{name} returned non-finite entries ({where()})",
                          culprit="sensitivity")
     return out
+
+
+class PolygonDualStep:
+    """The working-set QP by :class:`feedbackopt._qp.polygon_dual.PolygonDualQP`: every input
+    row of ``U`` held exactly (its polygons by projection), the output rows of the working set
+    dualized. Where it applies (the identity metric, ``U`` a product of intervals and bounded
+    2-D polygons, :data:`.working_set.POLYGON_DUAL_MIN_INPUTS` inputs or more) it is tried
+    before the active-set solvers; an attempt with no verified answer leaves the rest of the
+    step and the next 1, 2, 4, ... steps to them.
+
+    Parameters
+    ----------
+    lb, ub : ndarray
+        The simple bounds of ``U``.
+    gen : scipy.sparse matrix
+        Its general rows (unscaled), with bounds ``lo_g``, ``hi_g``.
+    """
+
+    def __init__(self, lb: FloatArray, ub: FloatArray, gen: Any, lo_g: FloatArray,
+                 hi_g: FloatArray) -> None:
+        self._data = (lb, ub, gen, lo_g, hi_g)
+        self._solver: Any = None  # None: not built yet; False: does not apply
+        self.mult: dict[int, float] = {}  # output row -> its last multiplier (unscaled)
+        self._next = 0
+        self._backoff = 1
+
+    def solve(self, step: int, u: FloatArray, f: FloatArray, r_out: FloatArray,
+              s_out: FloatArray, lo_out: FloatArray, hi_out: FloatArray, w_out: IntArray,
+              alpha: float, *, weight: float | None = None) -> dict[str, Any] | str | None:
+        """The working-set QP's answer (as :meth:`.working_set.WorkingSetQP._solve_qp`'s,
+        with ``w_in`` the active input rows), its relaxed form's with ``weight`` (the L1
+        slack weight, as :func:`relaxed_qp`), ``"infeasible"`` where the QP is certified
+        infeasible, or None."""
+        from .working_set import STRUCTURED_BACKOFF_MAX
+
+        if self._solver is False or step < self._next:
+            return None
+        if self._solver is None:
+            from ..._qp.polygon_dual import PolygonDualQP
+
+            try:
+                self._solver = PolygonDualQP(*self._data)
+            except ValueError:
+                self._solver = False
+                return None
+        start = np.array([self.mult.get(i, 0.0) for i in w_out.tolist()]) / s_out
+        relax = None if weight is None else (s_out, weight)
+        sol = self._solver.solve(f, u, alpha, r_out, lo_out, hi_out, start=start, relax=relax)
+        if sol is not None and sol.status == "infeasible":
+            return "infeasible"
+        if sol is None:
+            self._next = step + self._backoff
+            self._backoff = min(2 * self._backoff, STRUCTURED_BACKOFF_MAX)
+            return None
+        self._backoff = 1
+        out = sol.lam_rows * s_out
+        self.mult = dict(zip(w_out.tolist(), out.tolist(), strict=True))
+        act = np.flatnonzero(sol.lam_gen).astype(np.intp)
+        got = {"w": sol.x, "bounds": sol.lam_bounds, "in": sol.lam_gen[act], "out": out,
+               "slack": sol.slack, "w_in": act}
+        if sol.slack is not None:
+            got["slack_side"] = np.where(sol.lam_rows < 0, -1.0, 1.0)
+        return got

@@ -9,17 +9,17 @@ QP here, by constraint generation:
 1. the working sets: the output rows and the general input rows (capability facets)
    active in the last steps, and the output rows violated now; single-variable input
    rows are simple bounds, always in;
-2. solve the QP on them (dense DAQP, warm-started from the last active set), with the
-   rows of ``M dy/du`` computed only for the working set (``op.rows``);
+2. solve the QP on them, with the rows of ``M dy/du`` computed only for the working set
+   (``op.rows``): where ``U`` is a product of 2-D polygons (identity metric), by its dual
+   with every input row held (feedbackopt._qp.polygon_dual), else by DAQP, warm-started;
 3. predict every output row at ``y + alpha dy/du w`` (one ``op.matvec``) and every input
    row at ``u + alpha w``; add the violated rows (of the output rows at most as many as the
    working set has, the worst first: when thousands of voltage rows along a feeder are
    violated, holding the worst few often holds the rest) and go back to 2.
 
-The QP on a subset of the rows is a relaxation of the full one; its (unique, the cost
-being strictly convex) solution is the full QP's as soon as it satisfies the rows left
-out. So the step is exact, not an approximation: the same ``w`` as the QP over all rows,
-whatever the working set was (tests/test_working_set.py compares them).
+The QP on a subset of the rows is a relaxation of the full one; its unique solution is
+the full QP's as soon as it satisfies the rows left out: the step is exact, whatever the
+working set was (tests/test_working_set.py compares them).
 """
 
 from __future__ import annotations
@@ -38,12 +38,14 @@ from ...errors import InfeasibleStepError, SolverError
 from ...problem import Problem
 from ..base import StepInfo, _is_sparse
 from ._working_set_parts import (
+    PolygonDualStep,
     _call,
     _nearest,
     _signs,
     conflicts_beyond_floor,
     other_solver,
     relaxed_qp,
+    spread,
     worst_facets,
 )
 from .relaxed import brief, conflicting_rows, infeasible_message
@@ -63,32 +65,31 @@ KEEP_STEPS = 5
 #: the first working set adds at most this many rows beyond those recently active
 NEAR_EXTRA = 32
 #: a round adds at most max(ADD_MIN, output rows active in the last round's answer) violated
-#: output rows, the worst first (a few hundred active rows among thousands violated: adding
-#: as many as the working set holds doubled it every round, to 16 times the active set on
-#: 1-MVLV-urban-all-0-sw with PV x 8, and DAQP's time grows with the rows it is given)
+#: output rows, the worst first (adding as many as the working set holds doubled it every
+#: round on 1-MVLV-urban-all-0-sw with PV x 8, and DAQP's time grows with its rows)
 ADD_MIN = 64
 #: ... chosen among this many times as many of the worst, spread over the inputs they move
-#: most (see WorkingSetQP._spread; 1: the worst alone)
+#: most (see _working_set_parts.spread; 1: the worst alone)
 ADD_SPREAD = 4
-#: a round adds at most this many violated facets per unit (the most violated first: a point
-#: outside a polygon violates several facets, and holding the worst usually holds the rest)
+#: a round adds at most this many violated facets per unit, the most violated first
 ADD_FACETS_PER_UNIT = 1
 #: most generation rounds in one step (each adds at least one row; never reached in practice)
 MAX_ROUNDS = 200
-#: solve the QP in the reduced space of separable 2-D input rows (feedbackopt._qp.structured)
-#: where it applies; False: DAQP on the working set as it is (benchmarks compare the two)
+#: first: the QP with every input row held exactly, by projection onto the units' polygons,
+#: and the output rows dualized (feedbackopt._qp.polygon_dual), from this many inputs on
+#: (identity metric; no facet is ever generated)
+POLYGON_DUAL = True
+POLYGON_DUAL_MIN_INPUTS = 500
+#: then: the QP in the reduced space of separable 2-D input rows (feedbackopt._qp.structured)
 STRUCTURED = True
-#: ... from this many inputs on (below, DAQP on the working set costs less than the reduction)
 STRUCTURED_MIN_INPUTS = 500
 #: ... on a step after one whose constraint generation took at most this many rounds (while
-#: the working set still moves, its faces and rows change from round to round and its
-#: reduced QPs grow to thousands of rows: on the first QPs of 1-MVLV-urban-all-0-sw with PV
-#: x 8 it cost more than DAQP after steps of two rounds too, a third of DAQP's in steady state)
+#: the working set still moves its reduced QPs grow to thousands of rows)
 STRUCTURED_MAX_ROUNDS = 1
-#: after attempts that gave no answer the structured QP waits 1, 2, 4, ... steps, at most this
+#: after attempts that gave no answer these solvers wait 1, 2, 4, ... steps, at most this
 STRUCTURED_BACKOFF_MAX = 32
-#: where the structured QP is not used: try the working-set QP by the warm active-set LDP
-#: (identity metric, from this many inputs on) before DAQP, with at most LDP_MAX_ITER iterations
+#: then: the warm active-set LDP on the working set (identity metric, from this many inputs
+#: on, at most LDP_MAX_ITER iterations); then DAQP
 LDP = True
 LDP_MIN_INPUTS = 500
 LDP_MAX_ITER = 6
@@ -190,6 +191,7 @@ class WorkingSetQP:
         self._struct_backoff = 1
         self._ldp_next = 0  # and the active-set LDP on the working set
         self._ldp_backoff = 1
+        self._dual = PolygonDualStep(self._lb, self._ub, self._gen, self._gen_lo, self._gen_hi)
 
     def clip_to_bounds(self, u: FloatArray) -> FloatArray:
         """``u`` clipped to the simple bounds (the single-variable rows of U), in place."""
@@ -307,7 +309,7 @@ class WorkingSetQP:
             if add.size > most:
                 excess = np.maximum(pred[add] - self._ohi[add], self._olo[add] - pred[add])
                 add = add[np.argsort(-excess / (1.0 + np.abs(my[add])))]
-                add = self._spread(op, add, most, cache, where)
+                add = spread(add, most, cache, lambda idx: self._output_rows(op, idx, where))
             add_in = worst_facets(bad_in, nxt, self._gen_lo, self._gen_hi, self._gen_scale,
                                   self._gen_unit)
             logger.debug("round %d: %d output rows (%d left out violated, %d added), %d input "
@@ -320,26 +322,6 @@ class WorkingSetQP:
         self._last_change = np.abs(pred - my)
         self._last_u = u.copy()
         return self._record(sol, w_out, w_in, rounds, alpha)
-
-    def _spread(self, op: Any, add: IntArray, most: int, cache: dict[int, FloatArray],
-                where: Callable[[], str]) -> IntArray:
-        """Of the violated rows ``add`` (the worst first), at most ``most`` to add: of the
-        ``ADD_SPREAD * most`` worst, the worst of each group of rows whose largest
-        sensitivity is to the same input (rows of one feeder move together: thousands of
-        them violated, a few of each bind), then the next worst to fill ``most``. Their
-        rows are computed here and cached (a row left out now often comes in later)."""
-        if ADD_SPREAD <= 1:
-            return add[:most]
-        cand = add[:ADD_SPREAD * most]
-        new = np.array([i for i in cand.tolist() if i not in cache], dtype=np.intp)
-        if new.size:
-            for i, r in zip(new.tolist(), self._output_rows(op, new, where), strict=True):
-                cache[i] = r
-        lead = np.array([int(np.argmax(np.abs(cache[i]))) for i in cand.tolist()])
-        _, first = np.unique(lead, return_index=True)
-        first = np.sort(first)[:most]
-        rest = np.setdiff1d(np.arange(cand.size), first)[:most - first.size]
-        return cand[np.concatenate((first, rest)).astype(np.intp)]
 
     def _solve_qp(self, u: FloatArray, my: FloatArray, gen_u: FloatArray, f: FloatArray,
                   metric: FloatArray, out_rows: FloatArray, w_out: IntArray, w_in: IntArray,
@@ -360,6 +342,13 @@ class WorkingSetQP:
         hi_in = (self._gen_hi[w_in] - gen_u[w_in]) * (s_in / alpha)
         vlo, vhi = (self._lb - u) / alpha, (self._ub - u) / alpha
         if not relax:
+            dual = self._dual_qp(u, f, metric, r_out, s_out, lo_out, hi_out, w_out, alpha, None)
+            if isinstance(dual, dict):
+                self._warm_structured(u, gen_u, alpha, vlo, vhi, dual["bounds"], dual["in"],
+                                      dual["w_in"])
+                return dual
+            if dual == "infeasible":
+                return None  # certified: the relaxed QP decides
             fast = self._structured_qp(u, gen_u, f, metric, r_out, lo_out, hi_out, w_out, w_in,
                                        alpha, vlo, vhi, signs[2])
             if fast is not None:
@@ -386,8 +375,22 @@ class WorkingSetQP:
             self._warm_structured(u, gen_u, alpha, vlo, vhi, lam[:p], lam[p:p + w_in.size], w_in)
             return {"w": x, "bounds": lam[:p], "in": lam[p:p + w_in.size] * s_in,
                     "out": lam[p + w_in.size:] * s_out, "slack": None}
+        dual = self._dual_qp(u, f, metric, r_out, s_out, lo_out, hi_out, w_out, alpha, self.weight)
+        if isinstance(dual, dict):
+            return dual
         return relaxed_qp(metric, f, self.weight, r_out, s_out, lo_out, hi_out, r_in, s_in,
                           lo_in, hi_in, vlo, vhi)
+
+    def _dual_qp(self, u: FloatArray, f: FloatArray, metric: FloatArray, r_out: FloatArray,
+                 s_out: FloatArray, lo_out: FloatArray, hi_out: FloatArray, w_out: IntArray,
+                 alpha: float, weight: float | None) -> dict[str, Any] | str | None:
+        """The working-set QP (relaxed with ``weight``) by :class:`PolygonDualStep` where it
+        applies; its answer, ``"infeasible"`` (certified) or None."""
+        if (POLYGON_DUAL and self._gen_index.size and self.n_inputs >= POLYGON_DUAL_MIN_INPUTS
+                and self._identity(metric)):
+            return self._dual.solve(self._step, u, f, r_out, s_out, lo_out, hi_out, w_out, alpha,
+                                    weight=weight)
+        return None
 
     def _identity(self, metric: FloatArray) -> bool:
         """Whether the metric is the identity (checked once per metric object)."""
@@ -398,12 +401,9 @@ class WorkingSetQP:
 
     def _ldp_qp(self, f: FloatArray, metric: FloatArray, rows: FloatArray, lower: FloatArray,
                 upper: FloatArray, start: FloatArray) -> tuple[FloatArray, FloatArray] | None:
-        """The working-set QP (identity metric) by the warm primal-dual active-set LDP
-        (:func:`feedbackopt._qp.ldp.ldp_active_set`: one Cholesky factorization of the active
-        rows' Gram matrix per iteration, where DAQP's warm start alone factorizes the active
-        set row by row), verified on the QP; ``(x, signed multipliers)`` or None (then DAQP).
-        An attempt with no answer leaves the rest of the step and the next 1, 2, 4, ... steps
-        to DAQP."""
+        """The working-set QP (identity metric) by the warm active-set LDP
+        (:func:`feedbackopt._qp.ldp.ldp_active_set`), verified; ``(x, signed multipliers)``
+        or None (then DAQP; an attempt with no answer backs off 1, 2, 4, ... steps)."""
         p = self.n_inputs
         if (not LDP or p < LDP_MIN_INPUTS or self._step < self._ldp_next or not np.any(start)
                 or not self._identity(metric)):
