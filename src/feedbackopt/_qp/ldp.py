@@ -25,9 +25,10 @@ __all__ = ["LDP_MAX_ITER", "ldp_active_set", "solve_ldp"]
 
 def solve_ldp(c: FloatArray, amat: FloatArray, lower: FloatArray, upper: FloatArray,
                   n_z: int, start_bounds: FloatArray | None, start_rows: FloatArray | None,
-                  n_sel: int, stats: dict[str, int] | None = None
+                  n_sel: int, stats: dict[str, int] | None = None, *, max_iter: int | None = None
                   ) -> tuple[FloatArray, FloatArray] | None:
-    """The LDP ``min 1/2 |z|^2 + c'z`` on bounds and rows: :func:`ldp_active_set`, else DAQP.
+    """The LDP ``min 1/2 |z|^2 + c'z`` on bounds and rows: :func:`ldp_active_set` (at most
+    ``max_iter`` iterations, default :data:`LDP_MAX_ITER`), else DAQP.
 
     ``stats``, if given, counts the solves that went to DAQP (key ``"daqp"``)."""
     m = amat.shape[0]
@@ -35,7 +36,8 @@ def solve_ldp(c: FloatArray, amat: FloatArray, lower: FloatArray, upper: FloatAr
     sr = np.zeros(m)
     if start_rows is not None:
         sr[n_sel:] = np.sign(start_rows)
-    got = ldp_active_set(c, lower[:n_z], upper[:n_z], amat, lower[n_z:], upper[n_z:], sb, sr)
+    got = ldp_active_set(c, lower[:n_z], upper[:n_z], amat, lower[n_z:], upper[n_z:], sb, sr,
+                         max_iter=max_iter)
     if got is not None:
         return got[0], np.concatenate((got[1], got[2]))
     if stats is not None:

@@ -46,7 +46,7 @@ import scipy.linalg as sla
 import scipy.sparse as sp
 from numpy.typing import NDArray
 
-from .polygon_geometry import GEOM_TOL, cone_combination, polygon_vertices
+from .polygon_geometry import GEOM_TOL, cone_combination, one_tight, polygon_vertices, two_tight
 from .solution import DUAL_TOL, PRIMAL_TOL
 from .structured import _Identity, _Stacked, _units
 from .verify import verify_solution
@@ -63,6 +63,10 @@ MAX_ITER = 400
 #: (the iterate jumps there if the dual rises): a feeder's nearly parallel voltage rows and
 #: hundreds of units changing faces make the Newton steps short
 POLISH_EVERY = 10
+#: iterations of the active-set LDP on the faces' QP before it goes to DAQP
+POLISH_LDP_ITER = 10
+#: a warm-started solve first tries the QP on the faces of its start this many times
+WARM_POLISHES = 3
 #: the dual's stationarity, relative to the rows' scale, at which the iteration stops
 STOP_TOL = 1e-14
 
@@ -116,6 +120,7 @@ class PolygonDualQP:
         self.free = np.flatnonzero(var_unit < 0)  # variables in no unit: intervals
         self._build_constraints(var_unit)
         self._build_vertices()
+        self._settled = False  # the last solve ended on its start's faces
 
     # -- set-up: each unit's constraints (nrm' u <= c) and its polygon's vertices ------------
     def _build_constraints(self, var_unit: IntArray) -> None:
@@ -185,6 +190,8 @@ class PolygonDualQP:
             self.verts[k, :v.shape[0]] = v
             self.verts[k, v.shape[0]:] = v[-1]
         self.scale = 1.0 + np.max(np.abs(self.verts), axis=(1, 2)) if n_units else np.zeros(0)
+        self.edges = np.roll(self.verts, -1, axis=1) - self.verts  # (shift-free; / alpha in w)
+        self.elen = np.hypot(self.edges[..., 0], self.edges[..., 1])
 
     # -- one solve -------------------------------------------------------------------------------
     def solve(self, f: FloatArray, u: FloatArray, alpha: float, rows: FloatArray,
@@ -207,6 +214,22 @@ class PolygonDualQP:
         nu[(nu < 0) & ~np.isfinite(lo_r)] = 0.0
         prob = _Rows(rows, lo_r, hi_r, relax)
         gval, w, face = self._dual(f, prob, nu, geo)
+        self._settled, settled = False, self._settled
+        tries = (WARM_POLISHES if settled else 1) if start is not None and np.any(nu) else 0
+        for _ in range(tries):
+            # warm: the faces of w(nu) are likely the answer's; where a unit leaves its face,
+            # the faces of the polished iterate are the next guess
+            polished = self._polish(f, prob, nu, geo)
+            if polished is None:
+                break
+            done = self._finish(f, prob, polished, geo, 0)
+            if done is not None:
+                self._settled = True
+                return done
+            g_p, w_p, face_p = self._dual(f, prob, polished, geo)
+            if g_p < gval:
+                break
+            nu, gval, w, face = polished, g_p, w_p, face_p
         fin_lo, fin_hi = np.isfinite(lo_r), np.isfinite(hi_r)
         row_scale = 1.0 + max(float(np.max(np.abs(lo_r[fin_lo]), initial=0.0)),
                               float(np.max(np.abs(hi_r[fin_hi]), initial=0.0)))
@@ -222,16 +245,18 @@ class PolygonDualQP:
             if np.max(np.abs(gr)) <= STOP_TOL * (row_scale + float(np.max(np.abs(rw)))):
                 return self._finish(f, prob, nu, geo, it)
             sgn = np.where(up[work], 1.0, -1.0)
+            mat = _newton_matrix(rows[work], face, self)
             for _ in range(4):
-                d = _newton_direction(rows[work], gr, face, self, prob.curvature(nu, work), reg)
+                d = _newton_direction(mat, gr, prob.curvature(nu, work), reg)
                 # a violated row at nu = 0 that the step would take to the wrong side stays
                 # out (its neighbours' step meets it: voltage rows of one feeder are nearly
                 # parallel, and holding both makes the Newton matrix singular)
                 out = (nu[work] == 0) & (sgn * d < 0)
                 if not out.any() or out.all():
                     break
-                work, gr, sgn = work[~out], gr[~out], sgn[~out]
-                d = _newton_direction(rows[work], gr, face, self, prob.curvature(nu, work), reg)
+                keep = np.flatnonzero(~out)
+                work, gr, sgn, mat = work[keep], gr[keep], sgn[keep], mat[np.ix_(keep, keep)]
+                d = _newton_direction(mat, gr, prob.curvature(nu, work), reg)
             got = self._line_search(f, prob, nu, work, d, sgn, gr, gval, geo)
             stalled = got is None or got[1] - gval <= 1e-13 * (1.0 + abs(gval))
             if got is not None:
@@ -308,7 +333,7 @@ class PolygonDualQP:
         k = c.size
         try:
             got = solve_ldp(c, rz, np.concatenate((zlo, lo)), np.concatenate((zhi, hi)), k,
-                            None, start, 0)
+                            None, start, 0, max_iter=POLISH_LDP_ITER)
         except (ArithmeticError, ValueError, np.linalg.LinAlgError):
             return None
         if got is None:
@@ -361,7 +386,7 @@ class PolygonDualQP:
         cw = (self.cc - np.einsum("ukj,uj->uk", self.cn, shift)) / alpha
         fr = self.free
         return _Geometry(verts, cw, (self.lb[fr] - u[fr]) / alpha, (self.ub[fr] - u[fr]) / alpha,
-                         self.scale / alpha, u, alpha)
+                         self.scale / alpha, u, alpha, self.edges / alpha, self.elen / alpha)
 
     def _dual(self, f: FloatArray, prob: _Rows, nu: FloatArray, geo: _Geometry
               ) -> tuple[float, FloatArray, _Face]:
@@ -381,13 +406,11 @@ class PolygonDualQP:
                             np.zeros(0))
         ua, ubv = self.ua, self.ub_
         zu = np.stack((z[ua], z[ubv]), axis=1)
-        v = geo.verts
-        e = np.roll(v, -1, axis=1) - v
+        v, e, elen = geo.verts, geo.edges, geo.elen
         rel = zu[:, None, :] - v
         cross = e[..., 0] * rel[..., 1] - e[..., 1] * rel[..., 0]
-        elen = np.hypot(e[..., 0], e[..., 1])
         inside = np.all(cross >= -1e-13 * elen * geo.scale[:, None], axis=1) & (self.nv >= 3)
-        e2 = np.einsum("ukj,ukj->uk", e, e)
+        e2 = elen * elen
         t = np.clip(np.einsum("ukj,ukj->uk", rel, e) / np.where(e2 > 0, e2, 1.0), 0.0, 1.0)
         t = np.where(e2 > 0, t, 0.0)
         pts = v + t[..., None] * e
@@ -447,11 +470,16 @@ class PolygonDualQP:
         tight = slack <= GEOM_TOL * geo.scale[:, None]
         dn = np.hypot(d[:, 0], d[:, 1])
         lam = np.zeros(self.cc.shape)
-        todo = np.flatnonzero(dn > 1e-14 * geo.scale)
-        for k in todo.tolist():
+        todo = dn > 1e-14 * geo.scale
+        n_tight = tight.sum(axis=1)
+        # one tight row: d along its normal; two: the 2x2 system (the usual cases, at once)
+        rest = np.flatnonzero(todo & ~one_tight(self.cn, tight, n_tight, d, dn, todo, lam)
+                              & ~two_tight(self.cn, tight, n_tight, d, dn, todo, lam))
+        for k in rest.tolist():  # more tight rows (a degenerate vertex): one by one
             got = cone_combination(self.cn[k][tight[k]], d[k])
             if got is None:
                 return False
+            lam[k] = 0.0
             lam[k, np.flatnonzero(tight[k])] = got
         val = lam * self.cside
         bnd = (self.ckind == 0) & (lam > 0)
@@ -507,6 +535,8 @@ class _Geometry:
     scale: FloatArray  # per unit, the polygon's size in w
     u: FloatArray
     alpha: float
+    edges: FloatArray  # (units, K, 2) edge vectors in w, and their lengths
+    elen: FloatArray
 
 
 @dataclass
@@ -537,11 +567,8 @@ def _rows_hold(rw: FloatArray, lo: FloatArray, hi: FloatArray, nu: FloatArray,
                 or np.any(np.abs(rw[dn] - lo[dn]) > tol_lo[dn]))
 
 
-def _newton_direction(rw: FloatArray, gr: FloatArray, face: _Face, qp: PolygonDualQP,
-                      extra: FloatArray | None, reg: float) -> FloatArray:
-    """``(R_W P R_W' + D + eps I)^-1 gr``: the Newton step of the dual on the working rows
-    (``D = diag(extra)``, the relaxed QP's slack curvature; ``eps`` ``reg`` times the
-    largest diagonal entry)."""
+def _newton_matrix(rw: FloatArray, face: _Face, qp: PolygonDualQP) -> FloatArray:
+    """``R_W P R_W'``: the dual's (negated) Hessian on the working rows ``rw``."""
     cols = [rw[:, qp.free[face.free_inside]]]
     if qp.ua.size:
         inside = face.kind == 0
@@ -551,7 +578,15 @@ def _newton_direction(rw: FloatArray, gr: FloatArray, face: _Face, qp: PolygonDu
             t = face.tangent[edge]
             cols.append(rw[:, qp.ua[edge]] * t[:, 0] + rw[:, qp.ub_[edge]] * t[:, 1])
     b = np.hstack(cols)
-    mat = b @ b.T
+    return np.asarray(b @ b.T)
+
+
+def _newton_direction(mat: FloatArray, gr: FloatArray, extra: FloatArray | None,
+                      reg: float) -> FloatArray:
+    """``(M + D + eps I)^-1 gr``: the Newton step of the dual on the working rows (``M`` from
+    :func:`_newton_matrix`, ``D = diag(extra)`` the relaxed QP's slack curvature, ``eps``
+    ``reg`` times the largest diagonal entry)."""
+    mat = mat.copy()
     if extra is not None:
         mat[np.diag_indices_from(mat)] += extra
     eps = reg * (1.0 + float(np.max(np.diag(mat), initial=0.0)))
