@@ -491,3 +491,21 @@ def test_an_abbreviated_flag_is_an_error_not_another_flag(
     err = capsys.readouterr().err
     assert exc.value.code == 2
     assert f"unrecognized arguments: {flag}" in err and "did you mean" in err
+
+
+def test_saddle_point_is_the_primal_dual_controller(capsys: pytest.CaptureFixture[str]) -> None:
+    """The paper calls the primal-dual baseline a saddle-point scheme: the alias runs it, in
+    the CLI and in make_controller, and an unknown name lists the aliases."""
+    import feedbackopt as fo
+    from feedbackopt.cli import build_parser
+    from feedbackopt.controllers import make_controller
+    from feedbackopt.errors import InvalidArgumentError
+    from feedbackopt.examples import haberle2021 as ex
+
+    args = build_parser().parse_args(["grid", "lv_97bus", "--algorithm", "saddle-point"])
+    assert args.algorithm == "primal-dual"
+    problem = ex.make().problem
+    ctrl = make_controller("saddle-point", problem, step_size=0.1, dual_step_size=0.5)
+    assert isinstance(ctrl, fo.PrimalDual)
+    with pytest.raises(InvalidArgumentError, match="saddle-point = primal-dual"):
+        make_controller("saddle", problem, step_size=0.1)

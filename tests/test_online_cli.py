@@ -218,3 +218,15 @@ def test_a_yaml_configuration_is_the_same_loop(tmp_path, capsys):
     assert "run.period must be a number > 0, got 'fast'" in capsys.readouterr().err
     assert main(["online", write(tmp_path, "run: [1, 2", "c.yaml")]) == 2
     assert "not valid YAML" in capsys.readouterr().err
+
+
+def test_run_keys_are_checked_before_any_device_is_reached(tmp_path, capsys):
+    """A bad [run] value is named even where the configured device cannot be reached: the
+    configuration is checked before the endpoints connect."""
+    text = CONFIG.format(log=tmp_path / "log").replace(
+        '[source]\ntype = "plant"', '[source]\ntype = "sunspec"\nhost = "127.0.0.1"\nport = 1\n'
+        'unit_ids = [1]\ntimeout = 0.2\nretries = 0').replace("period = 1.0", "period = -1")
+    assert main(["online", write(tmp_path, text)]) == 2
+    err = capsys.readouterr().err
+    assert "run.period must be a number > 0, got -1" in err, err
+    assert "connect" not in err

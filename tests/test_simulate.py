@@ -114,3 +114,18 @@ def test_progress_bar_runs(example: haberle2021.Example, capsys: pytest.CaptureF
                       progress=True)
     assert res.converged
     assert capsys.readouterr().out == ""  # the library never prints to stdout
+
+
+def test_simulate_takes_its_options_by_keyword() -> None:
+    """``tol`` and ``callback`` are keyword-only, as every option: a positional fifth argument
+    is a TypeError, not a silent tolerance."""
+    import feedbackopt as fo
+    from feedbackopt.examples import haberle2021 as ex
+
+    e = ex.make()
+    ctrl = fo.ProjectedGradient(e.problem, 0.1)
+    u0 = np.array([0.9, -0.9])
+    with pytest.raises(TypeError):
+        fo.simulate(e.plant, ctrl, u0, 5, 1e-6)  # type: ignore[misc]
+    res = fo.simulate(e.plant, ctrl, u0, 5, tol=1e-6)
+    assert res.n_steps == 5 and res.status == "max_steps"

@@ -24,10 +24,14 @@ if TYPE_CHECKING:
     from ..problem import Problem
     from .base import Controller
 
-__all__ = ["register_controller", "controller_class", "controller_names", "controller_options",
-           "make_controller"]
+__all__ = ["CONTROLLER_ALIASES", "register_controller", "controller_class", "controller_names",
+           "controller_options", "make_controller", "resolve_controller_name"]
 
 _REGISTRY: dict[str, type] = {}
+
+#: other names users know a controller by (the paper calls the primal-dual method a
+#: saddle-point scheme): each resolves to the registered name
+CONTROLLER_ALIASES: dict[str, str] = {"saddle-point": "primal-dual"}
 
 C = TypeVar("C", bound=type)
 
@@ -114,11 +118,29 @@ def controller_class(name: str) -> type[Controller]:
     """
     _load_plugins()
     try:
-        return _REGISTRY[name]  # type: ignore[return-value]
+        return _REGISTRY[resolve_controller_name(name)]  # type: ignore[return-value]
     except (KeyError, TypeError):
         raise InvalidArgumentError(
-            f"unknown controller {name!r}; the controllers are {controller_names()}"
+            f"unknown controller {name!r}; the controllers are {controller_names()} (aliases: "
+            f"{', '.join(f'{a} = {b}' for a, b in CONTROLLER_ALIASES.items())})"
         ) from None
+
+
+def resolve_controller_name(name: str) -> str:
+    """The registered name of ``name``: itself, or what :data:`CONTROLLER_ALIASES` maps it to.
+
+    Parameters
+    ----------
+    name : str
+        A controller name or alias, e.g. ``"saddle-point"``.
+
+    Returns
+    -------
+    str
+        The name under which the controller is registered (``"primal-dual"``); an unknown
+        name comes back unchanged (:func:`controller_class` then names the choices).
+    """
+    return CONTROLLER_ALIASES.get(name, name) if isinstance(name, str) else name
 
 
 def controller_options(controller: type) -> tuple[dict[str, inspect.Parameter], bool]:

@@ -85,6 +85,13 @@ def _facets(text: str) -> int:
     return n
 
 
+def _algorithm(text: str) -> str:
+    """An argparse ``type`` for ``--algorithm``: an alias becomes the registered name."""
+    from ..controllers.registry import resolve_controller_name
+
+    return resolve_controller_name(text)
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Register the options of ``feedbackopt grid``.
 
@@ -102,8 +109,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
              "of a pandapower.networks function (e.g. mv_oberrhein) or a SimBench grid code "
              "(e.g. 1-MV-rural--2-sw; needs simbench); one run and --day take each of them")
     run = parser.add_argument_group("one closed-loop run")
-    run.add_argument("--algorithm", choices=algorithms, default=None,
-                     help="the controller (default projected-gradient: the paper's)")
+    run.add_argument("--algorithm", choices=algorithms, default=None, type=_algorithm,
+                     help="the controller (default projected-gradient: the paper's; "
+                          "saddle-point is primal-dual)")
     run.add_argument("--penalty-weight", type=positive_float, default=None, metavar="W",
                      help=f"weight of the penalty method (default {DEFAULT_PENALTY_WEIGHT:g})")
     run.add_argument("--on-infeasible", choices=["raise", "relax"], default=None,

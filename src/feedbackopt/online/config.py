@@ -192,6 +192,9 @@ def _problem(cfg: OnlineConfig) -> tuple[Any, Any, Any]:
     algorithm = ctrl.get("algorithm", "projected-gradient")
     if not isinstance(algorithm, str):
         raise InvalidArgumentError(f"{where}: controller.algorithm must be a name, got {algorithm!r}")
+    from ..controllers.registry import resolve_controller_name
+
+    algorithm = resolve_controller_name(algorithm)  # "saddle-point" is primal-dual
     step = _number(ctrl, "controller", "step_size", where)
     options = {k: ctrl[k] for k in ("dual_step_size", "penalty_weight", "on_infeasible", "solver")
                if k in ctrl}
@@ -360,10 +363,6 @@ def build(cfg: OnlineConfig, *, resume_from: str | None = None) -> tuple[Any, di
     if clock_name not in ("wall", "simulated"):
         raise InvalidArgumentError(f"{where}: run.clock must be 'wall' or 'simulated', got {clock_name!r}")
     clock = WallClock() if clock_name == "wall" else SimulatedClock()
-    problem, plant, controller = _problem(cfg)
-    shared: dict[str, Any] = {"clock": clock.now}  # devices time their rate limit and staleness
-    source = _endpoint(cfg, "source", plant, problem, shared)
-    sink = _endpoint(cfg, "sink", plant, problem, shared)
     options: dict[str, Any] = {"clock": clock, "meta": {"config": cfg.data, "config_path": cfg.path}}
     for key, integer in (("period", False), ("read_timeout", False), ("hold_periods", True),
                          ("max_faulty_ticks", True)):
@@ -389,6 +388,11 @@ def build(cfg: OnlineConfig, *, resume_from: str | None = None) -> tuple[Any, di
                  "until": _number(run, "run", "until", where, positive=False),
                  "dashboard_port": _number(cfg.data.get("dashboard", {}), "dashboard", "port", where,
                                            integer=True, positive=False)}
+    # [run] checked above, before the endpoints connect to any device
+    problem, plant, controller = _problem(cfg)
+    shared: dict[str, Any] = {"clock": clock.now}  # devices time their rate limit and staleness
+    source = _endpoint(cfg, "source", plant, problem, shared)
+    sink = _endpoint(cfg, "sink", plant, problem, shared)
     if resume_from is not None:
         from ._resume import resume
 
