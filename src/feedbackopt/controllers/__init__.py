@@ -5,11 +5,13 @@ from .penalty import Penalty
 from .primal_dual import PrimalDual
 from .projected_gradient import ProjectedGradient
 from .registry import (
+    CONTROLLER_ALIASES,
     controller_class,
     controller_names,
     controller_options,
     make_controller,
     register_controller,
+    resolve_controller_name,
 )
 from .zeroth_order import ZerothOrder
 
@@ -25,4 +27,6 @@ __all__ = [
     "controller_names",
     "controller_options",
     "make_controller",
+    "resolve_controller_name",
+    "CONTROLLER_ALIASES",
 ]
