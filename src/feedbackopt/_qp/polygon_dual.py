@@ -27,12 +27,14 @@ function
 is concave and piecewise quadratic, with gradient ``R w(nu) - b`` (``b_i`` the bound of
 the side ``nu_i`` takes). It is maximized by a projected Newton method: the Hessian is
 ``-R P R'`` with ``P`` the projection's derivative (the identity for a unit inside its
-polygon, the edge's tangent for one on an edge, zero at a vertex), each step
-backtracked until ``g`` rises enough (Armijo). Once the pieces are identified the
-Newton step is exact. The multipliers of the input rows follow per unit from its normal
-cone (``z - w`` as a nonnegative combination of the tight rows' normals), and the whole
-answer is checked by :func:`feedbackopt._qp.verify_solution` on the full QP (every
-input row) before it is returned; anything else returns None and the caller solves the
+polygon, the edge's tangent for one on an edge, zero at a vertex), damped
+(Levenberg-Marquardt) and backtracked (Armijo). A feeder's voltage rows are nearly
+parallel and hundreds of units change faces along a step, so the iterate also jumps, every
+:data:`POLISH_EVERY` iterations and where it stalls, to the exact answer of the QP on its
+faces (:func:`feedbackopt._qp.ldp.solve_ldp`); a warm-started solve tries its start's
+faces first (in steady state, the answer). The input rows' multipliers follow per unit
+from its normal cone, and the answer is checked by :func:`feedbackopt._qp.verify_solution`
+on the full QP (every input row); anything else returns None, and the caller solves the
 QP its own way.
 """
 

@@ -70,7 +70,7 @@ class AcceleratedQPs:
 
     def _ldp_qp(self, f: FloatArray, metric: FloatArray, rows: FloatArray, lower: FloatArray,
                 upper: FloatArray, start: FloatArray) -> tuple[FloatArray, FloatArray] | None:
-        """The working-set QP (identity metric) by the warm active-set ws.LDP
+        """The working-set QP (identity metric) by the warm active-set LDP
         (:func:`feedbackopt._qp.ldp.ldp_active_set`), verified; ``(x, signed multipliers)``
         or None (then DAQP; an attempt with no answer backs off 1, 2, 4, ... steps)."""
         from . import working_set as ws
@@ -141,7 +141,7 @@ class AcceleratedQPs:
             self._structured = False
             return None
         # an attempt that gave no answer costs DAQP's work on top of its own: leave the rest
-        # of this step and the next 1, 2, 4, ... (at most ws.STRUCTURED_BACKOFF_MAX) steps to
+        # of this step and the next 1, 2, 4, ... (at most STRUCTURED_BACKOFF_MAX) steps to
         # DAQP; an answer resets that
         if sol is None:
             self._struct_next = self._step + self._struct_backoff
