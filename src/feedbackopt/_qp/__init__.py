@@ -26,7 +26,10 @@ The layer, by concern:
 * :mod:`.daqp_c`: DAQP's C workspace, driven without its Python wrapper;
 * :mod:`.qpsolvers_backend`: the ``qpsolvers`` backends and the polishing of their answers;
 * :mod:`.once`: one-off solves, projections, warm-started dense solves;
-* :mod:`.solution`: :class:`QPSolution` and the tolerances.
+* :mod:`.solution`: :class:`QPSolution` and the tolerances;
+* at feeder scale, the step QP over capability polygons: :mod:`.polygon_dual` (its dual, the
+  polygons by projection, :mod:`.polygon_geometry`), :mod:`.structured` (its reduced space)
+  and :mod:`.ldp` (their least-distance QPs).
 
 This package imports nothing from :mod:`feedbackopt.sets` or the controllers: it is the
 bottom floor of the house.
