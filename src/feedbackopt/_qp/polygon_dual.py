@@ -48,7 +48,7 @@ import scipy.linalg as sla
 import scipy.sparse as sp
 from numpy.typing import NDArray
 
-from .polygon_geometry import GEOM_TOL, cone_combination, one_tight, polygon_vertices, two_tight
+from .polygon_geometry import GEOM_TOL, cone_combination, polygon_vertices, tight_cones
 from .solution import DUAL_TOL, PRIMAL_TOL
 from .structured import _Identity, _Stacked, _units
 from .verify import verify_solution
@@ -473,10 +473,7 @@ class PolygonDualQP:
         dn = np.hypot(d[:, 0], d[:, 1])
         lam = np.zeros(self.cc.shape)
         todo = dn > 1e-14 * geo.scale
-        n_tight = tight.sum(axis=1)
-        # one tight row: d along its normal; two: the 2x2 system (the usual cases, at once)
-        rest = np.flatnonzero(todo & ~one_tight(self.cn, tight, n_tight, d, dn, todo, lam)
-                              & ~two_tight(self.cn, tight, n_tight, d, dn, todo, lam))
+        rest = np.flatnonzero(todo & ~tight_cones(self.cn, tight, d, dn, todo, lam))
         for k in rest.tolist():  # more tight rows (a degenerate vertex): one by one
             got = cone_combination(self.cn[k][tight[k]], d[k])
             if got is None:

@@ -11,10 +11,9 @@ import numpy as np
 from numpy.typing import NDArray
 
 FloatArray = NDArray[np.float64]
-IntArray = NDArray[np.intp]
 BoolArray = NDArray[np.bool_]
 
-__all__ = ["GEOM_TOL", "cone_combination", "one_tight", "polygon_vertices", "two_tight"]
+__all__ = ["GEOM_TOL", "cone_combination", "polygon_vertices", "tight_cones"]
 
 #: a vertex or a tight row within this (relative to the polygon's size)
 GEOM_TOL = 1e-9
@@ -79,42 +78,35 @@ def cone_combination(nrm: FloatArray, d: FloatArray) -> FloatArray | None:
     return None
 
 
-def one_tight(cn: FloatArray, tight: BoolArray, n_tight: IntArray, d: FloatArray,
-               dn: FloatArray, todo: BoolArray, lam: FloatArray) -> BoolArray:
-    """Units with one tight row whose normal ``d`` is a nonnegative multiple of: that
-    multiple into ``lam``; the mask of those units."""
+def tight_cones(cn: FloatArray, tight: BoolArray, d: FloatArray, dn: FloatArray,
+                todo: BoolArray, lam: FloatArray) -> BoolArray:
+    """Per unit (``todo``), ``d`` as a nonnegative combination of its tight rows' normals
+    ``cn``, for the usual cases at once: one tight row (``d`` a multiple of its normal) or two
+    of independent normals (the 2x2 system). The multipliers go into ``lam``; returns the
+    mask of the units so handled (the others: :func:`cone_combination`, one by one)."""
+    n_tight = tight.sum(axis=1)
+    ok = np.zeros(todo.size, dtype=bool)
     sel = np.flatnonzero(todo & (n_tight == 1))
-    ok = np.zeros(todo.size, dtype=bool)
-    if not sel.size:
-        return ok
-    j = np.argmax(tight[sel], axis=1)
-    nrm = cn[sel, j]
-    lj = np.einsum("uj,uj->u", nrm, d[sel]) / np.einsum("uj,uj->u", nrm, nrm)
-    res = np.hypot(*(d[sel] - lj[:, None] * nrm).T)
-    good = (lj >= 0) & (res <= 1e-8 * dn[sel])
-    lam[sel[good], j[good]] = lj[good]
-    ok[sel[good]] = True
-    return ok
-
-
-def two_tight(cn: FloatArray, tight: BoolArray, n_tight: IntArray, d: FloatArray,
-               dn: FloatArray, todo: BoolArray, lam: FloatArray) -> BoolArray:
-    """Units with two tight rows of independent normals whose cone holds ``d``: the two
-    multipliers into ``lam``; the mask of those units."""
+    if sel.size:
+        j = np.argmax(tight[sel], axis=1)
+        nrm = cn[sel, j]
+        lj = np.einsum("uj,uj->u", nrm, d[sel]) / np.einsum("uj,uj->u", nrm, nrm)
+        res = np.hypot(*(d[sel] - lj[:, None] * nrm).T)
+        good = (lj >= 0) & (res <= 1e-8 * dn[sel])
+        lam[sel[good], j[good]] = lj[good]
+        ok[sel[good]] = True
     sel = np.flatnonzero(todo & (n_tight == 2))
-    ok = np.zeros(todo.size, dtype=bool)
-    if not sel.size:
-        return ok
-    order = np.argsort(~tight[sel], axis=1, kind="stable")[:, :2]
-    a, b = cn[sel, order[:, 0]], cn[sel, order[:, 1]]
-    det = a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]
-    sing = np.abs(det) <= 1e-12 * np.hypot(*a.T) * np.hypot(*b.T)
-    dd = np.where(sing, 1.0, det)
-    la = (d[sel, 0] * b[:, 1] - d[sel, 1] * b[:, 0]) / dd
-    lb = (a[:, 0] * d[sel, 1] - a[:, 1] * d[sel, 0]) / dd
-    floor = -1e-10 * dn[sel] / np.maximum(np.hypot(*a.T), np.hypot(*b.T))
-    good = ~sing & (la >= floor) & (lb >= floor)
-    lam[sel[good], order[good, 0]] = np.maximum(la[good], 0.0)
-    lam[sel[good], order[good, 1]] = np.maximum(lb[good], 0.0)
-    ok[sel[good]] = True
+    if sel.size:
+        order = np.argsort(~tight[sel], axis=1, kind="stable")[:, :2]
+        a, b = cn[sel, order[:, 0]], cn[sel, order[:, 1]]
+        det = a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]
+        sing = np.abs(det) <= 1e-12 * np.hypot(*a.T) * np.hypot(*b.T)
+        dd = np.where(sing, 1.0, det)
+        la = (d[sel, 0] * b[:, 1] - d[sel, 1] * b[:, 0]) / dd
+        lb = (a[:, 0] * d[sel, 1] - a[:, 1] * d[sel, 0]) / dd
+        floor = -1e-10 * dn[sel] / np.maximum(np.hypot(*a.T), np.hypot(*b.T))
+        good = ~sing & (la >= floor) & (lb >= floor)
+        lam[sel[good], order[good, 0]] = np.maximum(la[good], 0.0)
+        lam[sel[good], order[good, 1]] = np.maximum(lb[good], 0.0)
+        ok[sel[good]] = True
     return ok

@@ -337,11 +337,15 @@ class WorkingSetQP(AcceleratedQPs):
         r_out = out_rows * s_out[:, None]
         lo_out = (self._olo[w_out] - my[w_out]) * (s_out / alpha)
         hi_out = (self._ohi[w_out] - my[w_out]) * (s_out / alpha)
-        s_in = self._gen_scale[w_in]
-        r_in = self._gen[w_in].toarray() * s_in[:, None] if w_in.size else np.zeros((0, p))
-        lo_in = (self._gen_lo[w_in] - gen_u[w_in]) * (s_in / alpha)
-        hi_in = (self._gen_hi[w_in] - gen_u[w_in]) * (s_in / alpha)
         vlo, vhi = (self._lb - u) / alpha, (self._ub - u) / alpha
+
+        def input_rows() -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+            """The working set's input rows, dense and scaled (only where DAQP needs them)."""
+            s_in = self._gen_scale[w_in]
+            r_in = self._gen[w_in].toarray() * s_in[:, None] if w_in.size else np.zeros((0, p))
+            return (r_in, s_in, (self._gen_lo[w_in] - gen_u[w_in]) * (s_in / alpha),
+                    (self._gen_hi[w_in] - gen_u[w_in]) * (s_in / alpha))
+
         if not relax:
             dual = self._dual_qp(u, f, metric, r_out, s_out, lo_out, hi_out, w_out, alpha, None)
             if isinstance(dual, dict):
@@ -355,6 +359,7 @@ class WorkingSetQP(AcceleratedQPs):
             if fast is not None:
                 fast["out"] = fast["out"] * s_out
                 return fast
+            r_in, s_in, lo_in, hi_in = input_rows()
             rows = np.vstack((r_in, r_out))
             lower = np.concatenate((vlo, lo_in, lo_out))
             upper = np.concatenate((vhi, hi_in, hi_out))
@@ -379,6 +384,7 @@ class WorkingSetQP(AcceleratedQPs):
         dual = self._dual_qp(u, f, metric, r_out, s_out, lo_out, hi_out, w_out, alpha, self.weight)
         if isinstance(dual, dict):
             return dual
+        r_in, s_in, lo_in, hi_in = input_rows()
         return relaxed_qp(metric, f, self.weight, r_out, s_out, lo_out, hi_out, r_in, s_in,
                           lo_in, hi_in, vlo, vhi)
 
